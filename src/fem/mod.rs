@@ -1,0 +1,13 @@
+//! Finite elements on linear tets: per-element geometry, materials, mass matrices, hyperelastic
+//! energies, and the mesh-level elastic model that evaluates energy, forces and Hessians.
+
+pub mod element;
+pub mod energy;
+pub mod mass;
+pub mod material;
+pub mod model;
+
+pub use element::ElementGeometry;
+pub use energy::EnergyModel;
+pub use material::{Lame, Material, MaterialField};
+pub use model::{ElasticModel, stiffness_matrix};

@@ -1,0 +1,15 @@
+//! romflex: reduced-order elastodynamics on tetrahedral meshes.
+//!
+//! This crate holds meshes and their I/O ([`mesh`]), linear FEM ([`fem`]), block-sparse
+//! assembly and solvers ([`linalg`]), the full-space reference integrator ([`sim`]) and the
+//! scene description that drives them ([`scene`]).
+
+pub mod error;
+pub mod fem;
+pub mod linalg;
+pub mod mesh;
+pub mod plot;
+pub mod scene;
+pub mod sim;
+
+pub use error::{Error, Result};

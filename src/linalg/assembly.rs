@@ -1,0 +1,303 @@
+//! Block-sparse assembly of per-tet 12×12 element matrices and 12-vectors.
+//!
+//! Every FEM matrix here has one 3×3 block per pair of vertices that share a tet, so the
+//! pattern is built once from the topology and each tet knows where its 16 blocks live.
+//! Assembly is a *gather*: element matrices are computed in parallel, then each vertex column
+//! sums its incident tets' blocks in a fixed order. Each output entry is owned by one task and
+//! summed in the same order whatever the thread count, so results are bit-identical for 1 or N
+//! threads (a scatter with atomics or per-thread buffers would not be).
+//!
+//! Layout: the three columns 3j, 3j+1, 3j+2 of free vertex j are contiguous in the value array
+//! and each holds, for every neighbour i of j (sorted), the three rows 3i..3i+2.
+
+use crate::mesh::{TetMesh, vertex_adjacency};
+use faer::sparse::{SparseColMatRef, SymbolicSparseColMat};
+use nalgebra::{SMatrix, SVector};
+use rayon::prelude::*;
+use std::sync::Arc;
+
+pub type ElementMatrix = SMatrix<f64, 12, 12>;
+pub type ElementVector = SVector<f64, 12>;
+
+/// Which mesh vertices are unknowns. Pinned (Dirichlet) vertices are eliminated, not penalized.
+#[derive(Debug, Clone)]
+pub struct DofMap {
+    /// Mesh vertex → free vertex index, or `u32::MAX` when pinned.
+    pub free_index: Vec<u32>,
+    /// Free vertex index → mesh vertex.
+    pub free_vertices: Vec<u32>,
+}
+
+impl DofMap {
+    pub fn all_free(n: usize) -> Self {
+        DofMap { free_index: (0..n as u32).collect(), free_vertices: (0..n as u32).collect() }
+    }
+
+    /// `pinned[v]` marks eliminated vertices.
+    pub fn from_pinned(pinned: &[bool]) -> Self {
+        let mut free_index = vec![u32::MAX; pinned.len()];
+        let mut free_vertices = Vec::new();
+        for (v, &p) in pinned.iter().enumerate() {
+            if !p {
+                free_index[v] = free_vertices.len() as u32;
+                free_vertices.push(v as u32);
+            }
+        }
+        DofMap { free_index, free_vertices }
+    }
+
+    pub fn num_free(&self) -> usize {
+        self.free_vertices.len()
+    }
+
+    /// Free DOFs (3 per free vertex).
+    pub fn num_dofs(&self) -> usize {
+        3 * self.free_vertices.len()
+    }
+
+    /// Gathers the free DOFs of a full 3n vector.
+    pub fn restrict(&self, full: &[f64]) -> Vec<f64> {
+        self.free_vertices.iter().flat_map(|&v| (0..3).map(move |d| full[3 * v as usize + d])).collect()
+    }
+
+    /// Writes free DOFs back into a full 3n vector (pinned entries untouched).
+    pub fn scatter_into(&self, free: &[f64], full: &mut [f64]) {
+        for (i, &v) in self.free_vertices.iter().enumerate() {
+            full[3 * v as usize..3 * v as usize + 3].copy_from_slice(&free[3 * i..3 * i + 3]);
+        }
+    }
+}
+
+/// The block sparsity pattern of FEM matrices on one mesh and DOF map, built once.
+#[derive(Debug)]
+pub struct Pattern {
+    pub dofs: DofMap,
+    /// Offsets into `neighbours` for each free vertex (CSR of the vertex graph).
+    vptr: Vec<usize>,
+    neighbours: Vec<u32>,
+    /// Per tet, for corner pair (a, b) at `4a + b`: the position of row vertex a in column
+    /// vertex b's neighbour list (global index into `neighbours`), or `u32::MAX` if either is pinned.
+    slots: Vec<[u32; 16]>,
+    /// Per free vertex, its incident (tet, local corner) pairs in tet order.
+    inc_ptr: Vec<usize>,
+    incidences: Vec<(u32, u8)>,
+    /// Value index of each free DOF's diagonal entry.
+    diag: Vec<usize>,
+    symbolic: SymbolicSparseColMat<usize>,
+}
+
+impl Pattern {
+    pub fn new(mesh: &TetMesh, dofs: DofMap) -> Arc<Self> {
+        let nf = dofs.num_free();
+        // Keep only tets' free corners, renumbered to free indices.
+        let free_tets: Vec<[u32; 4]> = mesh.tets.iter().map(|t| t.map(|v| dofs.free_index[v as usize])).collect();
+        let (vptr, neighbours) = free_adjacency(nf, &free_tets);
+
+        let slots: Vec<[u32; 16]> = free_tets
+            .par_iter()
+            .map(|t| {
+                let mut s = [u32::MAX; 16];
+                for a in 0..4 {
+                    for b in 0..4 {
+                        let (ra, cb) = (t[a], t[b]);
+                        if ra != u32::MAX && cb != u32::MAX {
+                            let list = &neighbours[vptr[cb as usize]..vptr[cb as usize + 1]];
+                            let p = list.binary_search(&ra).expect("neighbour in pattern");
+                            s[4 * a + b] = (vptr[cb as usize] + p) as u32;
+                        }
+                    }
+                }
+                s
+            })
+            .collect();
+
+        let mut inc_count = vec![0usize; nf + 1];
+        for t in &free_tets {
+            for &v in t.iter().filter(|&&v| v != u32::MAX) {
+                inc_count[v as usize + 1] += 1;
+            }
+        }
+        for i in 0..nf {
+            inc_count[i + 1] += inc_count[i];
+        }
+        let inc_ptr = inc_count.clone();
+        let mut fill = inc_count;
+        let mut incidences = vec![(0u32, 0u8); inc_ptr[nf]];
+        for (ti, t) in free_tets.iter().enumerate() {
+            for (c, &v) in t.iter().enumerate() {
+                if v != u32::MAX {
+                    incidences[fill[v as usize]] = (ti as u32, c as u8);
+                    fill[v as usize] += 1;
+                }
+            }
+        }
+
+        let n = 3 * nf;
+        let mut col_ptr = Vec::with_capacity(n + 1);
+        let mut row_idx = Vec::with_capacity(9 * neighbours.len());
+        let mut diag = vec![0usize; n];
+        col_ptr.push(0usize);
+        for j in 0..nf {
+            let list = &neighbours[vptr[j]..vptr[j + 1]];
+            for d in 0..3 {
+                for &i in list {
+                    for r in 0..3 {
+                        if i as usize == j && r == d {
+                            diag[3 * j + d] = row_idx.len();
+                        }
+                        row_idx.push(3 * i as usize + r);
+                    }
+                }
+                col_ptr.push(row_idx.len());
+            }
+        }
+        // new_checked validates the (sorted, in-range) structure built above.
+        let symbolic = SymbolicSparseColMat::new_checked(n, n, col_ptr, None, row_idx);
+        Arc::new(Pattern { dofs, vptr, neighbours, slots, inc_ptr, incidences, diag, symbolic })
+    }
+
+    pub fn num_dofs(&self) -> usize {
+        self.dofs.num_dofs()
+    }
+
+    pub fn nnz(&self) -> usize {
+        9 * self.neighbours.len()
+    }
+
+    pub fn symbolic(&self) -> &SymbolicSparseColMat<usize> {
+        &self.symbolic
+    }
+
+    /// Assembles Σ_t A_t from element matrices `elem(t)` (rows/cols ordered corner-major:
+    /// 3a + i). Entries for pinned corners are dropped (eliminated DOFs).
+    pub fn assemble_matrix(self: &Arc<Self>, num_tets: usize, elem: impl Fn(usize) -> ElementMatrix + Sync) -> BlockMatrix {
+        let elements: Vec<ElementMatrix> = (0..num_tets).into_par_iter().map(&elem).collect();
+        self.gather_matrix(&elements)
+    }
+
+    /// Sums precomputed element matrices into a new matrix.
+    pub fn gather_matrix(self: &Arc<Self>, elements: &[ElementMatrix]) -> BlockMatrix {
+        let mut values = vec![0.0; self.nnz()];
+        self.gather_matrix_into(elements, &mut values);
+        BlockMatrix { pattern: Arc::clone(self), values }
+    }
+
+    /// Sums element matrices into `values` (overwritten), reusing its allocation.
+    pub fn gather_matrix_into(&self, elements: &[ElementMatrix], values: &mut [f64]) {
+        assert_eq!(elements.len(), self.slots.len(), "one element matrix per tet");
+        assert_eq!(values.len(), self.nnz());
+        let nf = self.dofs.num_free();
+        // Split the values into one contiguous chunk per free vertex column group.
+        let mut chunks: Vec<&mut [f64]> = Vec::with_capacity(nf);
+        let mut rest = values;
+        for j in 0..nf {
+            let len = 9 * (self.vptr[j + 1] - self.vptr[j]);
+            let (head, tail) = rest.split_at_mut(len);
+            chunks.push(head);
+            rest = tail;
+        }
+        chunks.into_par_iter().enumerate().for_each(|(j, out)| {
+            out.fill(0.0);
+            let base = self.vptr[j];
+            let deg = self.vptr[j + 1] - base;
+            for &(t, b) in &self.incidences[self.inc_ptr[j]..self.inc_ptr[j + 1]] {
+                let (t, b) = (t as usize, b as usize);
+                let ke = &elements[t];
+                for a in 0..4 {
+                    let slot = self.slots[t][4 * a + b];
+                    if slot == u32::MAX {
+                        continue;
+                    }
+                    let p = slot as usize - base;
+                    for d in 0..3 {
+                        let col = &mut out[3 * d * deg + 3 * p..3 * d * deg + 3 * p + 3];
+                        for (r, c) in col.iter_mut().enumerate() {
+                            *c += ke[(3 * a + r, 3 * b + d)];
+                        }
+                    }
+                }
+            }
+        });
+    }
+
+    /// Assembles Σ_t v_t into a free-DOF vector from element vectors `elem(t)`.
+    pub fn assemble_vector(&self, elements: &[ElementVector]) -> Vec<f64> {
+        assert_eq!(elements.len(), self.slots.len(), "one element vector per tet");
+        let nf = self.dofs.num_free();
+        let mut out = vec![0.0; 3 * nf];
+        out.par_chunks_mut(3).enumerate().for_each(|(j, o)| {
+            for &(t, b) in &self.incidences[self.inc_ptr[j]..self.inc_ptr[j + 1]] {
+                let e = &elements[t as usize];
+                for d in 0..3 {
+                    o[d] += e[3 * b as usize + d];
+                }
+            }
+        });
+        out
+    }
+}
+
+/// Vertex adjacency restricted to free vertices (pinned corners dropped).
+fn free_adjacency(nf: usize, free_tets: &[[u32; 4]]) -> (Vec<usize>, Vec<u32>) {
+    // Replace pinned corners by duplicates of a free corner so the shared adjacency code can be
+    // reused; tets with no free corner contribute nothing.
+    let compact: Vec<[u32; 4]> = free_tets
+        .iter()
+        .filter_map(|t| {
+            let f = *t.iter().find(|&&v| v != u32::MAX)?;
+            Some(t.map(|v| if v == u32::MAX { f } else { v }))
+        })
+        .collect();
+    vertex_adjacency(nf, &compact)
+}
+
+/// A square sparse matrix on a [`Pattern`] (free DOFs only).
+#[derive(Debug, Clone)]
+pub struct BlockMatrix {
+    pub pattern: Arc<Pattern>,
+    pub values: Vec<f64>,
+}
+
+impl BlockMatrix {
+    pub fn as_faer(&self) -> SparseColMatRef<'_, usize, f64> {
+        SparseColMatRef::new(self.pattern.symbolic().as_ref(), &self.values)
+    }
+
+    pub fn nrows(&self) -> usize {
+        self.pattern.num_dofs()
+    }
+
+    /// Adds `d[i]` to each diagonal entry (lumped mass, regularization).
+    pub fn add_diagonal(&mut self, d: &[f64]) {
+        for (&slot, &v) in self.pattern.diag.iter().zip(d) {
+            self.values[slot] += v;
+        }
+    }
+
+    /// self += s · other (same pattern).
+    pub fn add_scaled(&mut self, s: f64, other: &BlockMatrix) {
+        assert!(Arc::ptr_eq(&self.pattern, &other.pattern), "matrices on different patterns");
+        self.values.par_iter_mut().zip(other.values.par_iter()).for_each(|(a, b)| *a += s * b);
+    }
+
+    pub fn diagonal(&self) -> Vec<f64> {
+        self.pattern.diag.iter().map(|&s| self.values[s]).collect()
+    }
+
+    /// y = A x, parallel over columns' rows via the symmetric structure: computed as Aᵀx,
+    /// which equals A x for the symmetric matrices assembled here, so each output is one dot
+    /// product (deterministic, no write conflicts).
+    pub fn mul_vec(&self, x: &[f64]) -> Vec<f64> {
+        let sym = self.pattern.symbolic();
+        let (cp, ri) = (sym.col_ptr(), sym.row_idx());
+        (0..self.nrows())
+            .into_par_iter()
+            .map(|c| (cp[c]..cp[c + 1]).map(|k| self.values[k] * x[ri[k]]).sum())
+            .collect()
+    }
+
+    /// Dense copy for tests on small problems.
+    pub fn to_dense(&self) -> faer::Mat<f64> {
+        self.as_faer().to_dense()
+    }
+}

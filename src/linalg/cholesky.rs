@@ -1,0 +1,78 @@
+//! Sparse Cholesky (faer) that analyses the pattern once and refactors numerically many times:
+//! Newton iterations and time steps change the values of the Hessian, never its pattern.
+
+use super::BlockMatrix;
+use crate::error::{Error, Result};
+use faer::dyn_stack::{MemBuffer, MemStack};
+use faer::sparse::linalg::cholesky::{LltRef, SymbolicCholesky, factorize_symbolic_cholesky};
+use faer::{Conj, MatMut, Side};
+
+pub struct SparseCholesky {
+    symbolic: SymbolicCholesky<usize>,
+    values: Vec<f64>,
+    factored: bool,
+    factor_scratch: MemBuffer,
+    solve_scratch: MemBuffer,
+}
+
+impl SparseCholesky {
+    /// Symbolic analysis (AMD fill-reducing ordering, elimination tree, supernodes) of `a`'s
+    /// pattern; done once per pattern.
+    pub fn analyse(a: &BlockMatrix) -> Result<Self> {
+        let symbolic =
+            factorize_symbolic_cholesky(a.pattern.symbolic().as_ref(), Side::Lower, Default::default(), Default::default())
+                .map_err(|e| Error::Solver(format!("symbolic Cholesky failed: {e:?}")))?;
+        let par = faer::get_global_parallelism();
+        let factor_scratch = MemBuffer::try_new(symbolic.factorize_numeric_llt_scratch::<f64>(par, Default::default()))
+            .map_err(|_| Error::Solver("out of memory for the Cholesky workspace".into()))?;
+        let solve_scratch = MemBuffer::try_new(symbolic.solve_in_place_scratch::<f64>(1, par))
+            .map_err(|_| Error::Solver("out of memory for the Cholesky workspace".into()))?;
+        let mut values = Vec::new();
+        values
+            .try_reserve_exact(symbolic.len_val())
+            .map_err(|_| Error::Solver(format!("out of memory for a Cholesky factor of {} values", symbolic.len_val())))?;
+        values.resize(symbolic.len_val(), 0.0);
+        Ok(SparseCholesky { symbolic, values, factored: false, factor_scratch, solve_scratch })
+    }
+
+    /// Numeric factorization of `a` (same pattern as at `analyse`). Fails if `a` is not
+    /// numerically positive definite.
+    pub fn factor(&mut self, a: &BlockMatrix) -> Result<()> {
+        self.factored = false;
+        let par = faer::get_global_parallelism();
+        self.symbolic
+            .factorize_numeric_llt::<f64>(
+                &mut self.values,
+                a.as_faer(),
+                Side::Lower,
+                Default::default(),
+                par,
+                MemStack::new(&mut self.factor_scratch),
+                Default::default(),
+            )
+            .map_err(|e| Error::Solver(format!("matrix is not positive definite ({e:?})")))?;
+        self.factored = true;
+        Ok(())
+    }
+
+    /// Solves A x = b in place.
+    pub fn solve_in_place(&mut self, b: &mut [f64]) -> Result<()> {
+        if !self.factored {
+            return Err(Error::Solver("solve called without a successful factorization".into()));
+        }
+        let n = b.len();
+        let rhs = MatMut::from_column_major_slice_mut(b, n, 1);
+        LltRef::new(&self.symbolic, &self.values).solve_in_place_with_conj(
+            Conj::No,
+            rhs,
+            faer::get_global_parallelism(),
+            MemStack::new(&mut self.solve_scratch),
+        );
+        Ok(())
+    }
+
+    /// Values stored in the factor L (memory ≈ 8 bytes each).
+    pub fn factor_len(&self) -> usize {
+        self.symbolic.len_val()
+    }
+}

@@ -1,0 +1,91 @@
+//! Tetrahedral meshes: the container, its validation, boundary surface and connectivity.
+
+pub mod generate;
+pub mod io;
+mod topology;
+mod validate;
+
+pub use topology::{boundary_faces, connected_components, vertex_adjacency};
+pub use validate::{ValidationOptions, ValidationReport, validate};
+
+use crate::error::{Error, Result};
+
+/// A linear tetrahedral mesh. Tets are positively oriented after validation:
+/// det[b − a, c − a, d − a] > 0.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TetMesh {
+    pub vertices: Vec<[f64; 3]>,
+    pub tets: Vec<[u32; 4]>,
+}
+
+impl TetMesh {
+    /// Builds a mesh, checking only that indices are in range (full checks: [`validate`]).
+    pub fn new(vertices: Vec<[f64; 3]>, tets: Vec<[u32; 4]>) -> Result<Self> {
+        let n = vertices.len();
+        if let Some((t, tet)) = tets.iter().enumerate().find(|(_, t)| t.iter().any(|&v| v as usize >= n)) {
+            return Err(Error::mesh(format!("tet {t} has vertex index out of range: {tet:?} with {n} vertices")));
+        }
+        Ok(TetMesh { vertices, tets })
+    }
+
+    pub fn num_vertices(&self) -> usize {
+        self.vertices.len()
+    }
+    pub fn num_tets(&self) -> usize {
+        self.tets.len()
+    }
+
+    /// The corner positions of tet `t`.
+    #[inline]
+    pub fn tet_corners(&self, t: usize) -> [[f64; 3]; 4] {
+        self.tets[t].map(|v| self.vertices[v as usize])
+    }
+
+    /// Signed volume of tet `t` (positive when oriented as documented on [`TetMesh`]).
+    #[inline]
+    pub fn signed_volume(&self, t: usize) -> f64 {
+        signed_volume(&self.tet_corners(t))
+    }
+
+    pub fn total_volume(&self) -> f64 {
+        (0..self.tets.len()).map(|t| self.signed_volume(t)).sum()
+    }
+
+    /// Axis-aligned bounding box (min, max). An empty mesh gives zeros.
+    pub fn bounding_box(&self) -> ([f64; 3], [f64; 3]) {
+        if self.vertices.is_empty() {
+            return ([0.0; 3], [0.0; 3]);
+        }
+        let mut lo = [f64::INFINITY; 3];
+        let mut hi = [f64::NEG_INFINITY; 3];
+        for p in &self.vertices {
+            for d in 0..3 {
+                lo[d] = lo[d].min(p[d]);
+                hi[d] = hi[d].max(p[d]);
+            }
+        }
+        (lo, hi)
+    }
+
+    /// Length of the bounding-box diagonal: the mesh's length scale.
+    pub fn diameter(&self) -> f64 {
+        let (lo, hi) = self.bounding_box();
+        ((hi[0] - lo[0]).powi(2) + (hi[1] - lo[1]).powi(2) + (hi[2] - lo[2]).powi(2)).sqrt()
+    }
+
+    /// Applies `f` to every rest position (used to scale, rotate or translate a mesh).
+    pub fn map_vertices(&mut self, f: impl Fn([f64; 3]) -> [f64; 3]) {
+        for p in &mut self.vertices {
+            *p = f(*p);
+        }
+    }
+}
+
+/// det[b − a, c − a, d − a] / 6.
+#[inline]
+pub fn signed_volume(p: &[[f64; 3]; 4]) -> f64 {
+    let e = |i: usize| [p[i][0] - p[0][0], p[i][1] - p[0][1], p[i][2] - p[0][2]];
+    let (a, b, c) = (e(1), e(2), e(3));
+    (a[0] * (b[1] * c[2] - b[2] * c[1]) - a[1] * (b[0] * c[2] - b[2] * c[0]) + a[2] * (b[0] * c[1] - b[1] * c[0]))
+        / 6.0
+}

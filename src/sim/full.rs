@@ -1,0 +1,370 @@
+//! Full-space implicit Euler as energy minimization (the ground truth for reduced models):
+//!
+//!   x_{n+1} = argmin ½h⁻²‖x − x̃‖²_M + E(x) − fᵀx + ½h⁻¹‖x − x_n‖²_D,   x̃ = x_n + h v_n,
+//!
+//! with D = αM + βK₀ (Rayleigh damping, optional). Static equilibrium is the same minimization
+//! without the inertia and damping terms. Newton with PSD-projected element Hessians, backtracking
+//! (Armijo) line search, and convergence on the Newton decrement. Pinned vertices are eliminated;
+//! the sparse Cholesky's symbolic analysis is done once and reused by every iteration and step.
+
+use crate::error::{Error, Result};
+use crate::fem::{ElasticModel, ElementGeometry, EnergyModel, Lame, mass, stiffness_matrix};
+use crate::linalg::{BlockMatrix, DofMap, Pattern, SparseCholesky};
+use crate::mesh::TetMesh;
+use rayon::prelude::*;
+use std::sync::Arc;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum MassKind {
+    Lumped,
+    Consistent,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct SimConfig {
+    pub dt: f64,
+    pub gravity: [f64; 3],
+    pub mass: MassKind,
+    /// Rayleigh damping D = αM + βK₀.
+    pub rayleigh_alpha: f64,
+    pub rayleigh_beta: f64,
+    /// Stop Newton when the decrement has fallen by this factor (relative to the step's first).
+    pub newton_tol: f64,
+    pub max_newton_iters: usize,
+}
+
+impl Default for SimConfig {
+    fn default() -> Self {
+        SimConfig {
+            dt: 0.01,
+            gravity: [0.0, 0.0, -9.81],
+            mass: MassKind::Lumped,
+            rayleigh_alpha: 0.0,
+            rayleigh_beta: 0.0,
+            newton_tol: 1e-8,
+            max_newton_iters: 50,
+        }
+    }
+}
+
+impl SimConfig {
+    pub fn validate(&self) -> Result<()> {
+        crate::error::require_positive("solve.dt", self.dt)?;
+        for (d, g) in self.gravity.iter().enumerate() {
+            crate::error::require_finite(&format!("solve.gravity[{d}]"), *g)?;
+        }
+        for (name, v) in [("solve.rayleigh_alpha", self.rayleigh_alpha), ("solve.rayleigh_beta", self.rayleigh_beta)] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(Error::param(name, format!("must be finite and ≥ 0, got {v}")));
+            }
+        }
+        if !(self.newton_tol.is_finite() && self.newton_tol > 0.0 && self.newton_tol < 1.0) {
+            return Err(Error::param("solve.tol", format!("must lie in (0, 1), got {}", self.newton_tol)));
+        }
+        if self.max_newton_iters == 0 {
+            return Err(Error::param("solve.max_iters", "must be ≥ 1"));
+        }
+        Ok(())
+    }
+}
+
+/// What one Newton solve did.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct StepStats {
+    pub newton_iters: usize,
+    pub line_search_halvings: usize,
+    /// Newton decrement λ = sqrt(gᵀH⁻¹g) at the last iterate.
+    pub final_decrement: f64,
+    pub converged: bool,
+}
+
+enum Inertia {
+    Lumped(Vec<f64>),
+    Consistent(BlockMatrix),
+}
+
+pub struct FullSpaceSim {
+    pub config: SimConfig,
+    pub model: ElasticModel,
+    pattern: Arc<Pattern>,
+    /// Lumped vertex masses (also the row sums of the consistent mass).
+    pub vertex_mass: Vec<f64>,
+    inertia: Inertia,
+    damping: Option<BlockMatrix>,
+    /// Positions and velocities, flat 3n (pinned entries hold their prescribed values).
+    pub x: Vec<f64>,
+    pub v: Vec<f64>,
+    /// Constant external force (gravity + loads), flat 3n.
+    pub f_ext: Vec<f64>,
+    chol: Option<SparseCholesky>,
+    hessian: BlockMatrix,
+    energy_scale: f64,
+    rest: Vec<f64>,
+    pub time: f64,
+}
+
+impl FullSpaceSim {
+    /// `pinned[v]` fixes vertex v at its rest position; `loads` is a flat 3n force added to gravity.
+    pub fn new(
+        mesh: &TetMesh,
+        energy: EnergyModel,
+        lame: Vec<Lame>,
+        density: &[f64],
+        pinned: &[bool],
+        loads: Option<&[f64]>,
+        config: SimConfig,
+    ) -> Result<Self> {
+        config.validate()?;
+        let n = mesh.num_vertices();
+        if pinned.len() != n || density.len() != mesh.num_tets() || lame.len() != mesh.num_tets() {
+            return Err(Error::param("simulation", "pins, densities or materials do not match the mesh"));
+        }
+        let geometry = Arc::new(ElementGeometry::new(mesh)?);
+        let dofs = DofMap::from_pinned(pinned);
+        if dofs.num_free() == 0 {
+            return Err(Error::param("pin", "every vertex is pinned: nothing to simulate"));
+        }
+        let pattern = Pattern::new(mesh, dofs);
+        let vertex_mass = mass::lumped_vertex_masses(mesh, &geometry, density);
+        let inertia = match config.mass {
+            MassKind::Lumped => Inertia::Lumped(vertex_mass.clone()),
+            MassKind::Consistent => Inertia::Consistent(mass::consistent_mass(&pattern, &geometry, density)),
+        };
+        let damping = if config.rayleigh_alpha > 0.0 || config.rayleigh_beta > 0.0 {
+            let mut d = stiffness_matrix(mesh, Arc::clone(&geometry), lame.clone(), &pattern);
+            d.values.iter_mut().for_each(|v| *v *= config.rayleigh_beta);
+            let m: Vec<f64> = pattern.dofs.free_vertices.iter().flat_map(|&v| [vertex_mass[v as usize]; 3]).collect();
+            match &inertia {
+                Inertia::Lumped(_) => d.add_diagonal(&m.iter().map(|x| x * config.rayleigh_alpha).collect::<Vec<_>>()),
+                Inertia::Consistent(mc) => d.add_scaled(config.rayleigh_alpha, mc),
+            }
+            Some(d)
+        } else {
+            None
+        };
+        let mut f_ext = vec![0.0; 3 * n];
+        for v in 0..n {
+            for d in 0..3 {
+                f_ext[3 * v + d] = vertex_mass[v] * config.gravity[d];
+            }
+        }
+        if let Some(l) = loads {
+            if l.len() != 3 * n || l.iter().any(|f| !f.is_finite()) {
+                return Err(Error::param("force", "loads must be finite, 3 per vertex"));
+            }
+            f_ext.iter_mut().zip(l).for_each(|(f, l)| *f += l);
+        }
+        let x: Vec<f64> = mesh.vertices.iter().flatten().copied().collect();
+        let rest = x.clone();
+        let model = ElasticModel::new(mesh, geometry, energy, lame);
+        let total_mass: f64 = vertex_mass.iter().sum();
+        let len = mesh.diameter();
+        let energy_scale = total_mass * (len / config.dt).powi(2) + model.lame.iter().map(|l| l.mu).fold(0.0, f64::max) * len.powi(3);
+        let hessian = BlockMatrix { values: vec![0.0; pattern.nnz()], pattern: Arc::clone(&pattern) };
+        Ok(FullSpaceSim {
+            config,
+            model,
+            pattern,
+            vertex_mass,
+            inertia,
+            damping,
+            v: vec![0.0; x.len()],
+            x,
+            f_ext,
+            chol: None,
+            hessian,
+            energy_scale,
+            rest,
+            time: 0.0,
+        })
+    }
+
+    pub fn dofs(&self) -> &DofMap {
+        &self.pattern.dofs
+    }
+
+    /// Sets initial velocities (flat 3n); pinned vertices keep zero velocity.
+    pub fn set_velocity(&mut self, v: &[f64]) -> Result<()> {
+        if v.len() != self.v.len() || v.iter().any(|x| !x.is_finite()) {
+            return Err(Error::param("initial velocity", "must be finite, 3 per vertex"));
+        }
+        self.v.fill(0.0);
+        for &fv in &self.pattern.dofs.free_vertices {
+            let i = 3 * fv as usize;
+            self.v[i..i + 3].copy_from_slice(&v[i..i + 3]);
+        }
+        Ok(())
+    }
+
+    fn mass_times(&self, y: &[f64]) -> Vec<f64> {
+        // y is a free-DOF vector.
+        match &self.inertia {
+            Inertia::Lumped(m) => {
+                let fv = &self.pattern.dofs.free_vertices;
+                y.par_iter().enumerate().map(|(i, yi)| m[fv[i / 3] as usize] * yi).collect()
+            }
+            Inertia::Consistent(mc) => mc.mul_vec(y),
+        }
+    }
+
+    /// Kinetic + elastic + external-potential energy of the current state (conserved by exact
+    /// dynamics without damping; implicit Euler only dissipates it).
+    pub fn total_energy(&self) -> Result<f64> {
+        let vf = self.pattern.dofs.restrict(&self.v);
+        let kinetic = 0.5 * dot(&vf, &self.mass_times(&vf));
+        let work: f64 = self.f_ext.iter().zip(self.x.iter().zip(&self.rest)).map(|(f, (x, r))| f * (x - r)).sum();
+        Ok(kinetic + self.model.energy(&self.x)? - work)
+    }
+
+    /// Displacement u = x − X (flat 3n).
+    pub fn displacement(&self) -> Vec<f64> {
+        self.x.iter().zip(&self.rest).map(|(x, r)| x - r).collect()
+    }
+
+    /// One implicit Euler step of length `config.dt`.
+    pub fn step(&mut self) -> Result<StepStats> {
+        let h = self.config.dt;
+        let dofs = &self.pattern.dofs;
+        let xn = dofs.restrict(&self.x);
+        let vn = dofs.restrict(&self.v);
+        let x_tilde: Vec<f64> = xn.iter().zip(&vn).map(|(x, v)| x + h * v).collect();
+        let mut y = x_tilde.clone();
+        let stats = self.minimize(&mut y, Some((&x_tilde, &xn)))?;
+        let dofs = &self.pattern.dofs;
+        let v_new: Vec<f64> = y.iter().zip(&xn).map(|(a, b)| (a - b) / h).collect();
+        dofs.scatter_into(&y, &mut self.x);
+        dofs.scatter_into(&v_new, &mut self.v);
+        self.time += h;
+        Ok(stats)
+    }
+
+    /// Static equilibrium under the external forces, from the current positions; needs pins
+    /// (otherwise the problem has rigid-motion null space and no unique minimizer).
+    pub fn solve_static(&mut self) -> Result<StepStats> {
+        if self.pattern.dofs.num_free() == self.x.len() / 3 {
+            return Err(Error::param("pin", "a static solve needs at least one pinned vertex"));
+        }
+        let mut y = self.pattern.dofs.restrict(&self.x);
+        let stats = self.minimize(&mut y, None)?;
+        self.pattern.dofs.scatter_into(&y, &mut self.x);
+        self.v.fill(0.0);
+        Ok(stats)
+    }
+
+    /// Φ at free positions `y`. `inertia` = (x̃, x_n) for a dynamic step, None for statics.
+    fn objective(&self, y: &[f64], inertia: Option<(&[f64], &[f64])>, full: &mut Vec<f64>) -> Result<f64> {
+        self.pattern.dofs.scatter_into(y, full);
+        let f = self.pattern.dofs.restrict(&self.f_ext);
+        let mut phi = self.model.energy(full)? - dot(&f, y);
+        if let Some((x_tilde, xn)) = inertia {
+            let h = self.config.dt;
+            let r: Vec<f64> = y.iter().zip(x_tilde).map(|(a, b)| a - b).collect();
+            phi += 0.5 / (h * h) * dot(&r, &self.mass_times(&r));
+            if let Some(d) = &self.damping {
+                let s: Vec<f64> = y.iter().zip(xn).map(|(a, b)| a - b).collect();
+                phi += 0.5 / h * dot(&s, &d.mul_vec(&s));
+            }
+        }
+        Ok(phi)
+    }
+
+    fn minimize(&mut self, y: &mut Vec<f64>, inertia: Option<(&[f64], &[f64])>) -> Result<StepStats> {
+        let h = self.config.dt;
+        let mut full = self.x.clone();
+        let mut stats = StepStats::default();
+        let f = self.pattern.dofs.restrict(&self.f_ext);
+        let mut first_decrement = None;
+        let mut phi = self.objective(y, inertia, &mut full)?;
+        for iter in 0..self.config.max_newton_iters {
+            stats.newton_iters = iter + 1;
+            // Gradient and projected Hessian of Φ on the free DOFs.
+            self.pattern.dofs.scatter_into(y, &mut full);
+            let (_, grads) = self.model.element_gradients(&full)?;
+            let mut g = self.pattern.assemble_vector(&grads);
+            g.iter_mut().zip(&f).for_each(|(g, f)| *g -= f);
+            let hess = self.model.element_hessians(&full, true)?;
+            self.pattern.gather_matrix_into(&hess, &mut self.hessian.values);
+            if let Some((x_tilde, xn)) = inertia {
+                let r: Vec<f64> = y.iter().zip(x_tilde).map(|(a, b)| a - b).collect();
+                let mr = self.mass_times(&r);
+                g.iter_mut().zip(&mr).for_each(|(g, m)| *g += m / (h * h));
+                match &self.inertia {
+                    Inertia::Lumped(m) => {
+                        let fv = &self.pattern.dofs.free_vertices;
+                        let diag: Vec<f64> = (0..y.len()).map(|i| m[fv[i / 3] as usize] / (h * h)).collect();
+                        self.hessian.add_diagonal(&diag);
+                    }
+                    Inertia::Consistent(mc) => self.hessian.add_scaled(1.0 / (h * h), mc),
+                }
+                if let Some(d) = &self.damping {
+                    let s: Vec<f64> = y.iter().zip(xn).map(|(a, b)| a - b).collect();
+                    let ds = d.mul_vec(&s);
+                    g.iter_mut().zip(&ds).for_each(|(g, v)| *g += v / h);
+                    self.hessian.add_scaled(1.0 / h, d);
+                }
+            }
+            if g.iter().any(|v| !v.is_finite()) {
+                return Err(Error::Solver(format!("non-finite gradient at Newton iteration {iter}")));
+            }
+            let mut dir: Vec<f64> = g.iter().map(|v| -v).collect();
+            self.factor_and_solve(&mut dir)?;
+            let slope = dot(&g, &dir); // = −λ²
+            let decrement = (-slope).max(0.0).sqrt();
+            stats.final_decrement = decrement;
+            let first = *first_decrement.get_or_insert(decrement);
+            if decrement <= self.config.newton_tol * first || decrement * decrement <= f64::EPSILON * f64::EPSILON * self.energy_scale {
+                stats.converged = true;
+                break;
+            }
+            // Backtracking line search (Armijo) on Φ.
+            let mut alpha = 1.0;
+            let mut trial: Vec<f64>;
+            loop {
+                trial = y.iter().zip(&dir).map(|(a, d)| a + alpha * d).collect();
+                let phi_trial = self.objective(&trial, inertia, &mut full).unwrap_or(f64::INFINITY);
+                if phi_trial <= phi + 1e-4 * alpha * slope {
+                    phi = phi_trial;
+                    break;
+                }
+                alpha *= 0.5;
+                stats.line_search_halvings += 1;
+                if alpha < 1e-12 {
+                    // No decrease possible at working precision: accept the current iterate.
+                    stats.converged = decrement <= 1e3 * self.config.newton_tol * first;
+                    return Ok(stats);
+                }
+            }
+            *y = trial;
+        }
+        Ok(stats)
+    }
+
+    /// Factors the current Hessian (analysing its pattern on first use) and solves in place.
+    /// A projected Hessian can be singular in statics; a small diagonal shift is tried then.
+    fn factor_and_solve(&mut self, rhs: &mut [f64]) -> Result<()> {
+        if self.chol.is_none() {
+            self.chol = Some(SparseCholesky::analyse(&self.hessian)?);
+        }
+        let chol = self.chol.as_mut().expect("analysed above");
+        if chol.factor(&self.hessian).is_err() {
+            let diag = self.hessian.diagonal();
+            let scale = diag.iter().fold(0.0f64, |a, b| a.max(b.abs())).max(f64::MIN_POSITIVE);
+            let shift = vec![1e-10 * scale; diag.len()];
+            self.hessian.add_diagonal(&shift);
+            chol.factor(&self.hessian)
+                .map_err(|e| Error::Solver(format!("Newton Hessian is singular even after regularization: {e}")))?;
+        }
+        chol.solve_in_place(rhs)
+    }
+
+    /// Free DOF pattern (for benchmarks and diagnostics).
+    pub fn pattern(&self) -> &Arc<Pattern> {
+        &self.pattern
+    }
+}
+
+pub fn dot(a: &[f64], b: &[f64]) -> f64 {
+    // Sequential: a fixed order keeps results bit-identical across thread counts.
+    a.iter().zip(b).map(|(x, y)| x * y).sum()
+}
