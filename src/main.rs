@@ -1,1 +1,215 @@
-fn main() {}
+//! The `romflex` command-line tool. Every failure prints one `error: …` line and exits 1.
+
+use clap::{Parser, Subcommand};
+use romflex::error::{Error, Result};
+use romflex::mesh::io::{gmsh, load_mesh, medit, obj, vtu, write_file};
+use romflex::mesh::{ValidationOptions, boundary_faces, connected_components};
+use romflex::run::run_scene;
+use romflex::scene::Scene;
+use serde_json::json;
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+
+#[derive(Parser)]
+#[command(name = "romflex", version, about = "Fast, accurate reduced-order elastodynamics on tet meshes")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Print counts, volume, boundary and connectivity of a tet mesh.
+    Inspect {
+        mesh: PathBuf,
+        /// One JSON object on stdout.
+        #[arg(long)]
+        json: bool,
+        /// Flip inverted tets (with a warning) instead of rejecting the mesh.
+        #[arg(long)]
+        reorient: bool,
+    },
+    /// Run a scene (TOML) and write its frames.
+    Simulate {
+        scene: PathBuf,
+        #[arg(long)]
+        json: bool,
+        /// Override the scene's output directory.
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+    /// Run the demo beam and write VTU frames and a tip-deflection plot to ./romflex-demo/.
+    Demo {
+        #[arg(long, default_value = "romflex-demo")]
+        out: PathBuf,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Convert a mesh to .mesh (MEDIT), .msh (Gmsh 2.2), .vtu, or .obj (boundary surface).
+    Convert {
+        input: PathBuf,
+        output: PathBuf,
+        #[arg(long)]
+        reorient: bool,
+    },
+}
+
+fn progress_bar(json: bool) -> indicatif::ProgressBar {
+    if json || !std::io::stderr().is_terminal() {
+        return indicatif::ProgressBar::hidden();
+    }
+    let bar = indicatif::ProgressBar::new(0);
+    if let Ok(style) = indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} steps  {elapsed} (eta {eta})") {
+        bar.set_style(style);
+    }
+    bar
+}
+
+fn warn(json: bool, warnings: &[String]) {
+    if !json {
+        for w in warnings {
+            eprintln!("warning: {w}");
+        }
+    }
+}
+
+fn inspect(path: &Path, json: bool, reorient: bool) -> Result<()> {
+    let (loaded, report) = load_mesh(path, ValidationOptions { reorient })?;
+    let mesh = &loaded.mesh;
+    let (lo, hi) = mesh.bounding_box();
+    let vols: Vec<f64> = (0..mesh.num_tets()).map(|t| mesh.signed_volume(t)).collect();
+    let min_vol = vols.iter().copied().fold(f64::INFINITY, f64::min);
+    let out = json!({
+        "file": path,
+        "vertices": mesh.num_vertices(),
+        "tets": mesh.num_tets(),
+        "volume": vols.iter().sum::<f64>(),
+        "boundary_faces": boundary_faces(mesh).len(),
+        "components": connected_components(mesh).1,
+        "bounding_box": { "min": lo, "max": hi },
+        "min_tet_volume": min_vol,
+        "flipped_tets": report.flipped_tets,
+        "removed_vertices": report.removed_vertices,
+        "warnings": report.warnings,
+    });
+    if json {
+        println!("{out}");
+    } else {
+        warn(false, &report.warnings);
+        println!("{}", path.display());
+        for k in ["vertices", "tets", "volume", "boundary_faces", "components", "min_tet_volume"] {
+            println!("  {k:16} {}", out[k]);
+        }
+        println!("  bounding box     {:?} .. {:?}", lo, hi);
+    }
+    Ok(())
+}
+
+fn simulate(path: &Path, json: bool, out: Option<PathBuf>) -> Result<()> {
+    let mut scene = Scene::load(path)?;
+    if let Some(o) = out {
+        scene.spec.output.dir = o;
+    }
+    let report = run_scene(&scene, |_| {}, &progress_bar(json))?;
+    if json {
+        println!("{}", serde_json::to_string(&report).expect("report serializes"));
+    } else {
+        warn(false, &report.warnings);
+        println!(
+            "{} steps on {} vertices / {} tets: precompute {:.3} s, median step {:.4} s, total {:.3} s",
+            report.steps,
+            report.vertices,
+            report.tets,
+            report.seconds.precompute,
+            report.seconds.per_step_median,
+            report.seconds.total
+        );
+        println!("{} frames written to {}", report.frames, report.output_dir.display());
+    }
+    Ok(())
+}
+
+const DEMO_SCENE: &str = include_str!("../data/demo_beam.toml");
+
+fn demo(out: &Path, json: bool) -> Result<()> {
+    let mut scene = Scene::from_str(DEMO_SCENE, Path::new("data/demo_beam.toml"))?;
+    scene.spec.output.dir = out.to_path_buf();
+    let mut tip: Vec<(f64, f64)> = Vec::new();
+    let mut tip_vertices: Vec<usize> = Vec::new();
+    let report = run_scene(
+        &scene,
+        |view| {
+            if view.step == 0 {
+                let rest = &view.sim.x;
+                let xmax = rest.chunks_exact(3).map(|p| p[0]).fold(f64::NEG_INFINITY, f64::max);
+                tip_vertices = (0..rest.len() / 3).filter(|&v| rest[3 * v] >= xmax - 1e-9).collect();
+            }
+            let u = view.sim.displacement();
+            let z = tip_vertices.iter().map(|&v| u[3 * v + 2]).sum::<f64>() / tip_vertices.len() as f64;
+            tip.push((view.time, z));
+        },
+        &progress_bar(json),
+    )?;
+    let png = out.join("tip_deflection.png");
+    romflex::plot::line_plot(
+        &png,
+        "romflex demo: cantilever tip deflection (stable Neo-Hookean, implicit Euler)",
+        "time (s)",
+        "tip displacement z (m)",
+        &[romflex::plot::Series { name: "tip z", points: &tip }],
+    )?;
+    let csv: String = std::iter::once("time,tip_z\n".to_string()).chain(tip.iter().map(|(t, z)| format!("{t},{z}\n"))).collect();
+    write_file(&out.join("tip_deflection.csv"), csv.as_bytes())?;
+    let lowest = tip.iter().map(|p| p.1).fold(f64::INFINITY, f64::min);
+    if json {
+        let mut v = serde_json::to_value(&report).expect("report serializes");
+        v["plot"] = json!(png);
+        v["max_tip_deflection"] = json!(-lowest);
+        println!("{v}");
+    } else {
+        println!(
+            "demo: {} steps of a {}-tet beam in {:.2} s (median step {:.1} ms); lowest tip z = {:.4} m",
+            report.steps,
+            report.tets,
+            report.seconds.total,
+            1e3 * report.seconds.per_step_median,
+            lowest
+        );
+        println!("frames:  {}/frames.pvd (open in ParaView)", out.display());
+        println!("plot:    {}", png.display());
+    }
+    Ok(())
+}
+
+fn convert(input: &Path, output: &Path, reorient: bool) -> Result<()> {
+    let (loaded, report) = load_mesh(input, ValidationOptions { reorient })?;
+    warn(false, &report.warnings);
+    let m = &loaded.mesh;
+    let text = match output.extension().and_then(|e| e.to_str()) {
+        Some("mesh") => medit::write(m, loaded.labels.as_deref()),
+        Some("msh") => gmsh::write_v22_ascii(m),
+        Some("vtu") => {
+            let labels: Vec<i32> = loaded.labels.clone().unwrap_or_else(|| vec![0; m.num_tets()]);
+            vtu::write(m, &m.vertices, &[], &[vtu::Field::Int("label", &labels)])
+        }
+        Some("obj") => obj::write_boundary(m, &m.vertices),
+        _ => return Err(Error::Unsupported(format!("{}: output must end in .mesh, .msh, .vtu or .obj", output.display()))),
+    };
+    write_file(output, text.as_bytes())?;
+    println!("wrote {} ({} vertices, {} tets)", output.display(), m.num_vertices(), m.num_tets());
+    Ok(())
+}
+
+fn main() {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Inspect { mesh, json, reorient } => inspect(&mesh, json, reorient),
+        Command::Simulate { scene, json, out } => simulate(&scene, json, out),
+        Command::Demo { out, json } => demo(&out, json),
+        Command::Convert { input, output, reorient } => convert(&input, &output, reorient),
+    };
+    if let Err(e) = result {
+        eprintln!("error: {e}");
+        std::process::exit(1);
+    }
+}

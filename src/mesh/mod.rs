@@ -74,7 +74,7 @@ impl TetMesh {
     }
 
     /// Applies `f` to every rest position (used to scale, rotate or translate a mesh).
-    pub fn map_vertices(&mut self, f: impl Fn([f64; 3]) -> [f64; 3]) {
+    pub fn map_vertices(&mut self, mut f: impl FnMut([f64; 3]) -> [f64; 3]) {
         for p in &mut self.vertices {
             *p = f(*p);
         }

@@ -1,1 +1,54 @@
-pub fn x(){}
+//! Scene files (TOML): what to simulate and how. Parsing validates every parameter at the
+//! boundary and names it in errors; [`Scene::prepare`] builds only what the scene needs.
+
+mod build;
+mod spec;
+
+pub use build::{Prepared, Selector, prepare};
+pub use spec::*;
+
+use crate::error::{Error, Result};
+use std::path::{Path, PathBuf};
+
+/// A parsed scene and the directory its relative paths are resolved against.
+#[derive(Debug, Clone)]
+pub struct Scene {
+    pub spec: SceneSpec,
+    pub file: PathBuf,
+    pub base_dir: PathBuf,
+}
+
+impl Scene {
+    pub fn load(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        Self::from_str(&text, path)
+    }
+
+    /// Parses scene text; `path` is used for messages and to resolve relative mesh paths.
+    pub fn from_str(text: &str, path: &Path) -> Result<Self> {
+        let spec: SceneSpec = toml::from_str(text).map_err(|e| {
+            let line = e.span().map(|s| text[..s.start.min(text.len())].lines().count().max(1));
+            let msg = e.message().trim().to_string();
+            Error::Scene {
+                file: path.to_path_buf(),
+                msg: match line {
+                    Some(l) => format!("line {l}: {msg}"),
+                    None => msg,
+                },
+            }
+        })?;
+        let base_dir = path.parent().map(Path::to_path_buf).unwrap_or_default();
+        let scene = Scene { spec, file: path.to_path_buf(), base_dir };
+        scene.spec.validate().map_err(|e| match e {
+            Error::InvalidParameter { name, msg } => {
+                Error::Scene { file: path.to_path_buf(), msg: format!("invalid `{name}`: {msg}") }
+            }
+            e => e,
+        })?;
+        Ok(scene)
+    }
+
+    pub fn resolve(&self, p: &Path) -> PathBuf {
+        if p.is_absolute() { p.to_path_buf() } else { self.base_dir.join(p) }
+    }
+}

@@ -99,7 +99,6 @@ pub struct FullSpaceSim {
     pub f_ext: Vec<f64>,
     chol: Option<SparseCholesky>,
     hessian: BlockMatrix,
-    energy_scale: f64,
     rest: Vec<f64>,
     pub time: f64,
 }
@@ -158,9 +157,6 @@ impl FullSpaceSim {
         let x: Vec<f64> = mesh.vertices.iter().flatten().copied().collect();
         let rest = x.clone();
         let model = ElasticModel::new(mesh, geometry, energy, lame);
-        let total_mass: f64 = vertex_mass.iter().sum();
-        let len = mesh.diameter();
-        let energy_scale = total_mass * (len / config.dt).powi(2) + model.lame.iter().map(|l| l.mu).fold(0.0, f64::max) * len.powi(3);
         let hessian = BlockMatrix { values: vec![0.0; pattern.nnz()], pattern: Arc::clone(&pattern) };
         Ok(FullSpaceSim {
             config,
@@ -174,7 +170,6 @@ impl FullSpaceSim {
             f_ext,
             chol: None,
             hessian,
-            energy_scale,
             rest,
             time: 0.0,
         })
@@ -252,21 +247,29 @@ impl FullSpaceSim {
         Ok(stats)
     }
 
-    /// Φ at free positions `y`. `inertia` = (x̃, x_n) for a dynamic step, None for statics.
-    fn objective(&self, y: &[f64], inertia: Option<(&[f64], &[f64])>, full: &mut Vec<f64>) -> Result<f64> {
+    /// Φ at free positions `y`, and the sum of its terms' magnitudes (the scale of Φ's
+    /// roundoff). `inertia` = (x̃, x_n) for a dynamic step, None for statics.
+    fn objective(&self, y: &[f64], inertia: Option<(&[f64], &[f64])>, full: &mut [f64]) -> Result<(f64, f64)> {
         self.pattern.dofs.scatter_into(y, full);
         let f = self.pattern.dofs.restrict(&self.f_ext);
-        let mut phi = self.model.energy(full)? - dot(&f, y);
+        let elastic = self.model.energy(full)?;
+        let work = dot(&f, y);
+        let mut phi = elastic - work;
+        let mut magnitude = elastic.abs() + work.abs();
         if let Some((x_tilde, xn)) = inertia {
             let h = self.config.dt;
             let r: Vec<f64> = y.iter().zip(x_tilde).map(|(a, b)| a - b).collect();
-            phi += 0.5 / (h * h) * dot(&r, &self.mass_times(&r));
+            let kinetic = 0.5 / (h * h) * dot(&r, &self.mass_times(&r));
+            phi += kinetic;
+            magnitude += kinetic;
             if let Some(d) = &self.damping {
                 let s: Vec<f64> = y.iter().zip(xn).map(|(a, b)| a - b).collect();
-                phi += 0.5 / h * dot(&s, &d.mul_vec(&s));
+                let damp = 0.5 / h * dot(&s, &d.mul_vec(&s));
+                phi += damp;
+                magnitude += damp;
             }
         }
-        Ok(phi)
+        Ok((phi, magnitude))
     }
 
     fn minimize(&mut self, y: &mut Vec<f64>, inertia: Option<(&[f64], &[f64])>) -> Result<StepStats> {
@@ -275,56 +278,76 @@ impl FullSpaceSim {
         let mut stats = StepStats::default();
         let f = self.pattern.dofs.restrict(&self.f_ext);
         let mut first_decrement = None;
-        let mut phi = self.objective(y, inertia, &mut full)?;
+        let mut project = false;
+        let (mut phi, mut phi_magnitude) = self.objective(y, inertia, &mut full)?;
         for iter in 0..self.config.max_newton_iters {
             stats.newton_iters = iter + 1;
             // Gradient and projected Hessian of Φ on the free DOFs.
             self.pattern.dofs.scatter_into(y, &mut full);
             let (_, grads) = self.model.element_gradients(&full)?;
             let mut g = self.pattern.assemble_vector(&grads);
+            // |terms| summed into g: the scale of its roundoff error.
+            let abs_grads: Vec<_> = grads.iter().map(|e| e.abs()).collect();
+            let mut g_abs = self.pattern.assemble_vector(&abs_grads);
             g.iter_mut().zip(&f).for_each(|(g, f)| *g -= f);
-            let hess = self.model.element_hessians(&full, true)?;
-            self.pattern.gather_matrix_into(&hess, &mut self.hessian.values);
+            g_abs.iter_mut().zip(&f).for_each(|(a, f)| *a += f.abs());
             if let Some((x_tilde, xn)) = inertia {
                 let r: Vec<f64> = y.iter().zip(x_tilde).map(|(a, b)| a - b).collect();
                 let mr = self.mass_times(&r);
-                g.iter_mut().zip(&mr).for_each(|(g, m)| *g += m / (h * h));
-                match &self.inertia {
-                    Inertia::Lumped(m) => {
-                        let fv = &self.pattern.dofs.free_vertices;
-                        let diag: Vec<f64> = (0..y.len()).map(|i| m[fv[i / 3] as usize] / (h * h)).collect();
-                        self.hessian.add_diagonal(&diag);
-                    }
-                    Inertia::Consistent(mc) => self.hessian.add_scaled(1.0 / (h * h), mc),
+                for ((g, a), m) in g.iter_mut().zip(g_abs.iter_mut()).zip(&mr) {
+                    *g += m / (h * h);
+                    *a += (m / (h * h)).abs();
                 }
                 if let Some(d) = &self.damping {
                     let s: Vec<f64> = y.iter().zip(xn).map(|(a, b)| a - b).collect();
                     let ds = d.mul_vec(&s);
-                    g.iter_mut().zip(&ds).for_each(|(g, v)| *g += v / h);
-                    self.hessian.add_scaled(1.0 / h, d);
+                    for ((g, a), v) in g.iter_mut().zip(g_abs.iter_mut()).zip(&ds) {
+                        *g += v / h;
+                        *a += (v / h).abs();
+                    }
                 }
             }
             if g.iter().any(|v| !v.is_finite()) {
                 return Err(Error::Solver(format!("non-finite gradient at Newton iteration {iter}")));
             }
+            // Decrement that roundoff in g alone would produce: Σ (c·ε·|g|ᵢ)² / Hᵢᵢ.
+            let noise2: f64 = g_abs
+                .iter()
+                .zip(self.hessian.diagonal())
+                .map(|(a, d)| (ROUNDOFF_FACTOR * f64::EPSILON * a).powi(2) / d.max(f64::MIN_POSITIVE))
+                .sum();
             let mut dir: Vec<f64> = g.iter().map(|v| -v).collect();
-            self.factor_and_solve(&mut dir)?;
+            // The exact Hessian converges quadratically; when it is not positive definite the
+            // PSD-projected one (always SPD with inertia or pins) is used for the rest of the solve.
+            self.assemble_hessian(&full, project, inertia.is_some())?;
+            if !project && self.factor().is_err() {
+                project = true;
+                self.assemble_hessian(&full, true, inertia.is_some())?;
+            }
+            if project {
+                self.factor_regularized()?;
+            }
+            self.chol.as_mut().expect("factored above").solve_in_place(&mut dir)?;
             let slope = dot(&g, &dir); // = −λ²
             let decrement = (-slope).max(0.0).sqrt();
             stats.final_decrement = decrement;
             let first = *first_decrement.get_or_insert(decrement);
-            if decrement <= self.config.newton_tol * first || decrement * decrement <= f64::EPSILON * f64::EPSILON * self.energy_scale {
+            if decrement <= self.config.newton_tol * first || decrement * decrement <= noise2 {
                 stats.converged = true;
                 break;
             }
-            // Backtracking line search (Armijo) on Φ.
+            // Backtracking line search (Armijo) on Φ — unless the predicted decrease is below
+            // Φ's own roundoff, where comparing Φ values is noise and the (PSD-Hessian) Newton
+            // step is taken in full.
+            let resolvable = -slope > ROUNDOFF_FACTOR * f64::EPSILON * phi_magnitude;
             let mut alpha = 1.0;
             let mut trial: Vec<f64>;
             loop {
                 trial = y.iter().zip(&dir).map(|(a, d)| a + alpha * d).collect();
-                let phi_trial = self.objective(&trial, inertia, &mut full).unwrap_or(f64::INFINITY);
-                if phi_trial <= phi + 1e-4 * alpha * slope {
+                let (phi_trial, mag) = self.objective(&trial, inertia, &mut full).unwrap_or((f64::INFINITY, f64::INFINITY));
+                if phi_trial <= phi + 1e-4 * alpha * slope || (!resolvable && phi_trial.is_finite()) {
                     phi = phi_trial;
+                    phi_magnitude = mag;
                     break;
                 }
                 alpha *= 0.5;
@@ -340,22 +363,45 @@ impl FullSpaceSim {
         Ok(stats)
     }
 
-    /// Factors the current Hessian (analysing its pattern on first use) and solves in place.
-    /// A projected Hessian can be singular in statics; a small diagonal shift is tried then.
-    fn factor_and_solve(&mut self, rhs: &mut [f64]) -> Result<()> {
+    /// Assembles the Hessian of Φ at `full` into `self.hessian`.
+    fn assemble_hessian(&mut self, full: &[f64], project: bool, dynamic: bool) -> Result<()> {
+        let h = self.config.dt;
+        let hess = self.model.element_hessians(full, project)?;
+        self.pattern.gather_matrix_into(&hess, &mut self.hessian.values);
+        if dynamic {
+            match &self.inertia {
+                Inertia::Lumped(m) => {
+                    let fv = &self.pattern.dofs.free_vertices;
+                    let diag: Vec<f64> = (0..3 * fv.len()).map(|i| m[fv[i / 3] as usize] / (h * h)).collect();
+                    self.hessian.add_diagonal(&diag);
+                }
+                Inertia::Consistent(mc) => self.hessian.add_scaled(1.0 / (h * h), mc),
+            }
+            if let Some(d) = &self.damping {
+                self.hessian.add_scaled(1.0 / h, d);
+            }
+        }
+        Ok(())
+    }
+
+    /// Numeric factorization of the current Hessian (symbolic analysis on first use).
+    fn factor(&mut self) -> Result<()> {
         if self.chol.is_none() {
             self.chol = Some(SparseCholesky::analyse(&self.hessian)?);
         }
-        let chol = self.chol.as_mut().expect("analysed above");
-        if chol.factor(&self.hessian).is_err() {
-            let diag = self.hessian.diagonal();
-            let scale = diag.iter().fold(0.0f64, |a, b| a.max(b.abs())).max(f64::MIN_POSITIVE);
-            let shift = vec![1e-10 * scale; diag.len()];
-            self.hessian.add_diagonal(&shift);
-            chol.factor(&self.hessian)
-                .map_err(|e| Error::Solver(format!("Newton Hessian is singular even after regularization: {e}")))?;
+        self.chol.as_mut().expect("analysed above").factor(&self.hessian)
+    }
+
+    /// Factors a projected Hessian, which is PSD but can be singular in statics (e.g. a fully
+    /// compressed element); then a tiny diagonal shift relative to its largest entry is added.
+    fn factor_regularized(&mut self) -> Result<()> {
+        if self.factor().is_ok() {
+            return Ok(());
         }
-        chol.solve_in_place(rhs)
+        let diag = self.hessian.diagonal();
+        let scale = diag.iter().fold(0.0f64, |a, b| a.max(b.abs())).max(f64::MIN_POSITIVE);
+        self.hessian.add_diagonal(&vec![1e-10 * scale; diag.len()]);
+        self.factor().map_err(|e| Error::Solver(format!("Newton Hessian is singular even after regularization: {e}")))
     }
 
     /// Free DOF pattern (for benchmarks and diagnostics).
@@ -363,6 +409,10 @@ impl FullSpaceSim {
         &self.pattern
     }
 }
+
+/// Roundoff in the gradient is taken as this many ulps of the summed magnitudes; a decrement
+/// below that level carries no information, so Newton stops there.
+const ROUNDOFF_FACTOR: f64 = 64.0;
 
 pub fn dot(a: &[f64], b: &[f64]) -> f64 {
     // Sequential: a fixed order keeps results bit-identical across thread counts.

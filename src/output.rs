@@ -1,0 +1,108 @@
+//! Writes simulation frames in the formats a scene asks for: VTU frames with a PVD index
+//! (ParaView), OBJ boundary surfaces, MEDIT meshes, and (feature `hdf5`) one HDF5 trajectory.
+
+use crate::error::{Error, Result};
+use crate::mesh::io::{medit, obj, vtu, write_file};
+use crate::mesh::{TetMesh, boundary_faces};
+use crate::scene::OutputFormat;
+use std::path::{Path, PathBuf};
+
+pub struct FrameWriter {
+    dir: PathBuf,
+    formats: Vec<OutputFormat>,
+    frames: Vec<(f64, String)>,
+    boundary: Vec<[u32; 3]>,
+    cell_youngs: Vec<f64>,
+    cell_labels: Option<Vec<i32>>,
+    #[cfg(feature = "hdf5")]
+    h5: Option<crate::io::hdf5::TrajectoryWriter>,
+}
+
+impl FrameWriter {
+    pub fn new(
+        dir: &Path,
+        formats: &[OutputFormat],
+        mesh: &TetMesh,
+        cell_youngs: Vec<f64>,
+        cell_labels: Option<Vec<i32>>,
+    ) -> Result<Self> {
+        std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+        #[cfg(feature = "hdf5")]
+        let h5 = if formats.contains(&OutputFormat::H5) {
+            Some(crate::io::hdf5::TrajectoryWriter::create(&dir.join("trajectory.h5"), mesh)?)
+        } else {
+            None
+        };
+        #[cfg(not(feature = "hdf5"))]
+        if formats.contains(&OutputFormat::H5) {
+            return Err(Error::param("output.formats", "`h5` needs romflex built with the `hdf5` feature"));
+        }
+        Ok(FrameWriter {
+            dir: dir.to_path_buf(),
+            formats: formats.to_vec(),
+            frames: Vec::new(),
+            boundary: if formats.contains(&OutputFormat::Obj) { boundary_faces(mesh) } else { Vec::new() },
+            cell_youngs,
+            cell_labels,
+            #[cfg(feature = "hdf5")]
+            h5,
+        })
+    }
+
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    pub fn frames_written(&self) -> usize {
+        self.frames.len()
+    }
+
+    /// Writes one frame: positions x and velocities v (flat 3n) at `time`.
+    pub fn write(&mut self, mesh: &TetMesh, time: f64, x: &[f64], v: &[f64]) -> Result<()> {
+        let k = self.frames.len();
+        let pos: Vec<[f64; 3]> = x.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
+        for fmt in self.formats.clone() {
+            match fmt {
+                OutputFormat::Vtu => {
+                    let disp: Vec<[f64; 3]> =
+                        pos.iter().zip(&mesh.vertices).map(|(p, r)| [p[0] - r[0], p[1] - r[1], p[2] - r[2]]).collect();
+                    let vel: Vec<[f64; 3]> = v.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
+                    let mut cells = vec![vtu::Field::Scalar("youngs", &self.cell_youngs)];
+                    if let Some(l) = &self.cell_labels {
+                        cells.push(vtu::Field::Int("label", l));
+                    }
+                    let text = vtu::write(
+                        mesh,
+                        &pos,
+                        &[vtu::Field::Vector("displacement", &disp), vtu::Field::Vector("velocity", &vel)],
+                        &cells,
+                    );
+                    let name = format!("frame_{k:05}.vtu");
+                    write_file(&self.dir.join(&name), text.as_bytes())?;
+                    self.frames.push((time, name));
+                    let pvd = vtu::write_pvd(&self.frames);
+                    write_file(&self.dir.join("frames.pvd"), pvd.as_bytes())?;
+                }
+                OutputFormat::Obj => {
+                    let text = obj::write_faces(&self.boundary, &pos);
+                    write_file(&self.dir.join(format!("surface_{k:05}.obj")), text.as_bytes())?;
+                }
+                OutputFormat::Mesh => {
+                    let deformed = TetMesh { vertices: pos.clone(), tets: mesh.tets.clone() };
+                    let text = medit::write(&deformed, self.cell_labels.as_deref());
+                    write_file(&self.dir.join(format!("frame_{k:05}.mesh")), text.as_bytes())?;
+                }
+                OutputFormat::H5 => {
+                    #[cfg(feature = "hdf5")]
+                    if let Some(h5) = &mut self.h5 {
+                        h5.append(time, x, v)?;
+                    }
+                }
+            }
+        }
+        if !self.formats.contains(&OutputFormat::Vtu) {
+            self.frames.push((time, String::new()));
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,198 @@
+//! Turns a scene description into the concrete inputs of a simulator: mesh, per-tet
+//! materials, pinned vertices, loads and initial velocities.
+
+use super::{Scene, SelectSpec, spec::Axis};
+use crate::error::{Error, Location, Result};
+use crate::fem::{Material, MaterialField};
+use crate::mesh::io::{LoadedMesh, load_mesh};
+use crate::mesh::{TetMesh, ValidationOptions, ValidationReport, generate, validate};
+use std::path::Path;
+
+pub struct Prepared {
+    pub mesh: TetMesh,
+    pub labels: Option<Vec<i32>>,
+    pub materials: MaterialField,
+    pub pinned: Vec<bool>,
+    /// Flat 3n external loads (without gravity).
+    pub loads: Vec<f64>,
+    /// Flat 3n initial velocity.
+    pub velocity: Vec<f64>,
+    pub validation: ValidationReport,
+}
+
+/// A vertex selection by coordinate threshold.
+pub struct Selector {
+    pub axis: Axis,
+    pub below: Option<f64>,
+    pub above: Option<f64>,
+}
+
+impl Selector {
+    pub fn from_spec(s: &SelectSpec) -> Self {
+        Selector { axis: s.axis, below: s.below, above: s.above }
+    }
+
+    /// Vertices with x_axis ≤ below + tol and x_axis ≥ above − tol.
+    pub fn select(&self, mesh: &TetMesh) -> Vec<bool> {
+        let tol = 1e-9 * mesh.diameter();
+        let d = self.axis.index();
+        mesh.vertices
+            .iter()
+            .map(|p| self.below.is_none_or(|b| p[d] <= b + tol) && self.above.is_none_or(|a| p[d] >= a - tol))
+            .collect()
+    }
+}
+
+pub fn prepare(scene: &Scene) -> Result<Prepared> {
+    let spec = &scene.spec;
+    let opts = ValidationOptions { reorient: spec.mesh.reorient };
+    let (LoadedMesh { mut mesh, labels }, validation) = if let Some(p) = &spec.mesh.path {
+        load_mesh(&scene.resolve(p), opts)?
+    } else {
+        let mut mesh = if let Some(b) = spec.mesh.box_ {
+            generate::box_mesh(b.size, b.cells)?
+        } else {
+            let c = spec.mesh.cylinder.expect("validated: one mesh source");
+            generate::cylinder_mesh(c.radius, c.length, c.cells)?
+        };
+        let report = validate(&mut mesh, opts)?;
+        (LoadedMesh { mesh, labels: None }, report)
+    };
+    if spec.mesh.scale != 1.0 {
+        let s = spec.mesh.scale;
+        mesh.map_vertices(|p| p.map(|c| c * s));
+    }
+    let materials = materials(scene, &mesh, labels.as_deref())?;
+
+    let n = mesh.num_vertices();
+    let mut pinned = vec![false; n];
+    for (i, p) in spec.pin.iter().enumerate() {
+        let sel = Selector::from_spec(p).select(&mesh);
+        if !sel.iter().any(|&s| s) {
+            return Err(Error::Scene { file: scene.file.clone(), msg: format!("pin[{i}] selects no vertex") });
+        }
+        pinned.iter_mut().zip(sel).for_each(|(a, b)| *a |= b);
+    }
+    if pinned.iter().all(|&p| p) {
+        return Err(Error::Scene { file: scene.file.clone(), msg: "the pins select every vertex".into() });
+    }
+    let mut loads = vec![0.0; 3 * n];
+    for (i, f) in spec.force.iter().enumerate() {
+        let sel = Selector { axis: f.axis, below: f.below, above: f.above }.select(&mesh);
+        let count = sel.iter().filter(|&&s| s).count();
+        if count == 0 {
+            return Err(Error::Scene { file: scene.file.clone(), msg: format!("force[{i}] selects no vertex") });
+        }
+        for (v, _) in sel.iter().enumerate().filter(|(_, s)| **s) {
+            for d in 0..3 {
+                loads[3 * v + d] += f.total[d] / count as f64;
+            }
+        }
+    }
+    let mut velocity = vec![0.0; 3 * n];
+    if spec.initial.velocity.is_some() || spec.initial.angular_velocity.is_some() {
+        let lin = spec.initial.velocity.unwrap_or([0.0; 3]);
+        let w = spec.initial.angular_velocity.unwrap_or([0.0; 3]);
+        let c = centroid(&mesh);
+        for (v, p) in mesh.vertices.iter().enumerate() {
+            let r = [p[0] - c[0], p[1] - c[1], p[2] - c[2]];
+            let wxr = [w[1] * r[2] - w[2] * r[1], w[2] * r[0] - w[0] * r[2], w[0] * r[1] - w[1] * r[0]];
+            for d in 0..3 {
+                velocity[3 * v + d] = lin[d] + wxr[d];
+            }
+        }
+    }
+    Ok(Prepared { mesh, labels, materials, pinned, loads, velocity, validation })
+}
+
+/// Volume-weighted centroid of the rest shape.
+pub fn centroid(mesh: &TetMesh) -> [f64; 3] {
+    let mut c = [0.0; 3];
+    let mut vol = 0.0;
+    for t in 0..mesh.num_tets() {
+        let v = mesh.signed_volume(t);
+        let p = mesh.tet_corners(t);
+        for d in 0..3 {
+            c[d] += v * (p[0][d] + p[1][d] + p[2][d] + p[3][d]) / 4.0;
+        }
+        vol += v;
+    }
+    c.map(|x| x / vol)
+}
+
+fn materials(scene: &Scene, mesh: &TetMesh, labels: Option<&[i32]>) -> Result<MaterialField> {
+    let m = &scene.spec.material;
+    let base = Material { youngs: m.youngs, poisson: m.poisson, density: m.density };
+    let mut field = match &m.per_tet {
+        Some(p) => read_per_tet(&scene.resolve(p), mesh.num_tets())?,
+        None => MaterialField::uniform(base, mesh.num_tets()),
+    };
+    for (i, r) in m.region.iter().enumerate() {
+        if r.label.is_some() && labels.is_none() {
+            return Err(Error::Scene {
+                file: scene.file.clone(),
+                msg: format!("material.region[{i}] uses `label`, but the mesh has no labels"),
+            });
+        }
+        let mut hits = 0;
+        for t in 0..mesh.num_tets() {
+            let inside = match (r.box_, r.label) {
+                (Some(b), _) => {
+                    let p = mesh.tet_corners(t);
+                    (0..3).all(|d| {
+                        let c = (p[0][d] + p[1][d] + p[2][d] + p[3][d]) / 4.0;
+                        c >= b.min[d] && c <= b.max[d]
+                    })
+                }
+                (None, Some(l)) => labels.is_some_and(|ls| ls[t] == l),
+                (None, None) => false,
+            };
+            if inside {
+                hits += 1;
+                let mat = &mut field.materials[t];
+                mat.youngs = r.youngs.unwrap_or(mat.youngs);
+                mat.poisson = r.poisson.unwrap_or(mat.poisson);
+                mat.density = r.density.unwrap_or(mat.density);
+            }
+        }
+        if hits == 0 {
+            return Err(Error::Scene { file: scene.file.clone(), msg: format!("material.region[{i}] matches no tet") });
+        }
+    }
+    Ok(field)
+}
+
+/// One `youngs poisson density` line per tet; `#` starts a comment.
+pub fn read_per_tet(path: &Path, num_tets: usize) -> Result<MaterialField> {
+    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+    let err = |line: usize, msg: String| Error::Parse { file: path.to_path_buf(), at: Location::Line(line), msg };
+    let mut materials = Vec::with_capacity(num_tets);
+    for (i, line) in text.lines().enumerate() {
+        let content = line.split('#').next().unwrap_or("").trim();
+        if content.is_empty() {
+            continue;
+        }
+        let vals: Vec<f64> = content
+            .split_ascii_whitespace()
+            .map(|t| t.parse::<f64>().map_err(|_| err(i + 1, format!("expected a number, found `{t}`"))))
+            .collect::<Result<_>>()?;
+        if vals.len() != 3 {
+            return Err(err(i + 1, format!("expected `youngs poisson density`, found {} numbers", vals.len())));
+        }
+        let m = Material { youngs: vals[0], poisson: vals[1], density: vals[2] }
+            .validated("")
+            .map_err(|e| err(i + 1, e.to_string()))?;
+        if materials.len() == num_tets {
+            return Err(err(i + 1, format!("more lines than the mesh's {num_tets} tets")));
+        }
+        materials.push(m);
+    }
+    if materials.len() != num_tets {
+        return Err(Error::Parse {
+            file: path.to_path_buf(),
+            at: Location::File,
+            msg: format!("{} materials for {num_tets} tets", materials.len()),
+        });
+    }
+    Ok(MaterialField { materials })
+}

@@ -1,0 +1,326 @@
+//! The serde description of a scene file. Unknown keys are errors (a typo must not be ignored).
+
+use crate::error::{Error, Result, require_finite, require_positive};
+use crate::fem::{EnergyModel, Material};
+use crate::sim::{MassKind, SimConfig};
+use serde::{Deserialize, Serialize};
+use std::path::PathBuf;
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SceneSpec {
+    pub mesh: MeshSpec,
+    pub material: MaterialSpec,
+    #[serde(default)]
+    pub pin: Vec<SelectSpec>,
+    #[serde(default)]
+    pub force: Vec<ForceSpec>,
+    #[serde(default)]
+    pub initial: InitialSpec,
+    #[serde(default)]
+    pub solve: SolveSpec,
+    #[serde(default)]
+    pub output: OutputSpec,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MeshSpec {
+    /// A mesh file (.mesh, .msh, .node/.ele), relative to the scene file.
+    pub path: Option<PathBuf>,
+    #[serde(rename = "box")]
+    pub box_: Option<BoxSpec>,
+    pub cylinder: Option<CylinderSpec>,
+    /// Flip inverted tets instead of rejecting the mesh.
+    #[serde(default)]
+    pub reorient: bool,
+    /// Uniform scale applied to the rest positions after loading.
+    #[serde(default = "one")]
+    pub scale: f64,
+}
+
+fn one() -> f64 {
+    1.0
+}
+
+#[derive(Debug, Clone, Copy, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BoxSpec {
+    pub size: [f64; 3],
+    pub cells: [usize; 3],
+}
+
+#[derive(Debug, Clone, Copy, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CylinderSpec {
+    pub radius: f64,
+    pub length: f64,
+    /// [cells along the axis, cells across the radius]
+    pub cells: [usize; 2],
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MaterialSpec {
+    pub model: EnergyModel,
+    pub youngs: f64,
+    pub poisson: f64,
+    pub density: f64,
+    /// A text file with one `youngs poisson density` line per tet (overrides the defaults).
+    pub per_tet: Option<PathBuf>,
+    /// Region rules applied in order after `per_tet`.
+    #[serde(default)]
+    pub region: Vec<RegionSpec>,
+}
+
+/// Tets whose centroid lies in the box, or whose file label equals `label`, get the given values.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RegionSpec {
+    #[serde(rename = "box")]
+    pub box_: Option<AabbSpec>,
+    pub label: Option<i32>,
+    pub youngs: Option<f64>,
+    pub poisson: Option<f64>,
+    pub density: Option<f64>,
+}
+
+#[derive(Debug, Clone, Copy, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AabbSpec {
+    pub min: [f64; 3],
+    pub max: [f64; 3],
+}
+
+/// Vertices with coordinate `axis` ≤ `below` and/or ≥ `above` (plus a tolerance of 1e-9 of the
+/// mesh size, so `below = 0.0` catches the face at 0 exactly).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SelectSpec {
+    pub axis: Axis,
+    pub below: Option<f64>,
+    pub above: Option<f64>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Axis {
+    X,
+    Y,
+    Z,
+}
+
+impl Axis {
+    pub fn index(self) -> usize {
+        match self {
+            Axis::X => 0,
+            Axis::Y => 1,
+            Axis::Z => 2,
+        }
+    }
+}
+
+/// A constant force: `total` newtons spread evenly over the selected vertices.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ForceSpec {
+    pub axis: Axis,
+    pub below: Option<f64>,
+    pub above: Option<f64>,
+    pub total: [f64; 3],
+}
+
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct InitialSpec {
+    /// Uniform initial velocity (m/s).
+    pub velocity: Option<[f64; 3]>,
+    /// Initial spin (rad/s) about the centroid of the rest shape.
+    pub angular_velocity: Option<[f64; 3]>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SolveKind {
+    Dynamic,
+    Static,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SolveSpec {
+    #[serde(default = "dynamic")]
+    pub kind: SolveKind,
+    #[serde(default = "default_dt")]
+    pub dt: f64,
+    #[serde(default = "default_steps")]
+    pub steps: usize,
+    #[serde(default = "default_gravity")]
+    pub gravity: [f64; 3],
+    #[serde(default = "lumped")]
+    pub mass: MassKind,
+    #[serde(default)]
+    pub rayleigh_alpha: f64,
+    #[serde(default)]
+    pub rayleigh_beta: f64,
+    /// Newton decrement tolerance, relative to the first iterate of each solve.
+    #[serde(default = "default_tol")]
+    pub tol: f64,
+    #[serde(default = "default_iters")]
+    pub max_iters: usize,
+}
+
+fn dynamic() -> SolveKind {
+    SolveKind::Dynamic
+}
+fn default_dt() -> f64 {
+    0.01
+}
+fn default_steps() -> usize {
+    100
+}
+fn default_gravity() -> [f64; 3] {
+    [0.0, 0.0, -9.81]
+}
+fn lumped() -> MassKind {
+    MassKind::Lumped
+}
+fn default_tol() -> f64 {
+    1e-8
+}
+fn default_iters() -> usize {
+    50
+}
+
+impl Default for SolveSpec {
+    fn default() -> Self {
+        toml::from_str("").expect("all solve fields have defaults")
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum OutputFormat {
+    Vtu,
+    Obj,
+    Mesh,
+    H5,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct OutputSpec {
+    /// Output directory, relative to the current directory.
+    #[serde(default = "default_dir")]
+    pub dir: PathBuf,
+    #[serde(default = "default_formats")]
+    pub formats: Vec<OutputFormat>,
+    /// Write a frame every this many steps (frame 0 and the last step are always written).
+    #[serde(default = "one_usize")]
+    pub every: usize,
+}
+
+fn default_dir() -> PathBuf {
+    PathBuf::from("out")
+}
+fn default_formats() -> Vec<OutputFormat> {
+    vec![OutputFormat::Vtu]
+}
+fn one_usize() -> usize {
+    1
+}
+
+impl Default for OutputSpec {
+    fn default() -> Self {
+        toml::from_str("").expect("all output fields have defaults")
+    }
+}
+
+fn check_select(ctx: &str, below: Option<f64>, above: Option<f64>) -> Result<()> {
+    if below.is_none() && above.is_none() {
+        return Err(Error::param(ctx, "needs `below` or `above`"));
+    }
+    for (k, v) in [("below", below), ("above", above)] {
+        if let Some(v) = v {
+            require_finite(&format!("{ctx}.{k}"), v)?;
+        }
+    }
+    Ok(())
+}
+
+impl SceneSpec {
+    pub fn validate(&self) -> Result<()> {
+        let m = &self.mesh;
+        let sources = m.path.is_some() as u8 + m.box_.is_some() as u8 + m.cylinder.is_some() as u8;
+        if sources != 1 {
+            return Err(Error::param("mesh", "give exactly one of `path`, `box` or `cylinder`"));
+        }
+        require_positive("mesh.scale", m.scale)?;
+        Material { youngs: self.material.youngs, poisson: self.material.poisson, density: self.material.density }
+            .validated("material.")?;
+        for (i, r) in self.material.region.iter().enumerate() {
+            let ctx = format!("material.region[{i}]");
+            if r.box_.is_some() == r.label.is_some() {
+                return Err(Error::param(&ctx, "give exactly one of `box` or `label`"));
+            }
+            if let Some(b) = r.box_ {
+                for d in 0..3 {
+                    require_finite(&format!("{ctx}.box.min"), b.min[d])?;
+                    require_finite(&format!("{ctx}.box.max"), b.max[d])?;
+                    if b.min[d] > b.max[d] {
+                        return Err(Error::param(format!("{ctx}.box"), "min must not exceed max"));
+                    }
+                }
+            }
+            Material {
+                youngs: r.youngs.unwrap_or(self.material.youngs),
+                poisson: r.poisson.unwrap_or(self.material.poisson),
+                density: r.density.unwrap_or(self.material.density),
+            }
+            .validated(&format!("{ctx}."))?;
+        }
+        for (i, p) in self.pin.iter().enumerate() {
+            check_select(&format!("pin[{i}]"), p.below, p.above)?;
+        }
+        for (i, f) in self.force.iter().enumerate() {
+            check_select(&format!("force[{i}]"), f.below, f.above)?;
+            for (d, v) in f.total.iter().enumerate() {
+                require_finite(&format!("force[{i}].total[{d}]"), *v)?;
+            }
+        }
+        for (name, v) in [("initial.velocity", self.initial.velocity), ("initial.angular_velocity", self.initial.angular_velocity)] {
+            if let Some(v) = v {
+                for x in v {
+                    require_finite(name, x)?;
+                }
+            }
+        }
+        self.sim_config().validate()?;
+        if self.solve.kind == SolveKind::Dynamic && self.solve.steps == 0 {
+            return Err(Error::param("solve.steps", "must be ≥ 1"));
+        }
+        if self.solve.kind == SolveKind::Static && self.pin.is_empty() {
+            return Err(Error::param("pin", "a static solve needs at least one [[pin]]"));
+        }
+        if self.output.every == 0 {
+            return Err(Error::param("output.every", "must be ≥ 1"));
+        }
+        if self.output.formats.contains(&OutputFormat::H5) && !cfg!(feature = "hdf5") {
+            return Err(Error::param("output.formats", "`h5` needs romflex built with the `hdf5` feature"));
+        }
+        Ok(())
+    }
+
+    pub fn sim_config(&self) -> SimConfig {
+        let s = &self.solve;
+        SimConfig {
+            dt: s.dt,
+            gravity: s.gravity,
+            mass: s.mass,
+            rayleigh_alpha: s.rayleigh_alpha,
+            rayleigh_beta: s.rayleigh_beta,
+            newton_tol: s.tol,
+            max_newton_iters: s.max_iters,
+        }
+    }
+}
