@@ -45,7 +45,7 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
-    /// Convert a mesh to .mesh (MEDIT), .msh (Gmsh 2.2), .vtu, or .obj (boundary surface).
+    /// Convert a mesh to .mesh (MEDIT), .msh (Gmsh 2.2), .node/.ele (TetGen), .vtu, or .obj (boundary).
     Convert {
         input: PathBuf,
         output: PathBuf,
@@ -188,14 +188,20 @@ fn convert(input: &Path, output: &Path, reorient: bool) -> Result<()> {
     let text = match output.extension().and_then(|e| e.to_str()) {
         Some("mesh") => medit::write(m, loaded.labels.as_deref()),
         Some("msh") => gmsh::write_v22_ascii(m),
+        Some("node") | Some("ele") => {
+            let (node, ele) = romflex::mesh::io::tetgen::write(m, loaded.labels.as_deref());
+            write_file(&output.with_extension("node"), node.as_bytes())?;
+            ele
+        }
         Some("vtu") => {
             let labels: Vec<i32> = loaded.labels.clone().unwrap_or_else(|| vec![0; m.num_tets()]);
             vtu::write(m, &m.vertices, &[], &[vtu::Field::Int("label", &labels)])
         }
         Some("obj") => obj::write_boundary(m, &m.vertices),
-        _ => return Err(Error::Unsupported(format!("{}: output must end in .mesh, .msh, .vtu or .obj", output.display()))),
+        _ => return Err(Error::Unsupported(format!("{}: output must end in .mesh, .msh, .node/.ele, .vtu or .obj", output.display()))),
     };
-    write_file(output, text.as_bytes())?;
+    let output = if output.extension().is_some_and(|e| e == "node") { output.with_extension("ele") } else { output.to_path_buf() };
+    write_file(&output, text.as_bytes())?;
     println!("wrote {} ({} vertices, {} tets)", output.display(), m.num_vertices(), m.num_tets());
     Ok(())
 }

@@ -154,6 +154,17 @@ impl<'a> Bytes<'a> {
         }
     }
 
+    /// Skips `\n` and `\r` bytes (the optional newline after binary blocks).
+    pub fn skip_newlines(&mut self) {
+        while self.pos < self.data.len() && (self.data[self.pos] == b'\n' || self.data[self.pos] == b'\r') {
+            self.pos += 1;
+        }
+    }
+
+    pub fn starts_with(&self, prefix: &[u8]) -> bool {
+        self.data[self.pos..].starts_with(prefix)
+    }
+
     /// Current line number (the line the next read_line returns).
     pub fn line(&self) -> usize {
         self.line
@@ -186,8 +197,8 @@ impl<'a> Bytes<'a> {
         let start = self.pos;
         let mut i = self.pos;
         while i + needle.len() <= self.data.len() {
+            // The tag need not start a line: binary blocks end without a newline.
             if &self.data[i..i + needle.len()] == needle
-                && (i == 0 || self.data[i - 1] == b'\n')
                 && self.data.get(i + needle.len()).is_none_or(|&c| c == b'\n' || c == b'\r')
             {
                 self.line += self.data[start..i].iter().filter(|&&b| b == b'\n').count();

@@ -179,12 +179,19 @@ fn read_count(cur: &mut Bytes, what: &str) -> Result<usize> {
     l.parse::<usize>().map_err(|_| cur.err_line_prev(format!("expected {what}, found `{}`", truncate(l))))
 }
 
+/// Checks the closing tag of a section. After a binary block the newline before the tag is
+/// optional (TetWild omits it) and anything else is reported by byte offset.
 fn expect_end(cur: &mut Bytes, tag: &str, binary: bool) -> Result<()> {
-    let at = cur.pos();
+    if binary {
+        cur.skip_newlines();
+        let at = cur.pos();
+        if !cur.starts_with(tag.as_bytes()) {
+            return Err(cur.err_byte(at, format!("expected `{tag}` after the binary data (wrong count?)")));
+        }
+    }
     let l = cur.expect_line(tag)?;
     if l != tag {
-        let msg = format!("expected `{tag}`, found `{}` (wrong count?)", truncate(l));
-        return Err(if binary { cur.err_byte(at, msg) } else { cur.err_line_prev(msg) });
+        return Err(cur.err_line_prev(format!("expected `{tag}`, found `{}` (wrong count?)", truncate(l))));
     }
     Ok(())
 }
@@ -223,13 +230,6 @@ fn read_nodes_v2(cur: &mut Bytes, binary: bool) -> Result<(Vec<[f64; 3]>, NodeIn
             }
             tags.push(tag);
             verts.push(p);
-        }
-    }
-    if binary {
-        // The binary block ends with a newline before the closing tag.
-        let at = cur.pos();
-        if cur.read_line()?.is_some_and(|l| !l.trim().is_empty()) {
-            return Err(cur.err_byte(at, "unexpected data after the binary nodes (wrong node count?)"));
         }
     }
     expect_end(cur, "$EndNodes", binary)?;
@@ -290,10 +290,6 @@ fn read_elements_v2(
                 push_element(cur, kind, &rec[1..1 + ntags as usize], &rec[1 + ntags as usize..], n, index, tets, labels, &err)?;
             }
             read += count as usize;
-        }
-        let at = cur.pos();
-        if cur.read_line()?.is_some_and(|l| !l.trim().is_empty()) {
-            return Err(cur.err_byte(at, "unexpected data after the binary elements (wrong element count?)"));
         }
     } else {
         for _ in 0..total {
@@ -448,4 +444,52 @@ pub fn write_v22_ascii(mesh: &TetMesh) -> String {
     }
     s.push_str("$EndElements\n");
     s
+}
+
+/// Writes Gmsh 4.1 ASCII with one volume entity holding all nodes and tets.
+pub fn write_v41_ascii(mesh: &TetMesh) -> String {
+    use std::fmt::Write as _;
+    let (n, m) = (mesh.vertices.len(), mesh.tets.len());
+    let mut s = String::from("$MeshFormat\n4.1 0 8\n$EndMeshFormat\n$Nodes\n");
+    let _ = writeln!(s, "1 {n} 1 {n}\n3 1 0 {n}");
+    for i in 0..n {
+        let _ = writeln!(s, "{}", i + 1);
+    }
+    for p in &mesh.vertices {
+        let _ = writeln!(s, "{:?} {:?} {:?}", p[0], p[1], p[2]);
+    }
+    let _ = writeln!(s, "$EndNodes\n$Elements\n1 {m} 1 {m}\n3 1 4 {m}");
+    for (i, t) in mesh.tets.iter().enumerate() {
+        let _ = writeln!(s, "{} {} {} {} {}", i + 1, t[0] + 1, t[1] + 1, t[2] + 1, t[3] + 1);
+    }
+    s.push_str("$EndElements\n");
+    s
+}
+
+/// Writes Gmsh 2.2 binary (little-endian), the layout TetWild produces.
+pub fn write_v22_binary(mesh: &TetMesh) -> Vec<u8> {
+    let mut b = Vec::with_capacity(32 * mesh.vertices.len() + 24 * mesh.tets.len() + 128);
+    b.extend_from_slice(b"$MeshFormat\n2.2 1 8\n");
+    b.extend_from_slice(&1i32.to_le_bytes());
+    b.extend_from_slice(b"\n$EndMeshFormat\n$Nodes\n");
+    b.extend_from_slice(format!("{}\n", mesh.vertices.len()).as_bytes());
+    for (i, p) in mesh.vertices.iter().enumerate() {
+        b.extend_from_slice(&(i as i32 + 1).to_le_bytes());
+        for c in p {
+            b.extend_from_slice(&c.to_le_bytes());
+        }
+    }
+    b.extend_from_slice(b"\n$EndNodes\n$Elements\n");
+    b.extend_from_slice(format!("{}\n", mesh.tets.len()).as_bytes());
+    for v in [4i32, mesh.tets.len() as i32, 0] {
+        b.extend_from_slice(&v.to_le_bytes());
+    }
+    for (i, t) in mesh.tets.iter().enumerate() {
+        b.extend_from_slice(&(i as i32 + 1).to_le_bytes());
+        for &v in t {
+            b.extend_from_slice(&(v as i32 + 1).to_le_bytes());
+        }
+    }
+    b.extend_from_slice(b"\n$EndElements\n");
+    b
 }

@@ -79,3 +79,21 @@ pub fn parse(node_file: &Path, node_text: &str, ele_file: &Path, ele_text: &str)
     }
     Ok(LoadedMesh { mesh: TetMesh { vertices, tets }, labels: Some(labels) })
 }
+
+/// Writes TetGen `.node` and `.ele` text (1-based), the label as the tet attribute.
+pub fn write(mesh: &TetMesh, labels: Option<&[i32]>) -> (String, String) {
+    use std::fmt::Write as _;
+    let mut node = format!("{} 3 0 0\n", mesh.vertices.len());
+    for (i, p) in mesh.vertices.iter().enumerate() {
+        let _ = writeln!(node, "{} {:?} {:?} {:?}", i + 1, p[0], p[1], p[2]);
+    }
+    let mut ele = format!("{} 4 {}\n", mesh.tets.len(), u8::from(labels.is_some()));
+    for (i, t) in mesh.tets.iter().enumerate() {
+        let _ = write!(ele, "{} {} {} {} {}", i + 1, t[0] + 1, t[1] + 1, t[2] + 1, t[3] + 1);
+        if let Some(l) = labels {
+            let _ = write!(ele, " {}", l[i]);
+        }
+        ele.push('\n');
+    }
+    (node, ele)
+}
