@@ -6,7 +6,7 @@ mod topology;
 mod validate;
 
 pub use topology::{boundary_faces, connected_components, vertex_adjacency};
-pub use validate::{ValidationOptions, ValidationReport, validate};
+pub use validate::{ValidationOptions, ValidationReport, validate, validate_located};
 
 use crate::error::{Error, Result};
 

@@ -3,7 +3,7 @@
 //! zero-volume or inverted tets.
 
 use super::{TetMesh, connected_components};
-use crate::error::{Error, Result};
+use crate::error::{Error, Location, Result};
 
 #[derive(Debug, Clone, Copy, Default)]
 pub struct ValidationOptions {
@@ -26,6 +26,12 @@ const DEGENERATE_RATIO: f64 = 1e-12;
 
 /// Checks and repairs a mesh in place; see the module docs for what is an error.
 pub fn validate(mesh: &mut TetMesh, opts: ValidationOptions) -> Result<ValidationReport> {
+    validate_located(mesh, opts, None)
+}
+
+/// [`validate`], with the file location of each tet for error messages.
+pub fn validate_located(mesh: &mut TetMesh, opts: ValidationOptions, locations: Option<&[Location]>) -> Result<ValidationReport> {
+    let at = |t: usize| locations.and_then(|l| l.get(t)).map(|l| format!(" ({l})")).unwrap_or_default();
     let mut report = ValidationReport::default();
     if mesh.tets.is_empty() {
         return Err(Error::mesh("the mesh has no tetrahedra"));
@@ -39,12 +45,12 @@ pub fn validate(mesh: &mut TetMesh, opts: ValidationOptions) -> Result<Validatio
     let mut inverted = Vec::new();
     for (t, tet) in mesh.tets.iter().enumerate() {
         if let Some(&v) = tet.iter().find(|&&v| v as usize >= n) {
-            return Err(Error::mesh(format!("tet {t} references vertex {v}, but there are only {n} vertices")));
+            return Err(Error::mesh(format!("tet {t}{} references vertex {v}, but there are only {n} vertices", at(t))));
         }
         for a in 0..4 {
             for b in a + 1..4 {
                 if tet[a] == tet[b] {
-                    return Err(Error::mesh(format!("tet {t} repeats vertex {}: {tet:?}", tet[a])));
+                    return Err(Error::mesh(format!("tet {t}{} repeats vertex {}: {tet:?}", at(t), tet[a])));
                 }
             }
         }
@@ -58,7 +64,7 @@ pub fn validate(mesh: &mut TetMesh, opts: ValidationOptions) -> Result<Validatio
             }
         }
         if vol.abs() <= DEGENERATE_RATIO * longest2.powf(1.5) {
-            return Err(Error::mesh(format!("tet {t} {tet:?} has zero volume ({vol:e})")));
+            return Err(Error::mesh(format!("tet {t}{} {tet:?} has zero volume ({vol:e})", at(t))));
         }
         if vol < 0.0 {
             inverted.push(t);
@@ -67,9 +73,10 @@ pub fn validate(mesh: &mut TetMesh, opts: ValidationOptions) -> Result<Validatio
     if !inverted.is_empty() {
         if !opts.reorient {
             return Err(Error::mesh(format!(
-                "{} tets are inverted (negative volume), first is tet {}; pass --reorient to flip them",
+                "{} tets are inverted (negative volume), first is tet {}{}; pass --reorient to flip them",
                 inverted.len(),
-                inverted[0]
+                inverted[0],
+                at(inverted[0])
             )));
         }
         for &t in &inverted {

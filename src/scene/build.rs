@@ -43,10 +43,22 @@ impl Selector {
     }
 }
 
+/// Builds the inputs of `scene`. Errors name the scene file, except parse errors inside a mesh
+/// or material file, which name that file and line.
 pub fn prepare(scene: &Scene) -> Result<Prepared> {
+    prepare_inner(scene).map_err(|e| match e {
+        Error::InvalidParameter { name, msg } => Error::Scene { file: scene.file.clone(), msg: format!("invalid `{name}`: {msg}") },
+        e @ (Error::Io { .. } | Error::InvalidMesh { .. } | Error::Unsupported(_)) => {
+            Error::Scene { file: scene.file.clone(), msg: e.to_string() }
+        }
+        e => e,
+    })
+}
+
+fn prepare_inner(scene: &Scene) -> Result<Prepared> {
     let spec = &scene.spec;
     let opts = ValidationOptions { reorient: spec.mesh.reorient };
-    let (LoadedMesh { mut mesh, labels }, validation) = if let Some(p) = &spec.mesh.path {
+    let (LoadedMesh { mut mesh, labels, .. }, validation) = if let Some(p) = &spec.mesh.path {
         load_mesh(&scene.resolve(p), opts)?
     } else {
         let mut mesh = if let Some(b) = spec.mesh.box_ {
@@ -56,7 +68,7 @@ pub fn prepare(scene: &Scene) -> Result<Prepared> {
             generate::cylinder_mesh(c.radius, c.length, c.cells)?
         };
         let report = validate(&mut mesh, opts)?;
-        (LoadedMesh { mesh, labels: None }, report)
+        (LoadedMesh { mesh, labels: None, tet_locations: None }, report)
     };
     if spec.mesh.scale != 1.0 {
         let s = spec.mesh.scale;

@@ -18,6 +18,10 @@ impl<'a> Tokens<'a> {
         Tokens { file: file.to_path_buf(), text, pos: 0, line: 1, comment }
     }
 
+    pub fn line(&self) -> usize {
+        self.line
+    }
+
     pub fn err(&self, msg: impl Into<String>) -> Error {
         Error::Parse { file: self.file.clone(), at: Location::Line(self.line), msg: msg.into() }
     }

@@ -4,7 +4,7 @@
 //! block become the tet label.
 
 use super::{LoadedMesh, cursor::Bytes, cursor::parse_finite};
-use crate::error::{Error, Result};
+use crate::error::{Error, Location, Result};
 use crate::mesh::TetMesh;
 use std::collections::HashMap;
 use std::path::Path;
@@ -137,8 +137,7 @@ fn truncate(s: &str) -> String {
 
 fn parse_v2(cur: &mut Bytes, binary: bool) -> Result<LoadedMesh> {
     let mut nodes: Option<(Vec<[f64; 3]>, NodeIndex)> = None;
-    let mut tets: Vec<[u32; 4]> = Vec::new();
-    let mut labels: Vec<i32> = Vec::new();
+    let mut elements = Elements::default();
     let mut saw_elements = false;
     while let Some(line) = cur.read_line()? {
         let line = line.trim();
@@ -158,7 +157,7 @@ fn parse_v2(cur: &mut Bytes, binary: bool) -> Result<LoadedMesh> {
                     return Err(cur.err_line_prev("a second `$Elements` section"));
                 }
                 saw_elements = true;
-                read_elements_v2(cur, binary, verts.len(), index, &mut tets, &mut labels)?;
+                read_elements_v2(cur, binary, verts.len(), index, &mut elements)?;
             }
             s if s.starts_with('$') && !s.starts_with("$End") => {
                 let tag = format!("$End{}", &s[1..]);
@@ -171,7 +170,7 @@ fn parse_v2(cur: &mut Bytes, binary: bool) -> Result<LoadedMesh> {
     if !saw_elements {
         return Err(cur.err_line("no `$Elements` section"));
     }
-    Ok(LoadedMesh { mesh: TetMesh { vertices, tets }, labels: Some(labels) })
+    Ok(elements.into_loaded(vertices))
 }
 
 fn read_count(cur: &mut Bytes, what: &str) -> Result<usize> {
@@ -198,8 +197,8 @@ fn expect_end(cur: &mut Bytes, tag: &str, binary: bool) -> Result<()> {
 
 fn read_nodes_v2(cur: &mut Bytes, binary: bool) -> Result<(Vec<[f64; 3]>, NodeIndex)> {
     let n = read_count(cur, "the node count")?;
-    let mut tags = Vec::with_capacity(n.min(1 << 24));
-    let mut verts = Vec::with_capacity(n.min(1 << 24));
+    let mut tags = Vec::with_capacity(n.min(1 << 20));
+    let mut verts = Vec::with_capacity(n.min(1 << 20));
     for i in 0..n {
         if binary {
             let at = cur.pos();
@@ -237,6 +236,25 @@ fn read_nodes_v2(cur: &mut Bytes, binary: bool) -> Result<(Vec<[f64; 3]>, NodeIn
     Ok((verts, index))
 }
 
+/// Tets read so far with their labels and file locations.
+#[derive(Default)]
+struct Elements {
+    tets: Vec<[u32; 4]>,
+    labels: Vec<i32>,
+    locations: Vec<Location>,
+}
+
+impl Elements {
+    fn into_loaded(self, vertices: Vec<[f64; 3]>) -> LoadedMesh {
+        LoadedMesh {
+            mesh: TetMesh { vertices, tets: self.tets },
+            labels: Some(self.labels),
+            tet_locations: Some(self.locations),
+        }
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
 fn push_element(
     cur: &Bytes,
     kind: i64,
@@ -244,8 +262,8 @@ fn push_element(
     node_tags: &[i64],
     n: usize,
     index: &NodeIndex,
-    tets: &mut Vec<[u32; 4]>,
-    labels: &mut Vec<i32>,
+    out: &mut Elements,
+    at: Location,
     err: &dyn Fn(&Bytes, String) -> Error,
 ) -> Result<()> {
     if kind != TET4 {
@@ -255,8 +273,9 @@ fn push_element(
     for (slot, &t) in tet.iter_mut().zip(node_tags) {
         *slot = index.get(t, n).ok_or_else(|| err(cur, format!("element references unknown node {t}")))?;
     }
-    tets.push(tet);
-    labels.push(tags.first().map_or(0, |&t| t.clamp(i32::MIN as i64, i32::MAX as i64) as i32));
+    out.tets.push(tet);
+    out.labels.push(tags.first().map_or(0, |&t| t.clamp(i32::MIN as i64, i32::MAX as i64) as i32));
+    out.locations.push(at);
     Ok(())
 }
 
@@ -265,8 +284,7 @@ fn read_elements_v2(
     binary: bool,
     n: usize,
     index: &NodeIndex,
-    tets: &mut Vec<[u32; 4]>,
-    labels: &mut Vec<i32>,
+    out: &mut Elements,
 ) -> Result<()> {
     let total = read_count(cur, "the element count")?;
     if binary {
@@ -287,7 +305,7 @@ fn read_elements_v2(
                     *r = cur.read_i32("element record")? as i64;
                 }
                 let err = |c: &Bytes, m: String| c.err_byte(at, m);
-                push_element(cur, kind, &rec[1..1 + ntags as usize], &rec[1 + ntags as usize..], n, index, tets, labels, &err)?;
+                push_element(cur, kind, &rec[1..1 + ntags as usize], &rec[1 + ntags as usize..], n, index, out, Location::Byte(at), &err)?;
             }
             read += count as usize;
         }
@@ -309,7 +327,8 @@ fn read_elements_v2(
                 )));
             }
             let err = |c: &Bytes, m: String| c.err_line_prev(m);
-            push_element(cur, kind, &v[3..3 + ntags as usize], &v[3 + ntags as usize..], n, index, tets, labels, &err)?;
+            let line = Location::Line(cur.line() - 1);
+            push_element(cur, kind, &v[3..3 + ntags as usize], &v[3 + ntags as usize..], n, index, out, line, &err)?;
         }
     }
     expect_end(cur, "$EndElements", binary)
@@ -317,8 +336,7 @@ fn read_elements_v2(
 
 fn parse_v41(cur: &mut Bytes) -> Result<LoadedMesh> {
     let mut nodes: Option<(Vec<[f64; 3]>, NodeIndex)> = None;
-    let mut tets = Vec::new();
-    let mut labels = Vec::new();
+    let mut elements = Elements::default();
     let mut saw_elements = false;
     while let Some(line) = cur.read_line()? {
         match line.trim() {
@@ -332,8 +350,8 @@ fn parse_v41(cur: &mut Bytes) -> Result<LoadedMesh> {
                     return Err(cur.err_line_prev("`$Nodes` header must be `numEntityBlocks numNodes minTag maxTag`"));
                 }
                 let total = h[1] as usize;
-                let mut tags = Vec::with_capacity(total.min(1 << 24));
-                let mut verts = Vec::with_capacity(total.min(1 << 24));
+                let mut tags = Vec::with_capacity(total.min(1 << 20));
+                let mut verts = Vec::with_capacity(total.min(1 << 20));
                 for _ in 0..h[0] {
                     let b = ints(cur.expect_line("a node block header")?, cur, "a node block header")?;
                     if b.len() != 4 || b[3] < 0 {
@@ -408,7 +426,8 @@ fn parse_v41(cur: &mut Bytes) -> Result<LoadedMesh> {
                             )));
                         }
                         let err = |c: &Bytes, m: String| c.err_line_prev(m);
-                        push_element(cur, kind, &[entity], &v[1..], verts.len(), index, &mut tets, &mut labels, &err)?;
+                        let line = Location::Line(cur.line() - 1);
+                        push_element(cur, kind, &[entity], &v[1..], verts.len(), index, &mut elements, line, &err)?;
                     }
                 }
                 if seen != h[1] as usize {
@@ -427,7 +446,7 @@ fn parse_v41(cur: &mut Bytes) -> Result<LoadedMesh> {
     if !saw_elements {
         return Err(cur.err_line("no `$Elements` section"));
     }
-    Ok(LoadedMesh { mesh: TetMesh { vertices, tets }, labels: Some(labels) })
+    Ok(elements.into_loaded(vertices))
 }
 
 /// Writes Gmsh 2.2 ASCII (used by tests and for exchange with tools that read only Gmsh).

@@ -48,7 +48,7 @@ pub fn parse(file: &Path, text: &str) -> Result<LoadedMesh> {
                     return Err(tok.err_at(line, "a second `Vertices` section"));
                 }
                 let n = tok.expect_usize("the vertex count")?;
-                let mut v = Vec::with_capacity(n.min(1 << 24));
+                let mut v = Vec::with_capacity(n.min(1 << 20));
                 for i in 0..n {
                     let what = format!("vertex {}", i + 1);
                     let p = [tok.expect_f64(&what)?, tok.expect_f64(&what)?, tok.expect_f64(&what)?];
@@ -62,9 +62,9 @@ pub fn parse(file: &Path, text: &str) -> Result<LoadedMesh> {
                     return Err(tok.err_at(line, "a second `Tetrahedra` section"));
                 }
                 let n = tok.expect_usize("the tetrahedron count")?;
-                let mut t = Vec::with_capacity(n.min(1 << 24));
-                let mut refs = Vec::with_capacity(n.min(1 << 24));
-                let mut lines = Vec::with_capacity(n.min(1 << 24));
+                let mut t = Vec::with_capacity(n.min(1 << 20));
+                let mut refs = Vec::with_capacity(n.min(1 << 20));
+                let mut lines = Vec::with_capacity(n.min(1 << 20));
                 for i in 0..n {
                     let mut tet = [0u32; 4];
                     let mut first_line = 0;
@@ -112,7 +112,8 @@ pub fn parse(file: &Path, text: &str) -> Result<LoadedMesh> {
             format!("tetrahedron {} references vertex {} but the file has {n} vertices", i + 1, t.iter().max().unwrap() + 1),
         ));
     }
-    Ok(LoadedMesh { mesh: TetMesh { vertices, tets }, labels: Some(refs) })
+    let tet_locations = Some(lines.iter().map(|&l| crate::error::Location::Line(l as usize)).collect());
+    Ok(LoadedMesh { mesh: TetMesh { vertices, tets }, labels: Some(refs), tet_locations })
 }
 
 pub fn write(mesh: &TetMesh, labels: Option<&[i32]>) -> String {

@@ -8,7 +8,8 @@ pub mod obj;
 pub mod tetgen;
 pub mod vtu;
 
-use super::{TetMesh, ValidationOptions, ValidationReport, validate};
+use super::{TetMesh, ValidationOptions, ValidationReport, validate_located};
+use crate::error::Location;
 use crate::error::{Error, Result};
 use std::path::{Path, PathBuf};
 
@@ -18,6 +19,8 @@ use std::path::{Path, PathBuf};
 pub struct LoadedMesh {
     pub mesh: TetMesh,
     pub labels: Option<Vec<i32>>,
+    /// Where each tet was read (line or byte offset), so validation errors can point there.
+    pub tet_locations: Option<Vec<Location>>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -49,7 +52,7 @@ fn read_text(path: &Path) -> Result<String> {
     let bytes = read_bytes(path)?;
     String::from_utf8(bytes).map_err(|e| {
         let at = e.utf8_error().valid_up_to();
-        Error::Parse { file: path.to_path_buf(), at: crate::error::Location::Byte(at), msg: "not a text file".into() }
+        Error::Parse { file: path.to_path_buf(), at: Location::Byte(at), msg: "not a text file".into() }
     })
 }
 
@@ -70,7 +73,7 @@ pub fn read_mesh(path: &Path) -> Result<LoadedMesh> {
 pub fn load_mesh(path: &Path, opts: ValidationOptions) -> Result<(LoadedMesh, ValidationReport)> {
     let mut loaded = read_mesh(path)?;
     let before = loaded.mesh.vertices.len();
-    let report = validate(&mut loaded.mesh, opts).map_err(|e| e.with_origin(path))?;
+    let report = validate_located(&mut loaded.mesh, opts, loaded.tet_locations.as_deref()).map_err(|e| e.with_origin(path))?;
     debug_assert!(loaded.mesh.vertices.len() + report.removed_vertices == before);
     Ok((loaded, report))
 }

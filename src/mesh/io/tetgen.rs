@@ -18,7 +18,7 @@ pub fn parse(node_file: &Path, node_text: &str, ele_file: &Path, ele_text: &str)
     if nmark > 1 {
         return Err(tok.err(format!("boundary-marker flag must be 0 or 1, found {nmark}")));
     }
-    let mut vertices = Vec::with_capacity(n.min(1 << 24));
+    let mut vertices = Vec::with_capacity(n.min(1 << 20));
     let mut first_index = 0usize;
     for i in 0..n {
         let idx = tok.expect_usize("a point index")?;
@@ -47,10 +47,12 @@ pub fn parse(node_file: &Path, node_text: &str, ele_file: &Path, ele_text: &str)
         return Err(tok.err(format!("nodes per tetrahedron must be 4 or 10, found {per}")));
     }
     let eattr = tok.expect_usize("the attribute count")?;
-    let mut tets = Vec::with_capacity(m.min(1 << 24));
-    let mut labels = Vec::with_capacity(m.min(1 << 24));
+    let mut tets = Vec::with_capacity(m.min(1 << 20));
+    let mut labels = Vec::with_capacity(m.min(1 << 20));
+    let mut locations = Vec::with_capacity(m.min(1 << 20));
     for i in 0..m {
         let idx = tok.expect_usize("a tetrahedron index")?;
+        locations.push(crate::error::Location::Line(tok.line()));
         if idx != first_index + i {
             return Err(tok.err(format!("tetrahedron index {idx} out of sequence (expected {})", first_index + i)));
         }
@@ -77,7 +79,7 @@ pub fn parse(node_file: &Path, node_text: &str, ele_file: &Path, ele_text: &str)
     if let Some((t, _)) = tok.next_token() {
         return Err(tok.err(format!("unexpected `{t}` after the {m} tetrahedra (wrong count?)")));
     }
-    Ok(LoadedMesh { mesh: TetMesh { vertices, tets }, labels: Some(labels) })
+    Ok(LoadedMesh { mesh: TetMesh { vertices, tets }, labels: Some(labels), tet_locations: Some(locations) })
 }
 
 /// Writes TetGen `.node` and `.ele` text (1-based), the label as the tet attribute.
