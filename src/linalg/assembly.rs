@@ -296,6 +296,16 @@ impl BlockMatrix {
             .collect()
     }
 
+    /// |A|·|x| (entrywise absolute values): bounds how rounding in x propagates through A.
+    pub fn abs_mul_vec(&self, x: &[f64]) -> Vec<f64> {
+        let sym = self.pattern.symbolic();
+        let (cp, ri) = (sym.col_ptr(), sym.row_idx());
+        (0..self.nrows())
+            .into_par_iter()
+            .map(|c| (cp[c]..cp[c + 1]).map(|k| (self.values[k] * x[ri[k]]).abs()).sum())
+            .collect()
+    }
+
     /// Dense copy for tests on small problems.
     pub fn to_dense(&self) -> faer::Mat<f64> {
         self.as_faer().to_dense()

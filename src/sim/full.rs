@@ -279,6 +279,7 @@ impl FullSpaceSim {
         let f = self.pattern.dofs.restrict(&self.f_ext);
         let mut first_decrement = None;
         let mut project = false;
+        let mut phi_noise;
         let (mut phi, mut phi_magnitude) = self.objective(y, inertia, &mut full)?;
         for iter in 0..self.config.max_newton_iters {
             stats.newton_iters = iter + 1;
@@ -310,12 +311,6 @@ impl FullSpaceSim {
             if g.iter().any(|v| !v.is_finite()) {
                 return Err(Error::Solver(format!("non-finite gradient at Newton iteration {iter}")));
             }
-            // Decrement that roundoff in g alone would produce: Σ (c·ε·|g|ᵢ)² / Hᵢᵢ.
-            let noise2: f64 = g_abs
-                .iter()
-                .zip(self.hessian.diagonal())
-                .map(|(a, d)| (ROUNDOFF_FACTOR * f64::EPSILON * a).powi(2) / d.max(f64::MIN_POSITIVE))
-                .sum();
             let mut dir: Vec<f64> = g.iter().map(|v| -v).collect();
             // The exact Hessian converges quadratically; when it is not positive definite the
             // PSD-projected one (always SPD with inertia or pins) is used for the rest of the solve.
@@ -328,6 +323,18 @@ impl FullSpaceSim {
                 self.factor_regularized()?;
             }
             self.chol.as_mut().expect("factored above").solve_in_place(&mut dir)?;
+            // Roundoff floor of the gradient: the summed terms' magnitudes plus the rounding of
+            // the positions themselves propagated through the Hessian (|H|·|y|). A decrement
+            // below the floor's decrement Σ noiseᵢ²/Hᵢᵢ carries no information.
+            let h_abs_y = self.hessian.abs_mul_vec(y);
+            let noise2: f64 = g_abs
+                .iter()
+                .zip(&h_abs_y)
+                .zip(self.hessian.diagonal())
+                .map(|((a, hy), d)| (ROUNDOFF_FACTOR * f64::EPSILON * (a + hy)).powi(2) / d.max(f64::MIN_POSITIVE))
+                .sum();
+            // Roundoff of Φ itself, for the line search below: δΦ ≈ ε Σ |gᵢ terms|·|yᵢ|.
+            phi_noise = ROUNDOFF_FACTOR * f64::EPSILON * (phi_magnitude + dot_abs(&g_abs, y) + dot_abs(&h_abs_y, y));
             let slope = dot(&g, &dir); // = −λ²
             let decrement = (-slope).max(0.0).sqrt();
             stats.final_decrement = decrement;
@@ -339,7 +346,7 @@ impl FullSpaceSim {
             // Backtracking line search (Armijo) on Φ — unless the predicted decrease is below
             // Φ's own roundoff, where comparing Φ values is noise and the (PSD-Hessian) Newton
             // step is taken in full.
-            let resolvable = -slope > ROUNDOFF_FACTOR * f64::EPSILON * phi_magnitude;
+            let resolvable = -slope > phi_noise;
             let mut alpha = 1.0;
             let mut trial: Vec<f64>;
             loop {
@@ -413,6 +420,10 @@ impl FullSpaceSim {
 /// Roundoff in the gradient is taken as this many ulps of the summed magnitudes; a decrement
 /// below that level carries no information, so Newton stops there.
 const ROUNDOFF_FACTOR: f64 = 64.0;
+
+fn dot_abs(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| (x * y).abs()).sum()
+}
 
 pub fn dot(a: &[f64], b: &[f64]) -> f64 {
     // Sequential: a fixed order keeps results bit-identical across thread counts.
