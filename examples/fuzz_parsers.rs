@@ -27,8 +27,25 @@ impl Rng {
 }
 
 const TOKENS: &[&[u8]] = &[
-    b"nan", b"-inf", b"-1", b"0", b"4294967296", b"99999999999999999999", b"1e308", b"\n", b" ", b"$EndNodes", b"$Nodes",
-    b"$Elements", b"Vertices", b"Tetrahedra", b"End", b"\"", b"[", b"=", b"\x00\x00\x00\x80",
+    b"nan",
+    b"-inf",
+    b"-1",
+    b"0",
+    b"4294967296",
+    b"99999999999999999999",
+    b"1e308",
+    b"\n",
+    b" ",
+    b"$EndNodes",
+    b"$Nodes",
+    b"$Elements",
+    b"Vertices",
+    b"Tetrahedra",
+    b"End",
+    b"\"",
+    b"[",
+    b"=",
+    b"\x00\x00\x00\x80",
 ];
 
 fn mutate(rng: &mut Rng, seed: &[u8]) -> Vec<u8> {
@@ -83,9 +100,16 @@ fn fuzz_gmsh(d: &[u8]) {
 }
 fn fuzz_tetgen(d: &[u8]) {
     // The first half is the .node file, the second the .ele file (split at a 0xFF byte).
-    let Ok(s) = std::str::from_utf8(d) else { return };
+    let Ok(s) = std::str::from_utf8(d) else {
+        return;
+    };
     let (node, ele) = s.split_once('\u{1}').unwrap_or((s, "1 4 0\n1 1 2 3 4\n"));
-    load_checked(tetgen::parse(Path::new("f.node"), node, Path::new("f.ele"), ele));
+    load_checked(tetgen::parse(
+        Path::new("f.node"),
+        node,
+        Path::new("f.ele"),
+        ele,
+    ));
 }
 fn fuzz_scene(d: &[u8]) {
     if let Ok(s) = std::str::from_utf8(d)
@@ -93,8 +117,16 @@ fn fuzz_scene(d: &[u8]) {
     {
         // Only small generated meshes: a fuzzed cell count must not exhaust memory.
         let small = scene.spec.mesh.path.is_none()
-            && scene.spec.mesh.box_.is_none_or(|b| b.cells.iter().product::<usize>() <= 64)
-            && scene.spec.mesh.cylinder.is_none_or(|c| c.cells[0] * c.cells[1] <= 16);
+            && scene
+                .spec
+                .mesh
+                .box_
+                .is_none_or(|b| b.cells.iter().product::<usize>() <= 64)
+            && scene
+                .spec
+                .mesh
+                .cylinder
+                .is_none_or(|c| c.cells[0] * c.cells[1] <= 16);
         if small {
             let _ = romflex::scene::prepare(&scene);
         }
@@ -181,7 +213,10 @@ fn main() {
                 break;
             }
         }
-        println!("{name}: {execs} inputs in {secs} s, {}", if failed { "FAILED" } else { "no panic" });
+        println!(
+            "{name}: {execs} inputs in {secs} s, {}",
+            if failed { "FAILED" } else { "no panic" }
+        );
     }
     std::process::exit(i32::from(failed));
 }

@@ -11,7 +11,11 @@ use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 
 #[derive(Parser)]
-#[command(name = "romflex", version, about = "Fast, accurate reduced-order elastodynamics on tet meshes")]
+#[command(
+    name = "romflex",
+    version,
+    about = "Fast, accurate reduced-order elastodynamics on tet meshes"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -59,7 +63,9 @@ fn progress_bar(json: bool) -> indicatif::ProgressBar {
         return indicatif::ProgressBar::hidden();
     }
     let bar = indicatif::ProgressBar::new(0);
-    if let Ok(style) = indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} steps  {elapsed} (eta {eta})") {
+    if let Ok(style) =
+        indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} steps  {elapsed} (eta {eta})")
+    {
         bar.set_style(style);
     }
     bar
@@ -77,7 +83,9 @@ fn inspect(path: &Path, json: bool, reorient: bool) -> Result<()> {
     let (loaded, report) = load_mesh(path, ValidationOptions { reorient })?;
     let mesh = &loaded.mesh;
     let (lo, hi) = mesh.bounding_box();
-    let vols: Vec<f64> = (0..mesh.num_tets()).map(|t| mesh.signed_volume(t)).collect();
+    let vols: Vec<f64> = (0..mesh.num_tets())
+        .map(|t| mesh.signed_volume(t))
+        .collect();
     let min_vol = vols.iter().copied().fold(f64::INFINITY, f64::min);
     let out = json!({
         "file": path,
@@ -97,7 +105,14 @@ fn inspect(path: &Path, json: bool, reorient: bool) -> Result<()> {
     } else {
         warn(false, &report.warnings);
         println!("{}", path.display());
-        for k in ["vertices", "tets", "volume", "boundary_faces", "components", "min_tet_volume"] {
+        for k in [
+            "vertices",
+            "tets",
+            "volume",
+            "boundary_faces",
+            "components",
+            "min_tet_volume",
+        ] {
             println!("  {k:16} {}", out[k]);
         }
         println!("  bounding box     {:?} .. {:?}", lo, hi);
@@ -112,7 +127,10 @@ fn simulate(path: &Path, json: bool, out: Option<PathBuf>) -> Result<()> {
     }
     let report = run_scene(&scene, |_| {}, &progress_bar(json))?;
     if json {
-        println!("{}", serde_json::to_string(&report).expect("report serializes"));
+        println!(
+            "{}",
+            serde_json::to_string(&report).expect("report serializes")
+        );
     } else {
         warn(false, &report.warnings);
         println!(
@@ -124,7 +142,11 @@ fn simulate(path: &Path, json: bool, out: Option<PathBuf>) -> Result<()> {
             report.seconds.per_step_median,
             report.seconds.total
         );
-        println!("{} frames written to {}", report.frames, report.output_dir.display());
+        println!(
+            "{} frames written to {}",
+            report.frames,
+            report.output_dir.display()
+        );
     }
     Ok(())
 }
@@ -141,11 +163,17 @@ fn demo(out: &Path, json: bool) -> Result<()> {
         |view| {
             if view.step == 0 {
                 let rest = &view.sim.x;
-                let xmax = rest.chunks_exact(3).map(|p| p[0]).fold(f64::NEG_INFINITY, f64::max);
-                tip_vertices = (0..rest.len() / 3).filter(|&v| rest[3 * v] >= xmax - 1e-9).collect();
+                let xmax = rest
+                    .chunks_exact(3)
+                    .map(|p| p[0])
+                    .fold(f64::NEG_INFINITY, f64::max);
+                tip_vertices = (0..rest.len() / 3)
+                    .filter(|&v| rest[3 * v] >= xmax - 1e-9)
+                    .collect();
             }
             let u = view.sim.displacement();
-            let z = tip_vertices.iter().map(|&v| u[3 * v + 2]).sum::<f64>() / tip_vertices.len() as f64;
+            let z =
+                tip_vertices.iter().map(|&v| u[3 * v + 2]).sum::<f64>() / tip_vertices.len() as f64;
             tip.push((view.time, z));
         },
         &progress_bar(json),
@@ -156,9 +184,14 @@ fn demo(out: &Path, json: bool) -> Result<()> {
         "romflex demo: cantilever tip deflection (stable Neo-Hookean, implicit Euler)",
         "time (s)",
         "tip displacement z (m)",
-        &[romflex::plot::Series { name: "tip z", points: &tip }],
+        &[romflex::plot::Series {
+            name: "tip z",
+            points: &tip,
+        }],
     )?;
-    let csv: String = std::iter::once("time,tip_z\n".to_string()).chain(tip.iter().map(|(t, z)| format!("{t},{z}\n"))).collect();
+    let csv: String = std::iter::once("time,tip_z\n".to_string())
+        .chain(tip.iter().map(|(t, z)| format!("{t},{z}\n")))
+        .collect();
     write_file(&out.join("tip_deflection.csv"), csv.as_bytes())?;
     let lowest = tip.iter().map(|p| p.1).fold(f64::INFINITY, f64::min);
     if json {
@@ -194,25 +227,50 @@ fn convert(input: &Path, output: &Path, reorient: bool) -> Result<()> {
             ele
         }
         Some("vtu") => {
-            let labels: Vec<i32> = loaded.labels.clone().unwrap_or_else(|| vec![0; m.num_tets()]);
+            let labels: Vec<i32> = loaded
+                .labels
+                .clone()
+                .unwrap_or_else(|| vec![0; m.num_tets()]);
             vtu::write(m, &m.vertices, &[], &[vtu::Field::Int("label", &labels)])
         }
         Some("obj") => obj::write_boundary(m, &m.vertices),
-        _ => return Err(Error::Unsupported(format!("{}: output must end in .mesh, .msh, .node/.ele, .vtu or .obj", output.display()))),
+        _ => {
+            return Err(Error::Unsupported(format!(
+                "{}: output must end in .mesh, .msh, .node/.ele, .vtu or .obj",
+                output.display()
+            )));
+        }
     };
-    let output = if output.extension().is_some_and(|e| e == "node") { output.with_extension("ele") } else { output.to_path_buf() };
+    let output = if output.extension().is_some_and(|e| e == "node") {
+        output.with_extension("ele")
+    } else {
+        output.to_path_buf()
+    };
     write_file(&output, text.as_bytes())?;
-    println!("wrote {} ({} vertices, {} tets)", output.display(), m.num_vertices(), m.num_tets());
+    println!(
+        "wrote {} ({} vertices, {} tets)",
+        output.display(),
+        m.num_vertices(),
+        m.num_tets()
+    );
     Ok(())
 }
 
 fn main() {
     let cli = Cli::parse();
     let result = match cli.command {
-        Command::Inspect { mesh, json, reorient } => inspect(&mesh, json, reorient),
+        Command::Inspect {
+            mesh,
+            json,
+            reorient,
+        } => inspect(&mesh, json, reorient),
         Command::Simulate { scene, json, out } => simulate(&scene, json, out),
         Command::Demo { out, json } => demo(&out, json),
-        Command::Convert { input, output, reorient } => convert(&input, &output, reorient),
+        Command::Convert {
+            input,
+            output,
+            reorient,
+        } => convert(&input, &output, reorient),
     };
     if let Err(e) = result {
         eprintln!("error: {e}");

@@ -41,7 +41,9 @@ gravity = [0.0, 0.0, -9.81]
     let stats = sim.solve_static().unwrap();
     assert!(stats.converged, "{stats:?}");
     let u = sim.displacement();
-    let tip: Vec<usize> = (0..prep.mesh.num_vertices()).filter(|&v| prep.mesh.vertices[v][0] > 1.0 - 1e-9).collect();
+    let tip: Vec<usize> = (0..prep.mesh.num_vertices())
+        .filter(|&v| prep.mesh.vertices[v][0] > 1.0 - 1e-9)
+        .collect();
     -tip.iter().map(|&v| u[3 * v + 2]).sum::<f64>() / tip.len() as f64
 }
 
@@ -56,11 +58,21 @@ fn static_cantilever_converges_to_euler_bernoulli() {
     for cells in levels {
         let d = tip_deflection(cells);
         let rel = (d - analytic).abs() / analytic;
-        eprintln!("cells {cells:?} ({} tets): tip {d:.6e}, Euler–Bernoulli {analytic:.6e}, rel. error {rel:.4}", 6 * cells.iter().product::<usize>());
+        eprintln!(
+            "cells {cells:?} ({} tets): tip {d:.6e}, Euler–Bernoulli {analytic:.6e}, rel. error {rel:.4}",
+            6 * cells.iter().product::<usize>()
+        );
         errors.push(rel);
     }
     for w in errors.windows(2) {
-        assert!(w[1] < w[0], "error does not fall under refinement: {errors:?}");
+        assert!(
+            w[1] < w[0],
+            "error does not fall under refinement: {errors:?}"
+        );
     }
-    assert!(*errors.last().unwrap() < 0.05, "finest mesh is {:.1}% off Euler–Bernoulli", 100.0 * errors.last().unwrap());
+    assert!(
+        *errors.last().unwrap() < 0.05,
+        "finest mesh is {:.1}% off Euler–Bernoulli",
+        100.0 * errors.last().unwrap()
+    );
 }

@@ -43,7 +43,10 @@ density = 1000.0
 #[test]
 fn energy_never_grows_without_forcing() {
     for model in ["linear", "arap", "corotational", "stable-neo-hookean"] {
-        let text = scene(model, "[initial]\nvelocity = [0.0, 0.0, 1.0]\nangular_velocity = [0.0, 0.0, 3.0]\n[solve]\ndt = 0.01\ngravity = [0.0, 0.0, 0.0]\n");
+        let text = scene(
+            model,
+            "[initial]\nvelocity = [0.0, 0.0, 1.0]\nangular_velocity = [0.0, 0.0, 3.0]\n[solve]\ndt = 0.01\ngravity = [0.0, 0.0, 0.0]\n",
+        );
         let (mut sim, _) = sim_from(&text);
         let mut e = sim.total_energy().unwrap();
         let e0 = e;
@@ -51,7 +54,10 @@ fn energy_never_grows_without_forcing() {
             let stats = sim.step().unwrap();
             assert!(stats.converged, "{model} step {step}: {stats:?}");
             let en = sim.total_energy().unwrap();
-            assert!(en <= e + 1e-9 * e0, "{model}: energy grew at step {step}: {e} -> {en}");
+            assert!(
+                en <= e + 1e-9 * e0,
+                "{model}: energy grew at step {step}: {e} -> {en}"
+            );
             e = en;
         }
         if model == "linear" {
@@ -59,14 +65,20 @@ fn energy_never_grows_without_forcing() {
             // drifts without force and its energy is conserved.
             assert!((e - e0).abs() <= 1e-10 * e0, "linear: {e0} -> {e}");
         } else {
-            assert!(e < (1.0 - 1e-6) * e0, "{model}: implicit Euler should dissipate ({e0} -> {e})");
+            assert!(
+                e < (1.0 - 1e-6) * e0,
+                "{model}: implicit Euler should dissipate ({e0} -> {e})"
+            );
         }
     }
 }
 
 #[test]
 fn gravity_with_pins_dissipates_total_energy() {
-    let text = scene("stable-neo-hookean", "[[pin]]\naxis = \"x\"\nbelow = 0.0\n[solve]\ndt = 0.02\n");
+    let text = scene(
+        "stable-neo-hookean",
+        "[[pin]]\naxis = \"x\"\nbelow = 0.0\n[solve]\ndt = 0.02\n",
+    );
     let (mut sim, _) = sim_from(&text);
     let mut e = sim.total_energy().unwrap();
     for _ in 0..100 {
@@ -75,12 +87,18 @@ fn gravity_with_pins_dissipates_total_energy() {
         assert!(en <= e + 1e-9 * e.abs().max(1.0));
         e = en;
     }
-    assert!(e < 0.0, "the beam should have sagged, releasing potential energy");
+    assert!(
+        e < 0.0,
+        "the beam should have sagged, releasing potential energy"
+    );
 }
 
 #[test]
 fn free_body_conserves_linear_momentum_and_translates_rigidly() {
-    let text = scene("corotational", "[initial]\nvelocity = [0.3, -0.2, 0.1]\nangular_velocity = [1.0, 2.0, 0.5]\n[solve]\ngravity = [0.0, 0.0, 0.0]\n");
+    let text = scene(
+        "corotational",
+        "[initial]\nvelocity = [0.3, -0.2, 0.1]\nangular_velocity = [1.0, 2.0, 0.5]\n[solve]\ngravity = [0.0, 0.0, 0.0]\n",
+    );
     let (mut sim, _) = sim_from(&text);
     let momentum = |s: &FullSpaceSim| {
         let mut p = [0.0; 3];
@@ -98,11 +116,17 @@ fn free_body_conserves_linear_momentum_and_translates_rigidly() {
     let p1 = momentum(&sim);
     let total: f64 = sim.vertex_mass.iter().sum();
     for d in 0..3 {
-        assert!((p1[d] - p0[d]).abs() <= 1e-9 * total, "momentum drift {p0:?} -> {p1:?}");
+        assert!(
+            (p1[d] - p0[d]).abs() <= 1e-9 * total,
+            "momentum drift {p0:?} -> {p1:?}"
+        );
     }
 
     // Pure translation has no strain: x(t) = X + v t exactly.
-    let text = scene("stable-neo-hookean", "[initial]\nvelocity = [0.3, -0.2, 0.1]\n[solve]\ngravity = [0.0, 0.0, 0.0]\n");
+    let text = scene(
+        "stable-neo-hookean",
+        "[initial]\nvelocity = [0.3, -0.2, 0.1]\n[solve]\ngravity = [0.0, 0.0, 0.0]\n",
+    );
     let (mut sim, prep) = sim_from(&text);
     for _ in 0..20 {
         sim.step().unwrap();
@@ -119,18 +143,33 @@ fn free_body_conserves_linear_momentum_and_translates_rigidly() {
 #[test]
 fn heavy_damping_relaxes_to_static_equilibrium() {
     let base = "[[pin]]\naxis = \"x\"\nbelow = 0.0\n";
-    let (mut stat, _) = sim_from(&format!("{}[solve]\nkind = \"static\"\n", scene("stable-neo-hookean", base)));
+    let (mut stat, _) = sim_from(&format!(
+        "{}[solve]\nkind = \"static\"\n",
+        scene("stable-neo-hookean", base)
+    ));
     stat.solve_static().unwrap();
-    let (mut dynm, _) = sim_from(&format!("{}[solve]\ndt = 0.05\nrayleigh_alpha = 20.0\n", scene("stable-neo-hookean", base)));
+    let (mut dynm, _) = sim_from(&format!(
+        "{}[solve]\ndt = 0.05\nrayleigh_alpha = 20.0\n",
+        scene("stable-neo-hookean", base)
+    ));
     for _ in 0..400 {
         dynm.step().unwrap();
     }
     let us = stat.displacement();
     let ud = dynm.displacement();
-    let num: f64 = us.iter().zip(&ud).map(|(a, b)| (a - b).powi(2)).sum::<f64>().sqrt();
+    let num: f64 = us
+        .iter()
+        .zip(&ud)
+        .map(|(a, b)| (a - b).powi(2))
+        .sum::<f64>()
+        .sqrt();
     let den: f64 = us.iter().map(|a| a * a).sum::<f64>().sqrt();
     assert!(den > 1e-3, "the static solution should deflect");
-    assert!(num / den < 1e-6, "damped dynamics ended {:.2e} (relative) from statics", num / den);
+    assert!(
+        num / den < 1e-6,
+        "damped dynamics ended {:.2e} (relative) from statics",
+        num / den
+    );
 }
 
 #[test]
@@ -146,16 +185,31 @@ fn consistent_and_lumped_mass_agree_to_discretization_error() {
         sim.displacement()
     };
     let (a, b) = (run("lumped"), run("consistent"));
-    let num: f64 = a.iter().zip(&b).map(|(x, y)| (x - y).powi(2)).sum::<f64>().sqrt();
+    let num: f64 = a
+        .iter()
+        .zip(&b)
+        .map(|(x, y)| (x - y).powi(2))
+        .sum::<f64>()
+        .sqrt();
     let den: f64 = a.iter().map(|x| x * x).sum::<f64>().sqrt();
-    assert!(num / den < 0.05 && num > 0.0, "relative difference {}", num / den);
+    assert!(
+        num / den < 0.05 && num > 0.0,
+        "relative difference {}",
+        num / den
+    );
 }
 
 #[test]
 fn results_are_identical_for_one_and_two_threads() {
-    let text = scene("stable-neo-hookean", "[[pin]]\naxis = \"x\"\nbelow = 0.0\n[initial]\nangular_velocity = [1.0, 0.0, 2.0]\n");
+    let text = scene(
+        "stable-neo-hookean",
+        "[[pin]]\naxis = \"x\"\nbelow = 0.0\n[initial]\nangular_velocity = [1.0, 0.0, 2.0]\n",
+    );
     let run = |threads: usize| {
-        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
         pool.install(|| {
             let (mut sim, _) = sim_from(&text);
             for _ in 0..15 {
@@ -165,7 +219,10 @@ fn results_are_identical_for_one_and_two_threads() {
         })
     };
     let (a, b) = (run(1), run(2));
-    assert!(a.iter().zip(&b).all(|(p, q)| p.to_bits() == q.to_bits()), "trajectories differ between 1 and 2 threads");
+    assert!(
+        a.iter().zip(&b).all(|(p, q)| p.to_bits() == q.to_bits()),
+        "trajectories differ between 1 and 2 threads"
+    );
 }
 
 #[test]
@@ -193,15 +250,24 @@ max_iters = 100
     );
     let (mut sim, prep) = sim_from(&text);
     let youngs = prep.materials.youngs();
-    let (lo, hi) = youngs.iter().fold((f64::INFINITY, 0.0f64), |(a, b), &y| (a.min(y), b.max(y)));
-    assert!(hi / lo >= 1e5, "the scene should have a 1e5 stiffness contrast");
+    let (lo, hi) = youngs
+        .iter()
+        .fold((f64::INFINITY, 0.0f64), |(a, b), &y| (a.min(y), b.max(y)));
+    assert!(
+        hi / lo >= 1e5,
+        "the scene should have a 1e5 stiffness contrast"
+    );
     let e0 = sim.total_energy().unwrap();
     let mut e = e0;
     for step in 0..500 {
-        sim.step().unwrap_or_else(|err| panic!("step {step}: {err}"));
+        sim.step()
+            .unwrap_or_else(|err| panic!("step {step}: {err}"));
         assert!(sim.x.iter().all(|v| v.is_finite()), "NaN at step {step}");
         let en = sim.total_energy().unwrap();
-        assert!(en <= e + 1e-8 * e0, "energy grew at step {step}: {e} -> {en}");
+        assert!(
+            en <= e + 1e-8 * e0,
+            "energy grew at step {step}: {e} -> {en}"
+        );
         e = en;
     }
 }

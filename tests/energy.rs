@@ -6,9 +6,16 @@ use common::Rng;
 use nalgebra::Matrix3;
 use romflex::fem::{EnergyModel, Lame};
 
-const MODELS: [EnergyModel; 4] =
-    [EnergyModel::Linear, EnergyModel::Arap, EnergyModel::Corotational, EnergyModel::StableNeoHookean];
-const LAME: Lame = Lame { mu: 3.0, lambda: 7.0 };
+const MODELS: [EnergyModel; 4] = [
+    EnergyModel::Linear,
+    EnergyModel::Arap,
+    EnergyModel::Corotational,
+    EnergyModel::StableNeoHookean,
+];
+const LAME: Lame = Lame {
+    mu: 3.0,
+    lambda: 7.0,
+};
 
 fn random_f(rng: &mut Rng, spread: f64) -> Matrix3<f64> {
     Matrix3::from_fn(|i, j| if i == j { 1.0 } else { 0.0 } + spread * rng.sym())
@@ -40,9 +47,14 @@ fn stress_matches_finite_differences_of_energy() {
                 fp[k] += h;
                 let mut fm = f;
                 fm[k] -= h;
-                let fd = (model.density(&fp, LAME).unwrap() - model.density(&fm, LAME).unwrap()) / (2.0 * h);
+                let fd = (model.density(&fp, LAME).unwrap() - model.density(&fm, LAME).unwrap())
+                    / (2.0 * h);
                 let scale = p.norm().max(1.0);
-                assert!((fd - p[k]).abs() <= 1e-6 * scale, "{model:?} entry {k}: P = {}, FD = {fd}", p[k]);
+                assert!(
+                    (fd - p[k]).abs() <= 1e-6 * scale,
+                    "{model:?} entry {k}: P = {}, FD = {fd}",
+                    p[k]
+                );
             }
         }
     }
@@ -84,10 +96,17 @@ fn projected_hessian_is_psd_and_exact_where_hessian_is_psd() {
             let ep = hp.symmetric_eigen().eigenvalues;
             let e = h.symmetric_eigen().eigenvalues;
             let scale = h.norm();
-            assert!(ep.min() >= -1e-10 * scale, "{model:?}: projected Hessian has eigenvalue {}", ep.min());
+            assert!(
+                ep.min() >= -1e-10 * scale,
+                "{model:?}: projected Hessian has eigenvalue {}",
+                ep.min()
+            );
             assert!((hp - hp.transpose()).norm() <= 1e-12 * scale);
             if e.min() >= 0.0 {
-                assert!((hp - h).norm() <= 1e-10 * scale, "{model:?}: projection changed a PSD Hessian");
+                assert!(
+                    (hp - h).norm() <= 1e-10 * scale,
+                    "{model:?}: projection changed a PSD Hessian"
+                );
             }
         }
     }
@@ -99,10 +118,16 @@ fn every_model_linearizes_to_linear_elasticity_at_rest() {
     let lin = EnergyModel::Linear.hessian(&id, LAME, false).unwrap();
     for model in MODELS {
         let (psi, p) = model.density_and_stress(&id, LAME).unwrap();
-        assert!(psi.abs() < 1e-14 && p.norm() < 1e-14, "{model:?} is not stress-free at rest");
+        assert!(
+            psi.abs() < 1e-14 && p.norm() < 1e-14,
+            "{model:?} is not stress-free at rest"
+        );
         if model != EnergyModel::Arap {
             let h = model.hessian(&id, LAME, false).unwrap();
-            assert!((h - lin).norm() < 1e-10, "{model:?} rest Hessian differs from linear elasticity");
+            assert!(
+                (h - lin).norm() < 1e-10,
+                "{model:?} rest Hessian differs from linear elasticity"
+            );
         }
     }
 }
@@ -111,7 +136,11 @@ fn every_model_linearizes_to_linear_elasticity_at_rest() {
 fn rotation_invariance_of_nonlinear_models() {
     let mut rng = Rng(3);
     let r = common::rotation([0.3, -1.0, 0.2], 1.1);
-    for model in [EnergyModel::Arap, EnergyModel::Corotational, EnergyModel::StableNeoHookean] {
+    for model in [
+        EnergyModel::Arap,
+        EnergyModel::Corotational,
+        EnergyModel::StableNeoHookean,
+    ] {
         let f = random_f(&mut rng, 0.4);
         let a = model.density(&f, LAME).unwrap();
         let b = model.density(&(r * f), LAME).unwrap();

@@ -9,14 +9,24 @@ use romflex::linalg::{DofMap, Pattern};
 use romflex::mesh::{TetMesh, generate};
 use std::sync::Arc;
 
-const STEEL_ISH: Material = Material { youngs: 2.0e5, poisson: 0.3, density: 1000.0 };
+const STEEL_ISH: Material = Material {
+    youngs: 2.0e5,
+    poisson: 0.3,
+    density: 1000.0,
+};
 
 /// A box with every vertex jittered so no symmetry hides an error.
 fn jittered_box(cells: [usize; 3]) -> TetMesh {
     let mut m = generate::box_mesh([1.0, 0.6, 0.4], cells).unwrap();
     let mut rng = Rng(11);
     let h = 0.15 / cells[0] as f64;
-    m.map_vertices(|p| [p[0] + h * rng.sym(), p[1] + h * rng.sym(), p[2] + h * rng.sym()]);
+    m.map_vertices(|p| {
+        [
+            p[0] + h * rng.sym(),
+            p[1] + h * rng.sym(),
+            p[2] + h * rng.sym(),
+        ]
+    });
     assert!((0..m.num_tets()).all(|t| m.signed_volume(t) > 0.0));
     m
 }
@@ -31,7 +41,11 @@ fn setup(cells: [usize; 3]) -> Setup {
     let mesh = jittered_box(cells);
     let geom = Arc::new(ElementGeometry::new(&mesh).unwrap());
     let pattern = Pattern::new(&mesh, DofMap::all_free(mesh.num_vertices()));
-    Setup { mesh, geom, pattern }
+    Setup {
+        mesh,
+        geom,
+        pattern,
+    }
 }
 
 fn lame(s: &Setup) -> Vec<romflex::fem::Lame> {
@@ -62,7 +76,10 @@ fn rigid_motions_are_in_the_kernel_of_k() {
             .collect();
         let ku = k.mul_vec(&u);
         let norm = ku.iter().fold(0.0f64, |a, b| a.max(b.abs()));
-        assert!(norm <= 1e-11 * scale, "mode {mode}: |K u|∞ = {norm:e} (scale {scale:e})");
+        assert!(
+            norm <= 1e-11 * scale,
+            "mode {mode}: |K u|∞ = {norm:e} (scale {scale:e})"
+        );
     }
 }
 
@@ -70,13 +87,24 @@ fn rigid_motions_are_in_the_kernel_of_k() {
 fn uniform_strain_energy_is_exact() {
     let s = setup([3, 3, 3]);
     let k = stiffness_matrix(&s.mesh, s.geom.clone(), lame(&s), &s.pattern);
-    let eps = nalgebra::Matrix3::new(0.01, 0.002, -0.003, 0.002, -0.004, 0.005, -0.003, 0.005, 0.007);
-    let u: Vec<f64> = s.mesh.vertices.iter().flat_map(|p| (eps * nalgebra::Vector3::from(*p)).data.0[0]).collect();
+    let eps = nalgebra::Matrix3::new(
+        0.01, 0.002, -0.003, 0.002, -0.004, 0.005, -0.003, 0.005, 0.007,
+    );
+    let u: Vec<f64> = s
+        .mesh
+        .vertices
+        .iter()
+        .flat_map(|p| (eps * nalgebra::Vector3::from(*p)).data.0[0])
+        .collect();
     let utku: f64 = u.iter().zip(k.mul_vec(&u)).map(|(a, b)| a * b).sum();
     let l = STEEL_ISH.lame();
     let w = l.mu * eps.norm_squared() + 0.5 * l.lambda * eps.trace().powi(2);
     let vol = s.mesh.total_volume();
-    assert!((utku - 2.0 * vol * w).abs() <= 1e-10 * utku.abs(), "uᵀKu = {utku}, 2·vol·W = {}", 2.0 * vol * w);
+    assert!(
+        (utku - 2.0 * vol * w).abs() <= 1e-10 * utku.abs(),
+        "uᵀKu = {utku}, 2·vol·W = {}",
+        2.0 * vol * w
+    );
 }
 
 /// Independent cotangent Laplacian: for edge (i, j) of a tet with opposite edge (k, l),
@@ -128,7 +156,10 @@ fn diagonal_blocks_of_k_sum_to_scaled_cotangent_laplacian() {
             max_val = max_val.max(want.abs());
         }
     }
-    assert!(max_err <= 1e-10 * max_val, "max error {max_err:e} vs entries up to {max_val:e}");
+    assert!(
+        max_err <= 1e-10 * max_val,
+        "max error {max_err:e} vs entries up to {max_val:e}"
+    );
 }
 
 #[test]
@@ -136,14 +167,26 @@ fn masses_sum_to_total_mass() {
     let s = setup([3, 2, 2]);
     let rho = vec![STEEL_ISH.density; s.mesh.num_tets()];
     let total = STEEL_ISH.density * s.mesh.total_volume();
-    let lumped: f64 = mass::lumped_vertex_masses(&s.mesh, &s.geom, &rho).iter().sum();
+    let lumped: f64 = mass::lumped_vertex_masses(&s.mesh, &s.geom, &rho)
+        .iter()
+        .sum();
     assert!((lumped - total).abs() <= 1e-12 * total);
     let m = mass::consistent_mass(&s.pattern, &s.geom, &rho);
-    let ones_x: Vec<f64> = (0..s.mesh.num_vertices()).flat_map(|_| [1.0, 0.0, 0.0]).collect();
-    let mx: f64 = m.mul_vec(&ones_x).iter().zip(&ones_x).map(|(a, b)| a * b).sum();
+    let ones_x: Vec<f64> = (0..s.mesh.num_vertices())
+        .flat_map(|_| [1.0, 0.0, 0.0])
+        .collect();
+    let mx: f64 = m
+        .mul_vec(&ones_x)
+        .iter()
+        .zip(&ones_x)
+        .map(|(a, b)| a * b)
+        .sum();
     assert!((mx - total).abs() <= 1e-12 * total);
     // Consistent mass is SPD: its smallest eigenvalue is positive.
-    let e = m.to_dense().self_adjoint_eigenvalues(faer::Side::Lower).unwrap();
+    let e = m
+        .to_dense()
+        .self_adjoint_eigenvalues(faer::Side::Lower)
+        .unwrap();
     assert!(e[0] > 0.0);
 }
 
@@ -154,7 +197,11 @@ fn deformed(mesh: &TetMesh, seed: u64, amp: f64) -> Vec<f64> {
         .iter()
         .flat_map(|p| {
             let q = r * nalgebra::Vector3::from(*p);
-            [q[0] + amp * rng.sym(), q[1] + amp * rng.sym(), q[2] + amp * rng.sym()]
+            [
+                q[0] + amp * rng.sym(),
+                q[1] + amp * rng.sym(),
+                q[2] + amp * rng.sym(),
+            ]
         })
         .collect()
 }
@@ -162,27 +209,50 @@ fn deformed(mesh: &TetMesh, seed: u64, amp: f64) -> Vec<f64> {
 #[test]
 fn mesh_gradient_and_hessian_match_finite_differences() {
     let s = setup([2, 2, 1]);
-    for energy in [EnergyModel::Linear, EnergyModel::Arap, EnergyModel::Corotational, EnergyModel::StableNeoHookean] {
+    for energy in [
+        EnergyModel::Linear,
+        EnergyModel::Arap,
+        EnergyModel::Corotational,
+        EnergyModel::StableNeoHookean,
+    ] {
         let model = ElasticModel::new(&s.mesh, s.geom.clone(), energy, lame(&s));
         let x = deformed(&s.mesh, 5, 0.05);
         let (e0, grads) = model.element_gradients(&x).unwrap();
         assert!((e0 - model.energy(&x).unwrap()).abs() <= 1e-12 * e0.abs());
         let g = s.pattern.assemble_vector(&grads);
-        let hess = s.pattern.gather_matrix(&model.element_hessians(&x, false).unwrap());
+        let hess = s
+            .pattern
+            .gather_matrix(&model.element_hessians(&x, false).unwrap());
         let h = 1e-6;
         let mut rng = Rng(9);
         let dir: Vec<f64> = x.iter().map(|_| rng.sym()).collect();
-        let shift = |s: f64| x.iter().zip(&dir).map(|(a, d)| a + s * d).collect::<Vec<_>>();
+        let shift = |s: f64| {
+            x.iter()
+                .zip(&dir)
+                .map(|(a, d)| a + s * d)
+                .collect::<Vec<_>>()
+        };
         let fd = (model.energy(&shift(h)).unwrap() - model.energy(&shift(-h)).unwrap()) / (2.0 * h);
         let an: f64 = g.iter().zip(&dir).map(|(a, b)| a * b).sum();
-        assert!((fd - an).abs() <= 1e-6 * an.abs().max(1.0), "{energy:?}: directional derivative {an} vs FD {fd}");
-        let gp = s.pattern.assemble_vector(&model.element_gradients(&shift(h)).unwrap().1);
-        let gm = s.pattern.assemble_vector(&model.element_gradients(&shift(-h)).unwrap().1);
+        assert!(
+            (fd - an).abs() <= 1e-6 * an.abs().max(1.0),
+            "{energy:?}: directional derivative {an} vs FD {fd}"
+        );
+        let gp = s
+            .pattern
+            .assemble_vector(&model.element_gradients(&shift(h)).unwrap().1);
+        let gm = s
+            .pattern
+            .assemble_vector(&model.element_gradients(&shift(-h)).unwrap().1);
         let hd = hess.mul_vec(&dir);
         let scale = hd.iter().fold(0.0f64, |a, b| a.max(b.abs()));
         for i in 0..g.len() {
             let fd = (gp[i] - gm[i]) / (2.0 * h);
-            assert!((fd - hd[i]).abs() <= 1e-5 * scale, "{energy:?}: (H d)[{i}] = {} vs FD {fd}", hd[i]);
+            assert!(
+                (fd - hd[i]).abs() <= 1e-5 * scale,
+                "{energy:?}: (H d)[{i}] = {} vs FD {fd}",
+                hd[i]
+            );
         }
     }
 }
@@ -191,18 +261,41 @@ fn mesh_gradient_and_hessian_match_finite_differences() {
 fn assembly_is_identical_for_one_and_two_threads() {
     let s = setup([6, 5, 4]);
     let x = deformed(&s.mesh, 2, 0.05);
-    let model = ElasticModel::new(&s.mesh, s.geom.clone(), EnergyModel::StableNeoHookean, lame(&s));
+    let model = ElasticModel::new(
+        &s.mesh,
+        s.geom.clone(),
+        EnergyModel::StableNeoHookean,
+        lame(&s),
+    );
     let run = |threads: usize| {
-        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
         pool.install(|| {
             let (e, grads) = model.element_gradients(&x).unwrap();
-            let h = s.pattern.gather_matrix(&model.element_hessians(&x, true).unwrap());
-            (e, s.pattern.assemble_vector(&grads), h.values, model.energy(&x).unwrap())
+            let h = s
+                .pattern
+                .gather_matrix(&model.element_hessians(&x, true).unwrap());
+            (
+                e,
+                s.pattern.assemble_vector(&grads),
+                h.values,
+                model.energy(&x).unwrap(),
+            )
         })
     };
     let (a, b) = (run(1), run(2));
     assert_eq!(a.0.to_bits(), b.0.to_bits());
     assert_eq!(a.3.to_bits(), b.3.to_bits());
-    assert!(a.1.iter().zip(&b.1).all(|(p, q)| p.to_bits() == q.to_bits()));
-    assert!(a.2.iter().zip(&b.2).all(|(p, q)| p.to_bits() == q.to_bits()));
+    assert!(
+        a.1.iter()
+            .zip(&b.1)
+            .all(|(p, q)| p.to_bits() == q.to_bits())
+    );
+    assert!(
+        a.2.iter()
+            .zip(&b.2)
+            .all(|(p, q)| p.to_bits() == q.to_bits())
+    );
 }

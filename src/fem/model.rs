@@ -138,7 +138,18 @@ impl ElasticModel {
 
     /// All element Hessians at `x`, in parallel.
     pub fn element_hessians(&self, x: &[f64], project: bool) -> Result<Vec<ElementMatrix>> {
-        (0..self.num_tets()).into_par_iter().map(|t| self.element_hessian(t, x, project)).collect()
+        let mut out = vec![ElementMatrix::zeros(); self.num_tets()];
+        self.element_hessians_into(x, project, &mut out)?;
+        Ok(out)
+    }
+
+    /// [`Self::element_hessians`] into a reused buffer (Newton calls this every iteration;
+    /// reallocating ~1 KB per tet each time costs page faults on large meshes).
+    pub fn element_hessians_into(&self, x: &[f64], project: bool, out: &mut [ElementMatrix]) -> Result<()> {
+        out.par_iter_mut().enumerate().try_for_each(|(t, k)| {
+            *k = self.element_hessian(t, x, project)?;
+            Ok(())
+        })
     }
 }
 

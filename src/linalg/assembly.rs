@@ -10,7 +10,7 @@
 //! Layout: the three columns 3j, 3j+1, 3j+2 of free vertex j are contiguous in the value array
 //! and each holds, for every neighbour i of j (sorted), the three rows 3i..3i+2.
 
-use crate::mesh::{TetMesh, vertex_adjacency};
+use crate::mesh::TetMesh;
 use faer::sparse::{SparseColMatRef, SymbolicSparseColMat};
 use nalgebra::{SMatrix, SVector};
 use rayon::prelude::*;
@@ -89,9 +89,50 @@ pub struct Pattern {
 impl Pattern {
     pub fn new(mesh: &TetMesh, dofs: DofMap) -> Arc<Self> {
         let nf = dofs.num_free();
-        // Keep only tets' free corners, renumbered to free indices.
-        let free_tets: Vec<[u32; 4]> = mesh.tets.iter().map(|t| t.map(|v| dofs.free_index[v as usize])).collect();
-        let (vptr, neighbours) = free_adjacency(nf, &free_tets);
+        // Tets with corners renumbered to free indices (u32::MAX for pinned corners).
+        let free_tets: Vec<[u32; 4]> = mesh.tets.par_iter().map(|t| t.map(|v| dofs.free_index[v as usize])).collect();
+
+        // Incidence lists (counting sort, tet order within each vertex).
+        let mut inc_ptr = vec![0usize; nf + 1];
+        for t in &free_tets {
+            for &v in t.iter().filter(|&&v| v != u32::MAX) {
+                inc_ptr[v as usize + 1] += 1;
+            }
+        }
+        for i in 0..nf {
+            inc_ptr[i + 1] += inc_ptr[i];
+        }
+        let mut fill = inc_ptr.clone();
+        let mut incidences = vec![(0u32, 0u8); inc_ptr[nf]];
+        for (ti, t) in free_tets.iter().enumerate() {
+            for (c, &v) in t.iter().enumerate() {
+                if v != u32::MAX {
+                    incidences[fill[v as usize]] = (ti as u32, c as u8);
+                    fill[v as usize] += 1;
+                }
+            }
+        }
+
+        // Each free vertex's sorted free neighbours, from its incident tets (parallel, local).
+        let lists: Vec<Vec<u32>> = (0..nf)
+            .into_par_iter()
+            .map(|j| {
+                let mut l: Vec<u32> = incidences[inc_ptr[j]..inc_ptr[j + 1]]
+                    .iter()
+                    .flat_map(|&(t, _)| free_tets[t as usize])
+                    .filter(|&v| v != u32::MAX)
+                    .collect();
+                l.sort_unstable();
+                l.dedup();
+                l
+            })
+            .collect();
+        let mut vptr = Vec::with_capacity(nf + 1);
+        vptr.push(0usize);
+        for l in &lists {
+            vptr.push(vptr[vptr.len() - 1] + l.len());
+        }
+        let neighbours: Vec<u32> = lists.into_iter().flatten().collect();
 
         let slots: Vec<[u32; 16]> = free_tets
             .par_iter()
@@ -111,46 +152,38 @@ impl Pattern {
             })
             .collect();
 
-        let mut inc_count = vec![0usize; nf + 1];
-        for t in &free_tets {
-            for &v in t.iter().filter(|&&v| v != u32::MAX) {
-                inc_count[v as usize + 1] += 1;
-            }
-        }
-        for i in 0..nf {
-            inc_count[i + 1] += inc_count[i];
-        }
-        let inc_ptr = inc_count.clone();
-        let mut fill = inc_count;
-        let mut incidences = vec![(0u32, 0u8); inc_ptr[nf]];
-        for (ti, t) in free_tets.iter().enumerate() {
-            for (c, &v) in t.iter().enumerate() {
-                if v != u32::MAX {
-                    incidences[fill[v as usize]] = (ti as u32, c as u8);
-                    fill[v as usize] += 1;
-                }
-            }
-        }
-
+        // Scalar CSC structure: column 3j+d holds rows 3i..3i+2 of every neighbour i of j.
         let n = 3 * nf;
         let mut col_ptr = Vec::with_capacity(n + 1);
-        let mut row_idx = Vec::with_capacity(9 * neighbours.len());
-        let mut diag = vec![0usize; n];
         col_ptr.push(0usize);
         for j in 0..nf {
-            let list = &neighbours[vptr[j]..vptr[j + 1]];
-            for d in 0..3 {
-                for &i in list {
-                    for r in 0..3 {
-                        if i as usize == j && r == d {
-                            diag[3 * j + d] = row_idx.len();
-                        }
-                        row_idx.push(3 * i as usize + r);
-                    }
-                }
-                col_ptr.push(row_idx.len());
+            let deg = vptr[j + 1] - vptr[j];
+            for _ in 0..3 {
+                col_ptr.push(col_ptr[col_ptr.len() - 1] + 3 * deg);
             }
         }
+        let mut row_idx = vec![0usize; 9 * neighbours.len()];
+        let mut chunks: Vec<&mut [usize]> = Vec::with_capacity(nf);
+        let mut rest = row_idx.as_mut_slice();
+        for j in 0..nf {
+            let (head, tail) = rest.split_at_mut(9 * (vptr[j + 1] - vptr[j]));
+            chunks.push(head);
+            rest = tail;
+        }
+        chunks.into_par_iter().enumerate().for_each(|(j, out)| {
+            let list = &neighbours[vptr[j]..vptr[j + 1]];
+            let rows = list.iter().flat_map(|&i| (0..3).map(move |r| 3 * i as usize + r));
+            for (o, r) in out.iter_mut().zip(rows.clone().chain(rows.clone()).chain(rows)) {
+                *o = r;
+            }
+        });
+        let diag: Vec<usize> = (0..n)
+            .map(|c| {
+                let (j, d) = (c / 3, c % 3);
+                let p = neighbours[vptr[j]..vptr[j + 1]].binary_search(&(j as u32)).expect("vertex is its own neighbour");
+                col_ptr[c] + 3 * p + d
+            })
+            .collect();
         // new_checked validates the (sorted, in-range) structure built above.
         let symbolic = SymbolicSparseColMat::new_checked(n, n, col_ptr, None, row_idx);
         Arc::new(Pattern { dofs, vptr, neighbours, slots, inc_ptr, incidences, diag, symbolic })
@@ -235,20 +268,6 @@ impl Pattern {
         });
         out
     }
-}
-
-/// Vertex adjacency restricted to free vertices (pinned corners dropped).
-fn free_adjacency(nf: usize, free_tets: &[[u32; 4]]) -> (Vec<usize>, Vec<u32>) {
-    // Replace pinned corners by duplicates of a free corner so the shared adjacency code can be
-    // reused; tets with no free corner contribute nothing.
-    let compact: Vec<[u32; 4]> = free_tets
-        .iter()
-        .filter_map(|t| {
-            let f = *t.iter().find(|&&v| v != u32::MAX)?;
-            Some(t.map(|v| if v == u32::MAX { f } else { v }))
-        })
-        .collect();
-    vertex_adjacency(nf, &compact)
 }
 
 /// A square sparse matrix on a [`Pattern`] (free DOFs only).

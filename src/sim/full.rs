@@ -9,6 +9,7 @@
 
 use crate::error::{Error, Result};
 use crate::fem::{ElasticModel, ElementGeometry, EnergyModel, Lame, mass, stiffness_matrix};
+use crate::linalg::assembly::ElementMatrix;
 use crate::linalg::{BlockMatrix, DofMap, Pattern, SparseCholesky};
 use crate::mesh::TetMesh;
 use rayon::prelude::*;
@@ -77,6 +78,9 @@ pub struct StepStats {
     /// Newton decrement λ = sqrt(gᵀH⁻¹g) at the last iterate.
     pub final_decrement: f64,
     pub converged: bool,
+    /// Seconds spent assembling gradients and Hessians, and in sparse Cholesky (factor + solve).
+    pub assembly_s: f64,
+    pub linear_solve_s: f64,
 }
 
 enum Inertia {
@@ -99,6 +103,7 @@ pub struct FullSpaceSim {
     pub f_ext: Vec<f64>,
     chol: Option<SparseCholesky>,
     hessian: BlockMatrix,
+    element_buffer: Vec<ElementMatrix>,
     rest: Vec<f64>,
     pub time: f64,
 }
@@ -170,6 +175,7 @@ impl FullSpaceSim {
             f_ext,
             chol: None,
             hessian,
+            element_buffer: Vec::new(),
             rest,
             time: 0.0,
         })
@@ -314,15 +320,21 @@ impl FullSpaceSim {
             let mut dir: Vec<f64> = g.iter().map(|v| -v).collect();
             // The exact Hessian converges quadratically; when it is not positive definite the
             // PSD-projected one (always SPD with inertia or pins) is used for the rest of the solve.
+            let t = std::time::Instant::now();
             self.assemble_hessian(&full, project, inertia.is_some())?;
+            stats.assembly_s += t.elapsed().as_secs_f64();
+            let t = std::time::Instant::now();
             if !project && self.factor().is_err() {
                 project = true;
+                let ta = std::time::Instant::now();
                 self.assemble_hessian(&full, true, inertia.is_some())?;
+                stats.assembly_s += ta.elapsed().as_secs_f64();
             }
             if project {
                 self.factor_regularized()?;
             }
             self.chol.as_mut().expect("factored above").solve_in_place(&mut dir)?;
+            stats.linear_solve_s += t.elapsed().as_secs_f64();
             // Roundoff floor of the gradient: the summed terms' magnitudes plus the rounding of
             // the positions themselves propagated through the Hessian (|H|·|y|). A decrement
             // below the floor's decrement Σ noiseᵢ²/Hᵢᵢ carries no information.
@@ -373,8 +385,9 @@ impl FullSpaceSim {
     /// Assembles the Hessian of Φ at `full` into `self.hessian`.
     fn assemble_hessian(&mut self, full: &[f64], project: bool, dynamic: bool) -> Result<()> {
         let h = self.config.dt;
-        let hess = self.model.element_hessians(full, project)?;
-        self.pattern.gather_matrix_into(&hess, &mut self.hessian.values);
+        self.element_buffer.resize(self.model.num_tets(), ElementMatrix::zeros());
+        self.model.element_hessians_into(full, project, &mut self.element_buffer)?;
+        self.pattern.gather_matrix_into(&self.element_buffer, &mut self.hessian.values);
         if dynamic {
             match &self.inertia {
                 Inertia::Lumped(m) => {

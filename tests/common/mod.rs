@@ -5,7 +5,9 @@ use std::path::PathBuf;
 
 /// `../shared/data/<rel>` if present; tests that need it print a skip note otherwise.
 pub fn shared_data(rel: &str) -> Option<PathBuf> {
-    let p = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/data").join(rel);
+    let p = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../shared/data")
+        .join(rel);
     if p.exists() {
         Some(p)
     } else {
@@ -31,5 +33,9 @@ impl Rng {
 }
 
 pub fn rotation(axis: [f64; 3], angle: f64) -> nalgebra::Matrix3<f64> {
-    *nalgebra::Rotation3::from_axis_angle(&nalgebra::Unit::new_normalize(nalgebra::Vector3::from(axis)), angle).matrix()
+    *nalgebra::Rotation3::from_axis_angle(
+        &nalgebra::Unit::new_normalize(nalgebra::Vector3::from(axis)),
+        angle,
+    )
+    .matrix()
 }

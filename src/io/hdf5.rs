@@ -1,0 +1,79 @@
+//! HDF5 trajectories (feature `hdf5`), laid out for h5py:
+//!
+//! ```text
+//! /rest_positions   (n, 3) f64
+//! /tets             (m, 4) u32
+//! /frames/00000/positions   (n, 3) f64   attribute `time` (s)
+//! /frames/00000/velocities  (n, 3) f64
+//! ...
+//! ```
+
+use crate::error::{Error, Result};
+use crate::mesh::TetMesh;
+use ndarray::ArrayView2;
+use std::path::{Path, PathBuf};
+
+fn h5err(path: &Path) -> impl Fn(hdf5::Error) -> Error + '_ {
+    move |e| Error::io(path, std::io::Error::other(e.to_string()))
+}
+
+fn view(data: &[f64], cols: usize) -> ArrayView2<'_, f64> {
+    ArrayView2::from_shape((data.len() / cols, cols), data).expect("row-major (n, cols) data")
+}
+
+pub struct TrajectoryWriter {
+    path: PathBuf,
+    file: hdf5::File,
+    frames: usize,
+}
+
+impl TrajectoryWriter {
+    pub fn create(path: &Path, mesh: &TetMesh) -> Result<Self> {
+        let e = h5err(path);
+        let file = hdf5::File::create(path).map_err(&e)?;
+        let rest: Vec<f64> = mesh.vertices.iter().flatten().copied().collect();
+        file.new_dataset_builder().with_data(&view(&rest, 3)).create("rest_positions").map_err(&e)?;
+        let tets: Vec<u32> = mesh.tets.iter().flatten().copied().collect();
+        let tets = ndarray::ArrayView2::from_shape((mesh.tets.len(), 4), &tets[..]).expect("(m, 4) tets");
+        file.new_dataset_builder().with_data(&tets).create("tets").map_err(&e)?;
+        file.create_group("frames").map_err(&e)?;
+        Ok(TrajectoryWriter { path: path.to_path_buf(), file, frames: 0 })
+    }
+
+    /// Appends a frame of flat 3n positions and velocities.
+    pub fn append(&mut self, time: f64, x: &[f64], v: &[f64]) -> Result<()> {
+        let e = h5err(&self.path);
+        let g = self.file.create_group(&format!("frames/{:05}", self.frames)).map_err(&e)?;
+        g.new_dataset_builder().with_data(&view(x, 3)).create("positions").map_err(&e)?;
+        g.new_dataset_builder().with_data(&view(v, 3)).create("velocities").map_err(&e)?;
+        g.new_attr::<f64>().create("time").and_then(|a| a.write_scalar(&time)).map_err(&e)?;
+        self.frames += 1;
+        Ok(())
+    }
+}
+
+/// A trajectory read back: rest positions, tets, and (time, positions, velocities) per frame.
+pub struct Trajectory {
+    pub rest: Vec<f64>,
+    pub tets: Vec<u32>,
+    pub frames: Vec<(f64, Vec<f64>, Vec<f64>)>,
+}
+
+pub fn read_trajectory(path: &Path) -> Result<Trajectory> {
+    let e = h5err(path);
+    let file = hdf5::File::open(path).map_err(&e)?;
+    let rest = file.dataset("rest_positions").and_then(|d| d.read_raw::<f64>()).map_err(&e)?;
+    let tets = file.dataset("tets").and_then(|d| d.read_raw::<u32>()).map_err(&e)?;
+    let group = file.group("frames").map_err(&e)?;
+    let mut names = group.member_names().map_err(&e)?;
+    names.sort();
+    let mut frames = Vec::with_capacity(names.len());
+    for name in names {
+        let g = group.group(&name).map_err(&e)?;
+        let time = g.attr("time").and_then(|a| a.read_scalar::<f64>()).map_err(&e)?;
+        let x = g.dataset("positions").and_then(|d| d.read_raw::<f64>()).map_err(&e)?;
+        let v = g.dataset("velocities").and_then(|d| d.read_raw::<f64>()).map_err(&e)?;
+        frames.push((time, x, v));
+    }
+    Ok(Trajectory { rest, tets, frames })
+}

@@ -1,0 +1,143 @@
+//! The `romflex` binary end to end: JSON reports, frame output, demo, convert.
+
+mod common;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn romflex(args: &[&str], cwd: &Path) -> (i32, String, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_romflex")).args(args).current_dir(cwd).output().unwrap();
+    (out.status.code().unwrap_or(-1), String::from_utf8_lossy(&out.stdout).into(), String::from_utf8_lossy(&out.stderr).into())
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("romflex-cli-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+#[test]
+fn inspect_json_reports_counts_volume_boundary_components() {
+    let dir = tmp("inspect");
+    let mesh = romflex::mesh::generate::box_mesh([2.0, 1.0, 1.0], [4, 2, 2]).unwrap();
+    std::fs::write(dir.join("b.mesh"), romflex::mesh::io::medit::write(&mesh, None)).unwrap();
+    let (code, out, err) = romflex(&["inspect", "b.mesh", "--json"], &dir);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(out.trim()).expect("one JSON object");
+    assert_eq!(v["vertices"], 45);
+    assert_eq!(v["tets"], 96);
+    assert!((v["volume"].as_f64().unwrap() - 2.0).abs() < 1e-12);
+    assert_eq!(v["boundary_faces"], 4 * (4 * 2 + 4 * 2 + 2 * 2));
+    assert_eq!(v["components"], 1);
+    if let Some(fish) = common::shared_data("cd_fish/cd_fish.msh") {
+        let (code, out, _) = romflex(&["inspect", fish.to_str().unwrap(), "--json"], &dir);
+        assert_eq!(code, 0);
+        let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+        assert_eq!((v["vertices"].as_u64(), v["tets"].as_u64()), (Some(10000), Some(42205)));
+    }
+}
+
+#[test]
+fn simulate_json_writes_frames_and_reports_timings() {
+    let dir = tmp("simulate");
+    std::fs::write(
+        dir.join("s.toml"),
+        r#"
+[mesh]
+box = { size = [1.0, 0.1, 0.1], cells = [8, 1, 1] }
+[material]
+model = "corotational"
+youngs = 1e5
+poisson = 0.3
+density = 1000.0
+[[pin]]
+axis = "x"
+below = 0.0
+[solve]
+steps = 6
+[output]
+dir = "frames"
+formats = ["vtu", "obj", "mesh"]
+every = 2
+"#,
+    )
+    .unwrap();
+    let (code, out, err) = romflex(&["simulate", "s.toml", "--json"], &dir);
+    assert_eq!(code, 0, "{err}");
+    assert!(err.is_empty(), "no progress bar or warnings in --json mode: {err}");
+    let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+    assert_eq!(v["steps"], 6);
+    for k in ["precompute", "total", "per_step_median"] {
+        assert!(v["seconds"][k].as_f64().unwrap() >= 0.0, "{k}");
+    }
+    assert!(v["seconds"]["total"].as_f64().unwrap() >= v["seconds"]["precompute"].as_f64().unwrap());
+    assert_eq!(v["output_dir"], "frames");
+    let frames = dir.join("frames");
+    // Frames 0, 2, 4, 6.
+    for k in 0..4 {
+        assert!(frames.join(format!("frame_{k:05}.vtu")).exists());
+        assert!(frames.join(format!("surface_{k:05}.obj")).exists());
+        assert!(frames.join(format!("frame_{k:05}.mesh")).exists());
+    }
+    assert!(!frames.join("frame_00004.vtu").exists());
+    let pvd = std::fs::read_to_string(frames.join("frames.pvd")).unwrap();
+    assert_eq!(pvd.matches("<DataSet").count(), 4);
+    // The last MEDIT frame is a valid, sagged mesh.
+    let last = romflex::mesh::io::read_mesh(&frames.join("frame_00003.mesh")).unwrap().mesh;
+    let tip_z = last.vertices.iter().filter(|p| p[0] > 0.99).map(|p| p[2]).fold(f64::INFINITY, f64::min);
+    assert!(tip_z < 0.0, "the beam should sag under gravity");
+}
+
+#[test]
+fn demo_writes_frames_and_a_png_plot() {
+    let dir = tmp("demo");
+    let (code, out, err) = romflex(&["demo", "--out", "d", "--json"], &dir);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+    assert_eq!(v["steps"], 200);
+    let png = std::fs::read(dir.join("d/tip_deflection.png")).unwrap();
+    assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
+    assert!(dir.join("d/frames.pvd").exists());
+    let csv = std::fs::read_to_string(dir.join("d/tip_deflection.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 202);
+    // The tip swings below its rest position and comes back part of the way (damped oscillation).
+    let z: Vec<f64> = csv.lines().skip(1).map(|l| l.split(',').nth(1).unwrap().parse().unwrap()).collect();
+    let (imin, zmin) = z.iter().enumerate().fold((0, f64::INFINITY), |a, (i, &v)| if v < a.1 { (i, v) } else { a });
+    assert!(zmin < -0.05 && imin < 100);
+    assert!(z[imin..].iter().copied().fold(f64::NEG_INFINITY, f64::max) > zmin / 2.0);
+}
+
+#[test]
+fn convert_writes_every_format() {
+    let dir = tmp("convert");
+    let mesh = romflex::mesh::generate::cylinder_mesh(0.5, 2.0, [4, 2]).unwrap();
+    std::fs::write(dir.join("c.msh"), romflex::mesh::io::gmsh::write_v22_binary(&mesh)).unwrap();
+    for out in ["c.mesh", "c2.msh", "c.node", "c.vtu", "c.obj"] {
+        let (code, _, err) = romflex(&["convert", "c.msh", out], &dir);
+        assert_eq!(code, 0, "{out}: {err}");
+    }
+    for f in ["c.mesh", "c2.msh", "c.ele"] {
+        let back = romflex::mesh::io::read_mesh(&dir.join(f)).unwrap().mesh;
+        assert_eq!(back, mesh, "{f}");
+    }
+}
+
+#[cfg(feature = "hdf5")]
+#[test]
+fn hdf5_trajectory_round_trips_bit_exactly() {
+    let dir = tmp("h5");
+    std::fs::write(
+        dir.join("s.toml"),
+        "[mesh]\nbox = { size = [1.0, 0.1, 0.1], cells = [4, 1, 1] }\n[material]\nmodel = \"linear\"\nyoungs = 1e5\npoisson = 0.3\ndensity = 1000.0\n[[pin]]\naxis = \"x\"\nbelow = 0.0\n[solve]\nsteps = 3\n[output]\ndir = \"o\"\nformats = [\"h5\", \"mesh\"]\n",
+    )
+    .unwrap();
+    let (code, _, err) = romflex(&["simulate", "s.toml"], &dir);
+    assert_eq!(code, 0, "{err}");
+    let t = romflex::io::hdf5::read_trajectory(&dir.join("o/trajectory.h5")).unwrap();
+    assert_eq!(t.frames.len(), 4);
+    assert_eq!(t.tets.len(), 4 * 24);
+    let last = romflex::mesh::io::read_mesh(&dir.join("o/frame_00003.mesh")).unwrap().mesh;
+    let flat: Vec<f64> = last.vertices.iter().flatten().copied().collect();
+    assert!(flat.iter().zip(&t.frames[3].1).all(|(a, b)| a.to_bits() == b.to_bits()));
+    assert!((t.frames[3].0 - 0.03).abs() < 1e-15);
+}
