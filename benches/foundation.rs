@@ -87,23 +87,28 @@ fn main() {
         let setup = t.elapsed().as_secs_f64();
         let mut times = Vec::new();
         let mut iters = 0;
+        let (mut asm, mut chol) = (0.0, 0.0);
         for _ in 0..5 {
             let t = Instant::now();
             let s = sim.step().unwrap();
             times.push(t.elapsed().as_secs_f64());
             iters += s.newton_iters;
+            asm += s.assembly_s;
+            chol += s.linear_solve_s;
         }
         let total: f64 = times.iter().sum();
         let step = median(times);
         let per_iter = total / iters as f64;
         println!(
-            "{:>8} {:>9} {:>12.3} {:>14.3} {:>12.1} {:>10.4}",
+            "{:>8} {:>9} {:>9.3} {:>14.3} {:>11.1} {:>9.4} {:>12.0} {:>12.0}",
             mesh.num_tets(),
             sim.dofs().num_dofs(),
             setup,
             step,
             iters as f64 / 5.0,
-            per_iter
+            per_iter,
+            100.0 * asm / total,
+            100.0 * chol / total
         );
         rows.push(serde_json::json!({"tets": mesh.num_tets(), "dofs": sim.dofs().num_dofs(), "setup_s": setup, "step_median_s": step, "newton_iters_per_step": iters as f64 / 5.0, "s_per_iter": per_iter}));
     }

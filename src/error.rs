@@ -25,13 +25,23 @@ impl std::fmt::Display for Location {
 #[derive(Debug, thiserror::Error)]
 pub enum Error {
     #[error("{}: {at}: {msg}", file.display())]
-    Parse { file: PathBuf, at: Location, msg: String },
+    Parse {
+        file: PathBuf,
+        at: Location,
+        msg: String,
+    },
 
     #[error("{}: {source}", path.display())]
-    Io { path: PathBuf, source: std::io::Error },
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
 
     #[error("invalid mesh{}: {msg}", origin.as_ref().map(|p| format!(" {}", p.display())).unwrap_or_default())]
-    InvalidMesh { origin: Option<PathBuf>, msg: String },
+    InvalidMesh {
+        origin: Option<PathBuf>,
+        msg: String,
+    },
 
     #[error("invalid parameter `{name}`: {msg}")]
     InvalidParameter { name: String, msg: String },
@@ -50,20 +60,30 @@ pub type Result<T, E = Error> = std::result::Result<T, E>;
 
 impl Error {
     pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
-        Error::Io { path: path.into(), source }
+        Error::Io {
+            path: path.into(),
+            source,
+        }
     }
     pub fn param(name: impl Into<String>, msg: impl Into<String>) -> Self {
-        Error::InvalidParameter { name: name.into(), msg: msg.into() }
+        Error::InvalidParameter {
+            name: name.into(),
+            msg: msg.into(),
+        }
     }
     pub fn mesh(msg: impl Into<String>) -> Self {
-        Error::InvalidMesh { origin: None, msg: msg.into() }
+        Error::InvalidMesh {
+            origin: None,
+            msg: msg.into(),
+        }
     }
     /// Attaches the file a mesh came from to a validation error.
     pub fn with_origin(self, path: &std::path::Path) -> Self {
         match self {
-            Error::InvalidMesh { origin: None, msg } => {
-                Error::InvalidMesh { origin: Some(path.to_path_buf()), msg }
-            }
+            Error::InvalidMesh { origin: None, msg } => Error::InvalidMesh {
+                origin: Some(path.to_path_buf()),
+                msg,
+            },
             e => e,
         }
     }
@@ -71,7 +91,11 @@ impl Error {
 
 /// Checks that a user-given number is finite, naming the parameter otherwise.
 pub fn require_finite(name: &str, v: f64) -> Result<f64> {
-    if v.is_finite() { Ok(v) } else { Err(Error::param(name, format!("must be finite, got {v}"))) }
+    if v.is_finite() {
+        Ok(v)
+    } else {
+        Err(Error::param(name, format!("must be finite, got {v}")))
+    }
 }
 
 /// Checks that a user-given number is finite and strictly positive.
@@ -79,6 +103,9 @@ pub fn require_positive(name: &str, v: f64) -> Result<f64> {
     if v.is_finite() && v > 0.0 {
         Ok(v)
     } else {
-        Err(Error::param(name, format!("must be a finite number > 0, got {v}")))
+        Err(Error::param(
+            name,
+            format!("must be a finite number > 0, got {v}"),
+        ))
     }
 }

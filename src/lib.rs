@@ -13,7 +13,7 @@ pub mod scene;
 pub mod sim;
 
 pub use error::{Error, Result};
-pub mod output;
-pub mod run;
 #[cfg(feature = "hdf5")]
 pub mod io;
+pub mod output;
+pub mod run;

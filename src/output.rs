@@ -29,19 +29,29 @@ impl FrameWriter {
         std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
         #[cfg(feature = "hdf5")]
         let h5 = if formats.contains(&OutputFormat::H5) {
-            Some(crate::io::hdf5::TrajectoryWriter::create(&dir.join("trajectory.h5"), mesh)?)
+            Some(crate::io::hdf5::TrajectoryWriter::create(
+                &dir.join("trajectory.h5"),
+                mesh,
+            )?)
         } else {
             None
         };
         #[cfg(not(feature = "hdf5"))]
         if formats.contains(&OutputFormat::H5) {
-            return Err(Error::param("output.formats", "`h5` needs romflex built with the `hdf5` feature"));
+            return Err(Error::param(
+                "output.formats",
+                "`h5` needs romflex built with the `hdf5` feature",
+            ));
         }
         Ok(FrameWriter {
             dir: dir.to_path_buf(),
             formats: formats.to_vec(),
             frames: Vec::new(),
-            boundary: if formats.contains(&OutputFormat::Obj) { boundary_faces(mesh) } else { Vec::new() },
+            boundary: if formats.contains(&OutputFormat::Obj) {
+                boundary_faces(mesh)
+            } else {
+                Vec::new()
+            },
             cell_youngs,
             cell_labels,
             #[cfg(feature = "hdf5")]
@@ -64,9 +74,13 @@ impl FrameWriter {
         for fmt in self.formats.clone() {
             match fmt {
                 OutputFormat::Vtu => {
-                    let disp: Vec<[f64; 3]> =
-                        pos.iter().zip(&mesh.vertices).map(|(p, r)| [p[0] - r[0], p[1] - r[1], p[2] - r[2]]).collect();
-                    let vel: Vec<[f64; 3]> = v.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
+                    let disp: Vec<[f64; 3]> = pos
+                        .iter()
+                        .zip(&mesh.vertices)
+                        .map(|(p, r)| [p[0] - r[0], p[1] - r[1], p[2] - r[2]])
+                        .collect();
+                    let vel: Vec<[f64; 3]> =
+                        v.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
                     let mut cells = vec![vtu::Field::Scalar("youngs", &self.cell_youngs)];
                     if let Some(l) = &self.cell_labels {
                         cells.push(vtu::Field::Int("label", l));
@@ -74,7 +88,10 @@ impl FrameWriter {
                     let text = vtu::write(
                         mesh,
                         &pos,
-                        &[vtu::Field::Vector("displacement", &disp), vtu::Field::Vector("velocity", &vel)],
+                        &[
+                            vtu::Field::Vector("displacement", &disp),
+                            vtu::Field::Vector("velocity", &vel),
+                        ],
                         &cells,
                     );
                     let name = format!("frame_{k:05}.vtu");
@@ -85,14 +102,24 @@ impl FrameWriter {
                 }
                 OutputFormat::Obj => {
                     let text = obj::write_faces(&self.boundary, &pos);
-                    write_file(&self.dir.join(format!("surface_{k:05}.obj")), text.as_bytes())?;
+                    write_file(
+                        &self.dir.join(format!("surface_{k:05}.obj")),
+                        text.as_bytes(),
+                    )?;
                 }
                 OutputFormat::Mesh => {
-                    let deformed = TetMesh { vertices: pos.clone(), tets: mesh.tets.clone() };
+                    let deformed = TetMesh {
+                        vertices: pos.clone(),
+                        tets: mesh.tets.clone(),
+                    };
                     let text = medit::write(&deformed, self.cell_labels.as_deref());
-                    write_file(&self.dir.join(format!("frame_{k:05}.mesh")), text.as_bytes())?;
+                    write_file(
+                        &self.dir.join(format!("frame_{k:05}.mesh")),
+                        text.as_bytes(),
+                    )?;
                 }
-                OutputFormat::H5 => {
+                OutputFormat::H5 =>
+                {
                     #[cfg(feature = "hdf5")]
                     if let Some(h5) = &mut self.h5 {
                         h5.append(time, x, v)?;

@@ -1,5 +1,6 @@
-//! PNG line plots (plotters). Labels need a system font (fontconfig); if none is found the plot
-//! is still drawn, without text, rather than failing the run.
+//! PNG line plots (plotters, pure-Rust `ab_glyph` text). The font is read at run time from the
+//! usual system locations (or `ROMFLEX_FONT`), so building needs no C font library; if no font
+//! is found the plot is still drawn, without text, rather than failing the run.
 
 use crate::error::{Error, Result};
 use plotters::prelude::*;
@@ -10,13 +11,60 @@ pub struct Series<'a> {
     pub points: &'a [(f64, f64)],
 }
 
-const COLORS: [RGBColor; 4] = [RGBColor(31, 119, 180), RGBColor(214, 39, 40), RGBColor(44, 160, 44), RGBColor(148, 103, 189)];
+const COLORS: [RGBColor; 4] = [
+    RGBColor(31, 119, 180),
+    RGBColor(214, 39, 40),
+    RGBColor(44, 160, 44),
+    RGBColor(148, 103, 189),
+];
+
+/// TrueType fonts tried in order (Debian/Ubuntu, Fedora, Arch, macOS).
+const FONT_PATHS: [&str; 6] = [
+    "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",
+    "/usr/share/fonts/dejavu/DejaVuSans.ttf",
+    "/usr/share/fonts/TTF/DejaVuSans.ttf",
+    "/usr/share/fonts/truetype/liberation/LiberationSans-Regular.ttf",
+    "/usr/share/fonts/liberation-sans/LiberationSans-Regular.ttf",
+    "/System/Library/Fonts/Supplemental/Arial.ttf",
+];
+
+/// Registers a system font as "sans-serif" once; false if none could be loaded.
+fn ensure_font() -> bool {
+    static LOADED: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    *LOADED.get_or_init(|| {
+        let candidates = std::env::var("ROMFLEX_FONT")
+            .ok()
+            .into_iter()
+            .chain(FONT_PATHS.iter().map(|s| s.to_string()));
+        for path in candidates {
+            if let Ok(bytes) = std::fs::read(&path) {
+                // The font must outlive every plot: leak it once per process.
+                let bytes: &'static [u8] = Box::leak(bytes.into_boxed_slice());
+                if plotters::style::register_font("sans-serif", FontStyle::Normal, bytes).is_ok() {
+                    return true;
+                }
+            }
+        }
+        false
+    })
+}
 
 /// Draws the series into a 900×500 PNG at `path`.
-pub fn line_plot(path: &Path, title: &str, x_label: &str, y_label: &str, series: &[Series]) -> Result<()> {
+pub fn line_plot(
+    path: &Path,
+    title: &str,
+    x_label: &str,
+    y_label: &str,
+    series: &[Series],
+) -> Result<()> {
     let fail = |e: String| Error::Solver(format!("plot {}: {e}", path.display()));
     let pts = series.iter().flat_map(|s| s.points.iter());
-    let (mut x0, mut x1, mut y0, mut y1) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
+    let (mut x0, mut x1, mut y0, mut y1) = (
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+    );
     for &(x, y) in pts {
         if x.is_finite() && y.is_finite() {
             x0 = x0.min(x);
@@ -25,16 +73,25 @@ pub fn line_plot(path: &Path, title: &str, x_label: &str, y_label: &str, series:
             y1 = y1.max(y);
         }
     }
-    if !(x0 < x1) {
+    if x0.partial_cmp(&x1) != Some(std::cmp::Ordering::Less) {
         return Err(fail("no finite data to plot".into()));
     }
     let pad = ((y1 - y0) * 0.05).max(1e-12);
     let (y0, y1) = (y0 - pad, y1 + pad);
-    let with_text = draw(path, title, x_label, y_label, series, (x0, x1, y0, y1), true);
-    if with_text.is_ok() {
+    let bounds = (x0, x1, y0, y1);
+    if ensure_font() && draw(path, title, x_label, y_label, series, bounds, true).is_ok() {
         return Ok(());
     }
-    draw(path, title, x_label, y_label, series, (x0, x1, y0, y1), false).map_err(fail)
+    draw(
+        path,
+        title,
+        x_label,
+        y_label,
+        series,
+        (x0, x1, y0, y1),
+        false,
+    )
+    .map_err(fail)
 }
 
 fn draw(
@@ -51,23 +108,46 @@ fn draw(
     let mut builder = ChartBuilder::on(&root);
     builder.margin(15);
     if text {
-        builder.caption(title, ("sans-serif", 22)).x_label_area_size(45).y_label_area_size(70);
+        builder
+            .caption(title, ("sans-serif", 22))
+            .x_label_area_size(45)
+            .y_label_area_size(70);
     }
-    let mut chart = builder.build_cartesian_2d(x0..x1, y0..y1).map_err(|e| e.to_string())?;
+    let mut chart = builder
+        .build_cartesian_2d(x0..x1, y0..y1)
+        .map_err(|e| e.to_string())?;
     if text {
-        chart.configure_mesh().x_desc(x_label).y_desc(y_label).draw().map_err(|e| e.to_string())?;
+        chart
+            .configure_mesh()
+            .x_desc(x_label)
+            .y_desc(y_label)
+            .draw()
+            .map_err(|e| e.to_string())?;
     } else {
-        chart.configure_mesh().disable_x_mesh().disable_y_mesh().draw().map_err(|e| e.to_string())?;
+        chart
+            .configure_mesh()
+            .disable_x_mesh()
+            .disable_y_mesh()
+            .draw()
+            .map_err(|e| e.to_string())?;
     }
     for (i, s) in series.iter().enumerate() {
         let c = COLORS[i % COLORS.len()];
-        let line = chart.draw_series(LineSeries::new(s.points.iter().copied(), c.stroke_width(2))).map_err(|e| e.to_string())?;
+        let line = chart
+            .draw_series(LineSeries::new(s.points.iter().copied(), c.stroke_width(2)))
+            .map_err(|e| e.to_string())?;
         if text {
-            line.label(s.name).legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c));
+            line.label(s.name)
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c));
         }
     }
     if text && series.len() > 1 {
-        chart.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).draw().map_err(|e| e.to_string())?;
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .draw()
+            .map_err(|e| e.to_string())?;
     }
     root.present().map_err(|e| e.to_string())
 }

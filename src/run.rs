@@ -57,8 +57,13 @@ pub fn run_scene(
         spec.sim_config(),
     )?;
     sim.set_velocity(&prep.velocity)?;
-    let mut writer =
-        FrameWriter::new(&spec.output.dir, &spec.output.formats, &prep.mesh, prep.materials.youngs(), prep.labels.clone())?;
+    let mut writer = FrameWriter::new(
+        &spec.output.dir,
+        &spec.output.formats,
+        &prep.mesh,
+        prep.materials.youngs(),
+        prep.labels.clone(),
+    )?;
     let precompute = t0.elapsed().as_secs_f64();
 
     let steps = match spec.solve.kind {
@@ -67,7 +72,11 @@ pub fn run_scene(
     };
     progress.set_length(steps as u64);
     writer.write(&prep.mesh, 0.0, &sim.x, &sim.v)?;
-    observe(StepView { step: 0, time: 0.0, sim: &sim });
+    observe(StepView {
+        step: 0,
+        time: 0.0,
+        sim: &sim,
+    });
     let mut step_times = Vec::with_capacity(steps);
     let mut newton_iterations = 0;
     let mut unconverged = 0;
@@ -83,14 +92,20 @@ pub fn run_scene(
         if step % spec.output.every == 0 || step == steps {
             writer.write(&prep.mesh, sim.time, &sim.x, &sim.v)?;
         }
-        observe(StepView { step, time: sim.time, sim: &sim });
+        observe(StepView {
+            step,
+            time: sim.time,
+            sim: &sim,
+        });
         progress.inc(1);
     }
     progress.finish_and_clear();
     step_times.sort_by(f64::total_cmp);
     let mut warnings = prep.validation.warnings.clone();
     if unconverged > 0 {
-        warnings.push(format!("{unconverged} steps stopped at the Newton iteration cap before converging"));
+        warnings.push(format!(
+            "{unconverged} steps stopped at the Newton iteration cap before converging"
+        ));
     }
     Ok(RunReport {
         steps,

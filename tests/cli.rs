@@ -5,8 +5,16 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 fn romflex(args: &[&str], cwd: &Path) -> (i32, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_romflex")).args(args).current_dir(cwd).output().unwrap();
-    (out.status.code().unwrap_or(-1), String::from_utf8_lossy(&out.stdout).into(), String::from_utf8_lossy(&out.stderr).into())
+    let out = Command::new(env!("CARGO_BIN_EXE_romflex"))
+        .args(args)
+        .current_dir(cwd)
+        .output()
+        .unwrap();
+    (
+        out.status.code().unwrap_or(-1),
+        String::from_utf8_lossy(&out.stdout).into(),
+        String::from_utf8_lossy(&out.stderr).into(),
+    )
 }
 
 fn tmp(name: &str) -> PathBuf {
@@ -20,7 +28,11 @@ fn tmp(name: &str) -> PathBuf {
 fn inspect_json_reports_counts_volume_boundary_components() {
     let dir = tmp("inspect");
     let mesh = romflex::mesh::generate::box_mesh([2.0, 1.0, 1.0], [4, 2, 2]).unwrap();
-    std::fs::write(dir.join("b.mesh"), romflex::mesh::io::medit::write(&mesh, None)).unwrap();
+    std::fs::write(
+        dir.join("b.mesh"),
+        romflex::mesh::io::medit::write(&mesh, None),
+    )
+    .unwrap();
     let (code, out, err) = romflex(&["inspect", "b.mesh", "--json"], &dir);
     assert_eq!(code, 0, "{err}");
     let v: serde_json::Value = serde_json::from_str(out.trim()).expect("one JSON object");
@@ -33,7 +45,10 @@ fn inspect_json_reports_counts_volume_boundary_components() {
         let (code, out, _) = romflex(&["inspect", fish.to_str().unwrap(), "--json"], &dir);
         assert_eq!(code, 0);
         let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
-        assert_eq!((v["vertices"].as_u64(), v["tets"].as_u64()), (Some(10000), Some(42205)));
+        assert_eq!(
+            (v["vertices"].as_u64(), v["tets"].as_u64()),
+            (Some(10000), Some(42205))
+        );
     }
 }
 
@@ -64,13 +79,18 @@ every = 2
     .unwrap();
     let (code, out, err) = romflex(&["simulate", "s.toml", "--json"], &dir);
     assert_eq!(code, 0, "{err}");
-    assert!(err.is_empty(), "no progress bar or warnings in --json mode: {err}");
+    assert!(
+        err.is_empty(),
+        "no progress bar or warnings in --json mode: {err}"
+    );
     let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
     assert_eq!(v["steps"], 6);
     for k in ["precompute", "total", "per_step_median"] {
         assert!(v["seconds"][k].as_f64().unwrap() >= 0.0, "{k}");
     }
-    assert!(v["seconds"]["total"].as_f64().unwrap() >= v["seconds"]["precompute"].as_f64().unwrap());
+    assert!(
+        v["seconds"]["total"].as_f64().unwrap() >= v["seconds"]["precompute"].as_f64().unwrap()
+    );
     assert_eq!(v["output_dir"], "frames");
     let frames = dir.join("frames");
     // Frames 0, 2, 4, 6.
@@ -83,8 +103,15 @@ every = 2
     let pvd = std::fs::read_to_string(frames.join("frames.pvd")).unwrap();
     assert_eq!(pvd.matches("<DataSet").count(), 4);
     // The last MEDIT frame is a valid, sagged mesh.
-    let last = romflex::mesh::io::read_mesh(&frames.join("frame_00003.mesh")).unwrap().mesh;
-    let tip_z = last.vertices.iter().filter(|p| p[0] > 0.99).map(|p| p[2]).fold(f64::INFINITY, f64::min);
+    let last = romflex::mesh::io::read_mesh(&frames.join("frame_00003.mesh"))
+        .unwrap()
+        .mesh;
+    let tip_z = last
+        .vertices
+        .iter()
+        .filter(|p| p[0] > 0.99)
+        .map(|p| p[2])
+        .fold(f64::INFINITY, f64::min);
     assert!(tip_z < 0.0, "the beam should sag under gravity");
 }
 
@@ -101,8 +128,16 @@ fn demo_writes_frames_and_a_png_plot() {
     let csv = std::fs::read_to_string(dir.join("d/tip_deflection.csv")).unwrap();
     assert_eq!(csv.lines().count(), 202);
     // The tip swings below its rest position and comes back part of the way (damped oscillation).
-    let z: Vec<f64> = csv.lines().skip(1).map(|l| l.split(',').nth(1).unwrap().parse().unwrap()).collect();
-    let (imin, zmin) = z.iter().enumerate().fold((0, f64::INFINITY), |a, (i, &v)| if v < a.1 { (i, v) } else { a });
+    let z: Vec<f64> = csv
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').nth(1).unwrap().parse().unwrap())
+        .collect();
+    let (imin, zmin) =
+        z.iter().enumerate().fold(
+            (0, f64::INFINITY),
+            |a, (i, &v)| if v < a.1 { (i, v) } else { a },
+        );
     assert!(zmin < -0.05 && imin < 100);
     assert!(z[imin..].iter().copied().fold(f64::NEG_INFINITY, f64::max) > zmin / 2.0);
 }
@@ -111,7 +146,11 @@ fn demo_writes_frames_and_a_png_plot() {
 fn convert_writes_every_format() {
     let dir = tmp("convert");
     let mesh = romflex::mesh::generate::cylinder_mesh(0.5, 2.0, [4, 2]).unwrap();
-    std::fs::write(dir.join("c.msh"), romflex::mesh::io::gmsh::write_v22_binary(&mesh)).unwrap();
+    std::fs::write(
+        dir.join("c.msh"),
+        romflex::mesh::io::gmsh::write_v22_binary(&mesh),
+    )
+    .unwrap();
     for out in ["c.mesh", "c2.msh", "c.node", "c.vtu", "c.obj"] {
         let (code, _, err) = romflex(&["convert", "c.msh", out], &dir);
         assert_eq!(code, 0, "{out}: {err}");
@@ -136,8 +175,14 @@ fn hdf5_trajectory_round_trips_bit_exactly() {
     let t = romflex::io::hdf5::read_trajectory(&dir.join("o/trajectory.h5")).unwrap();
     assert_eq!(t.frames.len(), 4);
     assert_eq!(t.tets.len(), 4 * 24);
-    let last = romflex::mesh::io::read_mesh(&dir.join("o/frame_00003.mesh")).unwrap().mesh;
+    let last = romflex::mesh::io::read_mesh(&dir.join("o/frame_00003.mesh"))
+        .unwrap()
+        .mesh;
     let flat: Vec<f64> = last.vertices.iter().flatten().copied().collect();
-    assert!(flat.iter().zip(&t.frames[3].1).all(|(a, b)| a.to_bits() == b.to_bits()));
+    assert!(
+        flat.iter()
+            .zip(&t.frames[3].1)
+            .all(|(a, b)| a.to_bits() == b.to_bits())
+    );
     assert!((t.frames[3].0 - 0.03).abs() < 1e-15);
 }

@@ -19,16 +19,21 @@ impl ElementGeometry {
     /// Fails (naming the tet) on a zero-volume or inverted rest tet, which would make Dm⁻¹
     /// meaningless; validated meshes never do.
     pub fn new(mesh: &TetMesh) -> Result<Self> {
-        let per: Vec<Result<(f64, [Vector3<f64>; 4], Matrix3<f64>)>> = (0..mesh.num_tets())
+        type PerTet = (f64, [Vector3<f64>; 4], Matrix3<f64>);
+        let per: Vec<Result<PerTet>> = (0..mesh.num_tets())
             .into_par_iter()
             .map(|t| {
                 let p = mesh.tet_corners(t).map(Vector3::from);
                 let dm = Matrix3::from_columns(&[p[1] - p[0], p[2] - p[0], p[3] - p[0]]);
                 let vol = dm.determinant() / 6.0;
-                if !(vol > 0.0) {
-                    return Err(Error::mesh(format!("tet {t} has non-positive rest volume {vol:e}")));
+                if vol.is_nan() || vol <= 0.0 {
+                    return Err(Error::mesh(format!(
+                        "tet {t} has non-positive rest volume {vol:e}"
+                    )));
                 }
-                let inv = dm.try_inverse().ok_or_else(|| Error::mesh(format!("tet {t} is degenerate")))?;
+                let inv = dm
+                    .try_inverse()
+                    .ok_or_else(|| Error::mesh(format!("tet {t} is degenerate")))?;
                 let g1 = inv.row(0).transpose();
                 let g2 = inv.row(1).transpose();
                 let g3 = inv.row(2).transpose();
@@ -57,6 +62,9 @@ impl ElementGeometry {
     #[inline]
     pub fn deformation_gradient(&self, t: usize, x: &[Vector3<f64>; 4]) -> Matrix3<f64> {
         let g = &self.grads[t];
-        x[0] * g[0].transpose() + x[1] * g[1].transpose() + x[2] * g[2].transpose() + x[3] * g[3].transpose()
+        x[0] * g[0].transpose()
+            + x[1] * g[1].transpose()
+            + x[2] * g[2].transpose()
+            + x[3] * g[3].transpose()
     }
 }

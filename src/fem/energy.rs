@@ -39,7 +39,9 @@ impl std::str::FromStr for EnergyModel {
             "arap" => Ok(EnergyModel::Arap),
             "corotational" => Ok(EnergyModel::Corotational),
             "stable-neo-hookean" | "snh" => Ok(EnergyModel::StableNeoHookean),
-            _ => Err(format!("unknown material model `{s}` (linear | arap | corotational | stable-neo-hookean)")),
+            _ => Err(format!(
+                "unknown material model `{s}` (linear | arap | corotational | stable-neo-hookean)"
+            )),
         }
     }
 }
@@ -60,7 +62,11 @@ const PAIRS: [(usize, usize, usize); 3] = [(0, 1, 2), (0, 2, 1), (1, 2, 0)];
 /// for elements collapsed to a line, where we keep its sign and bound it away from zero.
 fn guarded_ratio(num: f64, den: f64) -> f64 {
     const TINY: f64 = 1e-12;
-    let den = if den.abs() < TINY { TINY.copysign(if den == 0.0 { 1.0 } else { den }) } else { den };
+    let den = if den.abs() < TINY {
+        TINY.copysign(if den == 0.0 { 1.0 } else { den })
+    } else {
+        den
+    };
     num / den
 }
 
@@ -75,7 +81,13 @@ fn corotational_terms(s: &Vector3<f64>, mu: f64, lambda: f64) -> SigmaTerms {
         twist[p] = guarded_ratio(grad[i] + grad[j], s[i] + s[j]);
         flip[p] = 2.0 * mu;
     }
-    SigmaTerms { psi, grad, hess, twist, flip }
+    SigmaTerms {
+        psi,
+        grad,
+        hess,
+        twist,
+        flip,
+    }
 }
 
 fn neo_hookean_terms(s: &Vector3<f64>, mu: f64, lambda: f64) -> SigmaTerms {
@@ -89,7 +101,11 @@ fn neo_hookean_terms(s: &Vector3<f64>, mu: f64, lambda: f64) -> SigmaTerms {
         _ => s[0] * s[1],
     };
     let c = lam * (j - 1.0) - mu;
-    let grad = Vector3::new(mu * s[0] + c * others(0), mu * s[1] + c * others(1), mu * s[2] + c * others(2));
+    let grad = Vector3::new(
+        mu * s[0] + c * others(0),
+        mu * s[1] + c * others(1),
+        mu * s[2] + c * others(2),
+    );
     let mut hess = Matrix3::zeros();
     for i in 0..3 {
         hess[(i, i)] = mu + lam * others(i).powi(2);
@@ -105,7 +121,13 @@ fn neo_hookean_terms(s: &Vector3<f64>, mu: f64, lambda: f64) -> SigmaTerms {
         twist[p] = mu + c * s[k];
         flip[p] = mu - c * s[k];
     }
-    SigmaTerms { psi, grad, hess, twist, flip }
+    SigmaTerms {
+        psi,
+        grad,
+        hess,
+        twist,
+        flip,
+    }
 }
 
 /// The outcome of evaluating Ψ at one F: None when F is not finite (reported by the caller).
@@ -142,12 +164,18 @@ impl EnergyModel {
             EnergyModel::Linear => {
                 let psi = self.density(f, l)?;
                 let eps = (f + f.transpose()) * 0.5 - Matrix3::identity();
-                Some((psi, eps * (2.0 * l.mu) + Matrix3::identity() * (l.lambda * eps.trace())))
+                Some((
+                    psi,
+                    eps * (2.0 * l.mu) + Matrix3::identity() * (l.lambda * eps.trace()),
+                ))
             }
             _ => {
                 let svd = signed_svd(f)?;
                 let st = self.sigma_terms(&svd.sigma, l);
-                Some((st.psi, svd.u * Matrix3::from_diagonal(&st.grad) * svd.v.transpose()))
+                Some((
+                    st.psi,
+                    svd.u * Matrix3::from_diagonal(&st.grad) * svd.v.transpose(),
+                ))
             }
         }
     }
@@ -191,7 +219,10 @@ impl EnergyModel {
                 };
                 let eig = st.hess.symmetric_eigen();
                 for k in 0..3 {
-                    add_mode(eig.eigenvalues[k], Matrix3::from_diagonal(&eig.eigenvectors.column(k).into_owned()));
+                    add_mode(
+                        eig.eigenvalues[k],
+                        Matrix3::from_diagonal(&eig.eigenvectors.column(k).into_owned()),
+                    );
                 }
                 let r = std::f64::consts::FRAC_1_SQRT_2;
                 for (p, &(i, j, _)) in PAIRS.iter().enumerate() {

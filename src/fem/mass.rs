@@ -20,7 +20,11 @@ pub fn lumped_vertex_masses(mesh: &TetMesh, geom: &ElementGeometry, density: &[f
 }
 
 /// Consistent mass matrix on `pattern`'s free DOFs.
-pub fn consistent_mass(pattern: &Arc<Pattern>, geom: &ElementGeometry, density: &[f64]) -> BlockMatrix {
+pub fn consistent_mass(
+    pattern: &Arc<Pattern>,
+    geom: &ElementGeometry,
+    density: &[f64],
+) -> BlockMatrix {
     pattern.assemble_matrix(geom.num_tets(), |t| {
         let c = density[t] * geom.volume[t] / 20.0;
         let mut me = ElementMatrix::zeros();

@@ -21,23 +21,35 @@ impl Material {
     /// Checks E > 0, ν ∈ (−1, 0.5), ρ > 0, all finite; `ctx` prefixes the parameter names.
     pub fn validated(self, ctx: &str) -> Result<Self> {
         if !(self.youngs.is_finite() && self.youngs > 0.0) {
-            return Err(Error::param(format!("{ctx}youngs"), format!("Young's modulus must be > 0, got {}", self.youngs)));
+            return Err(Error::param(
+                format!("{ctx}youngs"),
+                format!("Young's modulus must be > 0, got {}", self.youngs),
+            ));
         }
         if !(self.poisson.is_finite() && self.poisson > -1.0 && self.poisson < 0.5) {
             return Err(Error::param(
                 format!("{ctx}poisson"),
-                format!("Poisson's ratio must lie in (-1, 0.5), got {}", self.poisson),
+                format!(
+                    "Poisson's ratio must lie in (-1, 0.5), got {}",
+                    self.poisson
+                ),
             ));
         }
         if !(self.density.is_finite() && self.density > 0.0) {
-            return Err(Error::param(format!("{ctx}density"), format!("density must be > 0, got {}", self.density)));
+            return Err(Error::param(
+                format!("{ctx}density"),
+                format!("density must be > 0, got {}", self.density),
+            ));
         }
         Ok(self)
     }
 
     pub fn lame(&self) -> Lame {
         let (e, nu) = (self.youngs, self.poisson);
-        Lame { mu: e / (2.0 * (1.0 + nu)), lambda: e * nu / ((1.0 + nu) * (1.0 - 2.0 * nu)) }
+        Lame {
+            mu: e / (2.0 * (1.0 + nu)),
+            lambda: e * nu / ((1.0 + nu) * (1.0 - 2.0 * nu)),
+        }
     }
 }
 
@@ -49,7 +61,9 @@ pub struct MaterialField {
 
 impl MaterialField {
     pub fn uniform(m: Material, num_tets: usize) -> Self {
-        MaterialField { materials: vec![m; num_tets] }
+        MaterialField {
+            materials: vec![m; num_tets],
+        }
     }
     pub fn lame(&self) -> Vec<Lame> {
         self.materials.iter().map(Material::lame).collect()

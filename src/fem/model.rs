@@ -33,9 +33,19 @@ fn bad_tet(t: usize) -> Error {
 }
 
 impl ElasticModel {
-    pub fn new(mesh: &TetMesh, geometry: Arc<ElementGeometry>, energy: EnergyModel, lame: Vec<Lame>) -> Self {
+    pub fn new(
+        mesh: &TetMesh,
+        geometry: Arc<ElementGeometry>,
+        energy: EnergyModel,
+        lame: Vec<Lame>,
+    ) -> Self {
         assert_eq!(lame.len(), mesh.num_tets());
-        ElasticModel { energy, geometry, lame, tets: Arc::new(mesh.tets.clone()) }
+        ElasticModel {
+            energy,
+            geometry,
+            lame,
+            tets: Arc::new(mesh.tets.clone()),
+        }
     }
 
     pub fn num_tets(&self) -> usize {
@@ -43,7 +53,8 @@ impl ElasticModel {
     }
 
     pub fn deformation_gradient(&self, t: usize, x: &[f64]) -> Matrix3<f64> {
-        self.geometry.deformation_gradient(t, &corners(&self.tets[t], x))
+        self.geometry
+            .deformation_gradient(t, &corners(&self.tets[t], x))
     }
 
     /// Total elastic energy at positions `x` (flat, 3 per vertex).
@@ -55,7 +66,11 @@ impl ElasticModel {
                 let mut s = 0.0;
                 for t in ts {
                     let f = self.deformation_gradient(t, x);
-                    s += self.geometry.volume[t] * self.energy.density(&f, self.lame[t]).ok_or_else(|| bad_tet(t))?;
+                    s += self.geometry.volume[t]
+                        * self
+                            .energy
+                            .density(&f, self.lame[t])
+                            .ok_or_else(|| bad_tet(t))?;
                 }
                 Ok(s)
             })
@@ -69,7 +84,10 @@ impl ElasticModel {
             .into_par_iter()
             .map(|t| {
                 let f = self.deformation_gradient(t, x);
-                let (psi, p) = self.energy.density_and_stress(&f, self.lame[t]).ok_or_else(|| bad_tet(t))?;
+                let (psi, p) = self
+                    .energy
+                    .density_and_stress(&f, self.lame[t])
+                    .ok_or_else(|| bad_tet(t))?;
                 let vol = self.geometry.volume[t];
                 let mut g = ElementVector::zeros();
                 for (a, ga) in self.geometry.grads[t].iter().enumerate() {
@@ -108,13 +126,17 @@ impl ElasticModel {
                     let blk = Matrix3::identity() * (l.mu * g[a].dot(&g[b]))
                         + g[b] * g[a].transpose() * l.mu
                         + g[a] * g[b].transpose() * l.lambda;
-                    k.fixed_view_mut::<3, 3>(3 * a, 3 * b).copy_from(&(blk * vol));
+                    k.fixed_view_mut::<3, 3>(3 * a, 3 * b)
+                        .copy_from(&(blk * vol));
                 }
             }
             return Ok(k);
         }
         let f = self.deformation_gradient(t, x);
-        let h = self.energy.hessian(&f, l, project).ok_or_else(|| bad_tet(t))?;
+        let h = self
+            .energy
+            .hessian(&f, l, project)
+            .ok_or_else(|| bad_tet(t))?;
         // K[(3a+i),(3b+k)] = vol Σ_jl H[(i+3j),(k+3l)] g_a[j] g_b[l]
         let mut k = ElementMatrix::zeros();
         for a in 0..4 {
@@ -145,7 +167,12 @@ impl ElasticModel {
 
     /// [`Self::element_hessians`] into a reused buffer (Newton calls this every iteration;
     /// reallocating ~1 KB per tet each time costs page faults on large meshes).
-    pub fn element_hessians_into(&self, x: &[f64], project: bool, out: &mut [ElementMatrix]) -> Result<()> {
+    pub fn element_hessians_into(
+        &self,
+        x: &[f64],
+        project: bool,
+        out: &mut [ElementMatrix],
+    ) -> Result<()> {
         out.par_iter_mut().enumerate().try_for_each(|(t, k)| {
             *k = self.element_hessian(t, x, project)?;
             Ok(())
@@ -162,6 +189,8 @@ pub fn stiffness_matrix(
 ) -> crate::linalg::BlockMatrix {
     let model = ElasticModel::new(mesh, geometry, EnergyModel::Linear, lame);
     pattern.assemble_matrix(mesh.num_tets(), |t| {
-        model.element_hessian(t, &[], false).expect("the linear element Hessian never reads positions")
+        model
+            .element_hessian(t, &[], false)
+            .expect("the linear element Hessian never reads positions")
     })
 }

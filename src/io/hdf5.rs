@@ -32,21 +32,44 @@ impl TrajectoryWriter {
         let e = h5err(path);
         let file = hdf5::File::create(path).map_err(&e)?;
         let rest: Vec<f64> = mesh.vertices.iter().flatten().copied().collect();
-        file.new_dataset_builder().with_data(&view(&rest, 3)).create("rest_positions").map_err(&e)?;
+        file.new_dataset_builder()
+            .with_data(&view(&rest, 3))
+            .create("rest_positions")
+            .map_err(&e)?;
         let tets: Vec<u32> = mesh.tets.iter().flatten().copied().collect();
-        let tets = ndarray::ArrayView2::from_shape((mesh.tets.len(), 4), &tets[..]).expect("(m, 4) tets");
-        file.new_dataset_builder().with_data(&tets).create("tets").map_err(&e)?;
+        let tets =
+            ndarray::ArrayView2::from_shape((mesh.tets.len(), 4), &tets[..]).expect("(m, 4) tets");
+        file.new_dataset_builder()
+            .with_data(&tets)
+            .create("tets")
+            .map_err(&e)?;
         file.create_group("frames").map_err(&e)?;
-        Ok(TrajectoryWriter { path: path.to_path_buf(), file, frames: 0 })
+        Ok(TrajectoryWriter {
+            path: path.to_path_buf(),
+            file,
+            frames: 0,
+        })
     }
 
     /// Appends a frame of flat 3n positions and velocities.
     pub fn append(&mut self, time: f64, x: &[f64], v: &[f64]) -> Result<()> {
         let e = h5err(&self.path);
-        let g = self.file.create_group(&format!("frames/{:05}", self.frames)).map_err(&e)?;
-        g.new_dataset_builder().with_data(&view(x, 3)).create("positions").map_err(&e)?;
-        g.new_dataset_builder().with_data(&view(v, 3)).create("velocities").map_err(&e)?;
-        g.new_attr::<f64>().create("time").and_then(|a| a.write_scalar(&time)).map_err(&e)?;
+        let g = self
+            .file
+            .create_group(&format!("frames/{:05}", self.frames))
+            .map_err(&e)?;
+        g.new_dataset_builder()
+            .with_data(&view(x, 3))
+            .create("positions")
+            .map_err(&e)?;
+        g.new_dataset_builder()
+            .with_data(&view(v, 3))
+            .create("velocities")
+            .map_err(&e)?;
+        g.new_attr::<f64>()
+            .create("time")
+            .and_then(|a| a.write_scalar(&time))
+            .map_err(&e)?;
         self.frames += 1;
         Ok(())
     }
@@ -62,17 +85,32 @@ pub struct Trajectory {
 pub fn read_trajectory(path: &Path) -> Result<Trajectory> {
     let e = h5err(path);
     let file = hdf5::File::open(path).map_err(&e)?;
-    let rest = file.dataset("rest_positions").and_then(|d| d.read_raw::<f64>()).map_err(&e)?;
-    let tets = file.dataset("tets").and_then(|d| d.read_raw::<u32>()).map_err(&e)?;
+    let rest = file
+        .dataset("rest_positions")
+        .and_then(|d| d.read_raw::<f64>())
+        .map_err(&e)?;
+    let tets = file
+        .dataset("tets")
+        .and_then(|d| d.read_raw::<u32>())
+        .map_err(&e)?;
     let group = file.group("frames").map_err(&e)?;
     let mut names = group.member_names().map_err(&e)?;
     names.sort();
     let mut frames = Vec::with_capacity(names.len());
     for name in names {
         let g = group.group(&name).map_err(&e)?;
-        let time = g.attr("time").and_then(|a| a.read_scalar::<f64>()).map_err(&e)?;
-        let x = g.dataset("positions").and_then(|d| d.read_raw::<f64>()).map_err(&e)?;
-        let v = g.dataset("velocities").and_then(|d| d.read_raw::<f64>()).map_err(&e)?;
+        let time = g
+            .attr("time")
+            .and_then(|a| a.read_scalar::<f64>())
+            .map_err(&e)?;
+        let x = g
+            .dataset("positions")
+            .and_then(|d| d.read_raw::<f64>())
+            .map_err(&e)?;
+        let v = g
+            .dataset("velocities")
+            .and_then(|d| d.read_raw::<f64>())
+            .map_err(&e)?;
         frames.push((time, x, v));
     }
     Ok(Trajectory { rest, tets, frames })

@@ -30,7 +30,10 @@ pub struct DofMap {
 
 impl DofMap {
     pub fn all_free(n: usize) -> Self {
-        DofMap { free_index: (0..n as u32).collect(), free_vertices: (0..n as u32).collect() }
+        DofMap {
+            free_index: (0..n as u32).collect(),
+            free_vertices: (0..n as u32).collect(),
+        }
     }
 
     /// `pinned[v]` marks eliminated vertices.
@@ -43,7 +46,10 @@ impl DofMap {
                 free_vertices.push(v as u32);
             }
         }
-        DofMap { free_index, free_vertices }
+        DofMap {
+            free_index,
+            free_vertices,
+        }
     }
 
     pub fn num_free(&self) -> usize {
@@ -57,7 +63,10 @@ impl DofMap {
 
     /// Gathers the free DOFs of a full 3n vector.
     pub fn restrict(&self, full: &[f64]) -> Vec<f64> {
-        self.free_vertices.iter().flat_map(|&v| (0..3).map(move |d| full[3 * v as usize + d])).collect()
+        self.free_vertices
+            .iter()
+            .flat_map(|&v| (0..3).map(move |d| full[3 * v as usize + d]))
+            .collect()
     }
 
     /// Writes free DOFs back into a full 3n vector (pinned entries untouched).
@@ -90,7 +99,11 @@ impl Pattern {
     pub fn new(mesh: &TetMesh, dofs: DofMap) -> Arc<Self> {
         let nf = dofs.num_free();
         // Tets with corners renumbered to free indices (u32::MAX for pinned corners).
-        let free_tets: Vec<[u32; 4]> = mesh.tets.par_iter().map(|t| t.map(|v| dofs.free_index[v as usize])).collect();
+        let free_tets: Vec<[u32; 4]> = mesh
+            .tets
+            .par_iter()
+            .map(|t| t.map(|v| dofs.free_index[v as usize]))
+            .collect();
 
         // Incidence lists (counting sort, tet order within each vertex).
         let mut inc_ptr = vec![0usize; nf + 1];
@@ -172,21 +185,37 @@ impl Pattern {
         }
         chunks.into_par_iter().enumerate().for_each(|(j, out)| {
             let list = &neighbours[vptr[j]..vptr[j + 1]];
-            let rows = list.iter().flat_map(|&i| (0..3).map(move |r| 3 * i as usize + r));
-            for (o, r) in out.iter_mut().zip(rows.clone().chain(rows.clone()).chain(rows)) {
+            let rows = list
+                .iter()
+                .flat_map(|&i| (0..3).map(move |r| 3 * i as usize + r));
+            for (o, r) in out
+                .iter_mut()
+                .zip(rows.clone().chain(rows.clone()).chain(rows))
+            {
                 *o = r;
             }
         });
         let diag: Vec<usize> = (0..n)
             .map(|c| {
                 let (j, d) = (c / 3, c % 3);
-                let p = neighbours[vptr[j]..vptr[j + 1]].binary_search(&(j as u32)).expect("vertex is its own neighbour");
+                let p = neighbours[vptr[j]..vptr[j + 1]]
+                    .binary_search(&(j as u32))
+                    .expect("vertex is its own neighbour");
                 col_ptr[c] + 3 * p + d
             })
             .collect();
         // new_checked validates the (sorted, in-range) structure built above.
         let symbolic = SymbolicSparseColMat::new_checked(n, n, col_ptr, None, row_idx);
-        Arc::new(Pattern { dofs, vptr, neighbours, slots, inc_ptr, incidences, diag, symbolic })
+        Arc::new(Pattern {
+            dofs,
+            vptr,
+            neighbours,
+            slots,
+            inc_ptr,
+            incidences,
+            diag,
+            symbolic,
+        })
     }
 
     pub fn num_dofs(&self) -> usize {
@@ -203,7 +232,11 @@ impl Pattern {
 
     /// Assembles Σ_t A_t from element matrices `elem(t)` (rows/cols ordered corner-major:
     /// 3a + i). Entries for pinned corners are dropped (eliminated DOFs).
-    pub fn assemble_matrix(self: &Arc<Self>, num_tets: usize, elem: impl Fn(usize) -> ElementMatrix + Sync) -> BlockMatrix {
+    pub fn assemble_matrix(
+        self: &Arc<Self>,
+        num_tets: usize,
+        elem: impl Fn(usize) -> ElementMatrix + Sync,
+    ) -> BlockMatrix {
         let elements: Vec<ElementMatrix> = (0..num_tets).into_par_iter().map(&elem).collect();
         self.gather_matrix(&elements)
     }
@@ -212,12 +245,19 @@ impl Pattern {
     pub fn gather_matrix(self: &Arc<Self>, elements: &[ElementMatrix]) -> BlockMatrix {
         let mut values = vec![0.0; self.nnz()];
         self.gather_matrix_into(elements, &mut values);
-        BlockMatrix { pattern: Arc::clone(self), values }
+        BlockMatrix {
+            pattern: Arc::clone(self),
+            values,
+        }
     }
 
     /// Sums element matrices into `values` (overwritten), reusing its allocation.
     pub fn gather_matrix_into(&self, elements: &[ElementMatrix], values: &mut [f64]) {
-        assert_eq!(elements.len(), self.slots.len(), "one element matrix per tet");
+        assert_eq!(
+            elements.len(),
+            self.slots.len(),
+            "one element matrix per tet"
+        );
         assert_eq!(values.len(), self.nnz());
         let nf = self.dofs.num_free();
         // Split the values into one contiguous chunk per free vertex column group.
@@ -255,7 +295,11 @@ impl Pattern {
 
     /// Assembles Σ_t v_t into a free-DOF vector from element vectors `elem(t)`.
     pub fn assemble_vector(&self, elements: &[ElementVector]) -> Vec<f64> {
-        assert_eq!(elements.len(), self.slots.len(), "one element vector per tet");
+        assert_eq!(
+            elements.len(),
+            self.slots.len(),
+            "one element vector per tet"
+        );
         let nf = self.dofs.num_free();
         let mut out = vec![0.0; 3 * nf];
         out.par_chunks_mut(3).enumerate().for_each(|(j, o)| {
@@ -295,8 +339,14 @@ impl BlockMatrix {
 
     /// self += s · other (same pattern).
     pub fn add_scaled(&mut self, s: f64, other: &BlockMatrix) {
-        assert!(Arc::ptr_eq(&self.pattern, &other.pattern), "matrices on different patterns");
-        self.values.par_iter_mut().zip(other.values.par_iter()).for_each(|(a, b)| *a += s * b);
+        assert!(
+            Arc::ptr_eq(&self.pattern, &other.pattern),
+            "matrices on different patterns"
+        );
+        self.values
+            .par_iter_mut()
+            .zip(other.values.par_iter())
+            .for_each(|(a, b)| *a += s * b);
     }
 
     pub fn diagonal(&self) -> Vec<f64> {
@@ -321,7 +371,11 @@ impl BlockMatrix {
         let (cp, ri) = (sym.col_ptr(), sym.row_idx());
         (0..self.nrows())
             .into_par_iter()
-            .map(|c| (cp[c]..cp[c + 1]).map(|k| (self.values[k] * x[ri[k]]).abs()).sum())
+            .map(|c| {
+                (cp[c]..cp[c + 1])
+                    .map(|k| (self.values[k] * x[ri[k]]).abs())
+                    .sum()
+            })
             .collect()
     }
 

@@ -19,20 +19,35 @@ impl SparseCholesky {
     /// Symbolic analysis (AMD fill-reducing ordering, elimination tree, supernodes) of `a`'s
     /// pattern; done once per pattern.
     pub fn analyse(a: &BlockMatrix) -> Result<Self> {
-        let symbolic =
-            factorize_symbolic_cholesky(a.pattern.symbolic().as_ref(), Side::Lower, Default::default(), Default::default())
-                .map_err(|e| Error::Solver(format!("symbolic Cholesky failed: {e:?}")))?;
+        let symbolic = factorize_symbolic_cholesky(
+            a.pattern.symbolic().as_ref(),
+            Side::Lower,
+            Default::default(),
+            Default::default(),
+        )
+        .map_err(|e| Error::Solver(format!("symbolic Cholesky failed: {e:?}")))?;
         let par = faer::get_global_parallelism();
-        let factor_scratch = MemBuffer::try_new(symbolic.factorize_numeric_llt_scratch::<f64>(par, Default::default()))
-            .map_err(|_| Error::Solver("out of memory for the Cholesky workspace".into()))?;
+        let factor_scratch = MemBuffer::try_new(
+            symbolic.factorize_numeric_llt_scratch::<f64>(par, Default::default()),
+        )
+        .map_err(|_| Error::Solver("out of memory for the Cholesky workspace".into()))?;
         let solve_scratch = MemBuffer::try_new(symbolic.solve_in_place_scratch::<f64>(1, par))
             .map_err(|_| Error::Solver("out of memory for the Cholesky workspace".into()))?;
         let mut values = Vec::new();
-        values
-            .try_reserve_exact(symbolic.len_val())
-            .map_err(|_| Error::Solver(format!("out of memory for a Cholesky factor of {} values", symbolic.len_val())))?;
+        values.try_reserve_exact(symbolic.len_val()).map_err(|_| {
+            Error::Solver(format!(
+                "out of memory for a Cholesky factor of {} values",
+                symbolic.len_val()
+            ))
+        })?;
         values.resize(symbolic.len_val(), 0.0);
-        Ok(SparseCholesky { symbolic, values, factored: false, factor_scratch, solve_scratch })
+        Ok(SparseCholesky {
+            symbolic,
+            values,
+            factored: false,
+            factor_scratch,
+            solve_scratch,
+        })
     }
 
     /// Numeric factorization of `a` (same pattern as at `analyse`). Fails if `a` is not
@@ -58,7 +73,9 @@ impl SparseCholesky {
     /// Solves A x = b in place.
     pub fn solve_in_place(&mut self, b: &mut [f64]) -> Result<()> {
         if !self.factored {
-            return Err(Error::Solver("solve called without a successful factorization".into()));
+            return Err(Error::Solver(
+                "solve called without a successful factorization".into(),
+            ));
         }
         let n = b.len();
         let rhs = MatMut::from_column_major_slice_mut(b, n, 1);

@@ -23,7 +23,9 @@ pub fn signed_svd(f: &Matrix3<f64>) -> Option<SignedSvd> {
     let mut v = svd.v_t?.transpose();
     let mut sigma = svd.singular_values;
     // Smallest singular value carries the reflection.
-    let k = (0..3).min_by(|&a, &b| sigma[a].total_cmp(&sigma[b])).unwrap_or(2);
+    let k = (0..3)
+        .min_by(|&a, &b| sigma[a].total_cmp(&sigma[b]))
+        .unwrap_or(2);
     if u.determinant() < 0.0 {
         u.column_mut(k).neg_mut();
         sigma[k] = -sigma[k];

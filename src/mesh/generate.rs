@@ -6,16 +6,31 @@ use crate::error::{Error, Result};
 
 /// The Kuhn split: every cube is cut into six tets along its main diagonal 000 → 111, one per
 /// ordering of the three axes (a monotone path of unit steps from corner 000 to corner 111).
-const AXIS_ORDERS: [[usize; 3]; 6] = [[0, 1, 2], [0, 2, 1], [1, 0, 2], [1, 2, 0], [2, 0, 1], [2, 1, 0]];
+const AXIS_ORDERS: [[usize; 3]; 6] = [
+    [0, 1, 2],
+    [0, 2, 1],
+    [1, 0, 2],
+    [1, 2, 0],
+    [2, 0, 1],
+    [2, 1, 0],
+];
 
 fn check_cells(cells: [usize; 3], name: &str) -> Result<()> {
-    if cells.iter().any(|&c| c == 0) {
-        return Err(Error::param(name, format!("every cell count must be ≥ 1, got {cells:?}")));
+    if cells.contains(&0) {
+        return Err(Error::param(
+            name,
+            format!("every cell count must be ≥ 1, got {cells:?}"),
+        ));
     }
-    let total = cells.iter().try_fold(1usize, |acc, &c| acc.checked_mul(c + 1));
+    let total = cells
+        .iter()
+        .try_fold(1usize, |acc, &c| acc.checked_mul(c + 1));
     match total {
         Some(n) if n < u32::MAX as usize / 2 => Ok(()),
-        _ => Err(Error::param(name, format!("{cells:?} gives too many vertices for u32 indices"))),
+        _ => Err(Error::param(
+            name,
+            format!("{cells:?} gives too many vertices for u32 indices"),
+        )),
     }
 }
 
@@ -24,7 +39,10 @@ fn check_cells(cells: [usize; 3], name: &str) -> Result<()> {
 pub fn box_mesh(size: [f64; 3], cells: [usize; 3]) -> Result<TetMesh> {
     for (d, s) in size.iter().enumerate() {
         if !(s.is_finite() && *s > 0.0) {
-            return Err(Error::param("box.size", format!("component {d} must be finite and > 0, got {s}")));
+            return Err(Error::param(
+                "box.size",
+                format!("component {d} must be finite and > 0, got {s}"),
+            ));
         }
     }
     check_cells(cells, "box.cells")?;
@@ -67,14 +85,23 @@ pub fn box_mesh(size: [f64; 3], cells: [usize; 3]) -> Result<TetMesh> {
 /// is area-preserving and keeps every tet positively oriented.
 pub fn cylinder_mesh(radius: f64, length: f64, cells: [usize; 2]) -> Result<TetMesh> {
     if !(radius.is_finite() && radius > 0.0) {
-        return Err(Error::param("cylinder.radius", format!("must be finite and > 0, got {radius}")));
+        return Err(Error::param(
+            "cylinder.radius",
+            format!("must be finite and > 0, got {radius}"),
+        ));
     }
     if !(length.is_finite() && length > 0.0) {
-        return Err(Error::param("cylinder.length", format!("must be finite and > 0, got {length}")));
+        return Err(Error::param(
+            "cylinder.length",
+            format!("must be finite and > 0, got {length}"),
+        ));
     }
     let [nl, nr] = cells;
     if nl == 0 || nr == 0 {
-        return Err(Error::param("cylinder.cells", format!("both counts must be ≥ 1, got {cells:?}")));
+        return Err(Error::param(
+            "cylinder.cells",
+            format!("both counts must be ≥ 1, got {cells:?}"),
+        ));
     }
     let mut mesh = box_mesh([length, 2.0, 2.0], [nl, 2 * nr, 2 * nr])?;
     mesh.map_vertices(|p| {
@@ -84,7 +111,10 @@ pub fn cylinder_mesh(radius: f64, length: f64, cells: [usize; 2]) -> Result<TetM
         } else if a.abs() > b.abs() {
             (a, std::f64::consts::FRAC_PI_4 * (b / a))
         } else {
-            (b, std::f64::consts::FRAC_PI_2 - std::f64::consts::FRAC_PI_4 * (a / b))
+            (
+                b,
+                std::f64::consts::FRAC_PI_2 - std::f64::consts::FRAC_PI_4 * (a / b),
+            )
         };
         [p[0], radius * r * phi.cos(), radius * r * phi.sin()]
     });

@@ -22,8 +22,14 @@ impl TetMesh {
     /// Builds a mesh, checking only that indices are in range (full checks: [`validate`]).
     pub fn new(vertices: Vec<[f64; 3]>, tets: Vec<[u32; 4]>) -> Result<Self> {
         let n = vertices.len();
-        if let Some((t, tet)) = tets.iter().enumerate().find(|(_, t)| t.iter().any(|&v| v as usize >= n)) {
-            return Err(Error::mesh(format!("tet {t} has vertex index out of range: {tet:?} with {n} vertices")));
+        if let Some((t, tet)) = tets
+            .iter()
+            .enumerate()
+            .find(|(_, t)| t.iter().any(|&v| v as usize >= n))
+        {
+            return Err(Error::mesh(format!(
+                "tet {t} has vertex index out of range: {tet:?} with {n} vertices"
+            )));
         }
         Ok(TetMesh { vertices, tets })
     }
@@ -86,6 +92,7 @@ impl TetMesh {
 pub fn signed_volume(p: &[[f64; 3]; 4]) -> f64 {
     let e = |i: usize| [p[i][0] - p[0][0], p[i][1] - p[0][1], p[i][2] - p[0][2]];
     let (a, b, c) = (e(1), e(2), e(3));
-    (a[0] * (b[1] * c[2] - b[2] * c[1]) - a[1] * (b[0] * c[2] - b[2] * c[0]) + a[2] * (b[0] * c[1] - b[1] * c[0]))
+    (a[0] * (b[1] * c[2] - b[2] * c[1]) - a[1] * (b[0] * c[2] - b[2] * c[0])
+        + a[2] * (b[0] * c[1] - b[1] * c[0]))
         / 6.0
 }

@@ -82,13 +82,13 @@ pub fn connected_components(mesh: &TetMesh) -> (Vec<u32>, usize) {
     let mut label = vec![u32::MAX; n];
     let mut count = 0u32;
     let mut roots = vec![u32::MAX; n];
-    for v in 0..n {
+    for (v, l) in label.iter_mut().enumerate() {
         let r = find(&mut parent, v as u32) as usize;
         if roots[r] == u32::MAX {
             roots[r] = count;
             count += 1;
         }
-        label[v] = roots[r];
+        *l = roots[r];
     }
     (label, count as usize)
 }

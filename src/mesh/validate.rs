@@ -30,8 +30,17 @@ pub fn validate(mesh: &mut TetMesh, opts: ValidationOptions) -> Result<Validatio
 }
 
 /// [`validate`], with the file location of each tet for error messages.
-pub fn validate_located(mesh: &mut TetMesh, opts: ValidationOptions, locations: Option<&[Location]>) -> Result<ValidationReport> {
-    let at = |t: usize| locations.and_then(|l| l.get(t)).map(|l| format!(" ({l})")).unwrap_or_default();
+pub fn validate_located(
+    mesh: &mut TetMesh,
+    opts: ValidationOptions,
+    locations: Option<&[Location]>,
+) -> Result<ValidationReport> {
+    let at = |t: usize| {
+        locations
+            .and_then(|l| l.get(t))
+            .map(|l| format!(" ({l})"))
+            .unwrap_or_default()
+    };
     let mut report = ValidationReport::default();
     if mesh.tets.is_empty() {
         return Err(Error::mesh("the mesh has no tetrahedra"));
@@ -39,18 +48,27 @@ pub fn validate_located(mesh: &mut TetMesh, opts: ValidationOptions, locations: 
     let n = mesh.vertices.len();
     for (i, p) in mesh.vertices.iter().enumerate() {
         if p.iter().any(|c| !c.is_finite()) {
-            return Err(Error::mesh(format!("vertex {i} has a non-finite coordinate {p:?}")));
+            return Err(Error::mesh(format!(
+                "vertex {i} has a non-finite coordinate {p:?}"
+            )));
         }
     }
     let mut inverted = Vec::new();
     for (t, tet) in mesh.tets.iter().enumerate() {
         if let Some(&v) = tet.iter().find(|&&v| v as usize >= n) {
-            return Err(Error::mesh(format!("tet {t}{} references vertex {v}, but there are only {n} vertices", at(t))));
+            return Err(Error::mesh(format!(
+                "tet {t}{} references vertex {v}, but there are only {n} vertices",
+                at(t)
+            )));
         }
         for a in 0..4 {
             for b in a + 1..4 {
                 if tet[a] == tet[b] {
-                    return Err(Error::mesh(format!("tet {t}{} repeats vertex {}: {tet:?}", at(t), tet[a])));
+                    return Err(Error::mesh(format!(
+                        "tet {t}{} repeats vertex {}: {tet:?}",
+                        at(t),
+                        tet[a]
+                    )));
                 }
             }
         }
@@ -64,7 +82,10 @@ pub fn validate_located(mesh: &mut TetMesh, opts: ValidationOptions, locations: 
             }
         }
         if vol.abs() <= DEGENERATE_RATIO * longest2.powf(1.5) {
-            return Err(Error::mesh(format!("tet {t}{} {tet:?} has zero volume ({vol:e})", at(t))));
+            return Err(Error::mesh(format!(
+                "tet {t}{} {tet:?} has zero volume ({vol:e})",
+                at(t)
+            )));
         }
         if vol < 0.0 {
             inverted.push(t);
@@ -83,15 +104,23 @@ pub fn validate_located(mesh: &mut TetMesh, opts: ValidationOptions, locations: 
             mesh.tets[t].swap(2, 3);
         }
         report.flipped_tets = inverted.len();
-        report.warnings.push(format!("flipped {} inverted tets", inverted.len()));
+        report
+            .warnings
+            .push(format!("flipped {} inverted tets", inverted.len()));
     }
     report.removed_vertices = remove_unreferenced_vertices(mesh);
     if report.removed_vertices > 0 {
-        report.warnings.push(format!("removed {} vertices not used by any tet", report.removed_vertices));
+        report.warnings.push(format!(
+            "removed {} vertices not used by any tet",
+            report.removed_vertices
+        ));
     }
     report.components = connected_components(mesh).1;
     if report.components > 1 {
-        report.warnings.push(format!("the mesh has {} disconnected components", report.components));
+        report.warnings.push(format!(
+            "the mesh has {} disconnected components",
+            report.components
+        ));
     }
     Ok(report)
 }

@@ -29,7 +29,11 @@ pub struct Selector {
 
 impl Selector {
     pub fn from_spec(s: &SelectSpec) -> Self {
-        Selector { axis: s.axis, below: s.below, above: s.above }
+        Selector {
+            axis: s.axis,
+            below: s.below,
+            above: s.above,
+        }
     }
 
     /// Vertices with x_axis ≤ below + tol and x_axis ≥ above − tol.
@@ -38,7 +42,10 @@ impl Selector {
         let d = self.axis.index();
         mesh.vertices
             .iter()
-            .map(|p| self.below.is_none_or(|b| p[d] <= b + tol) && self.above.is_none_or(|a| p[d] >= a - tol))
+            .map(|p| {
+                self.below.is_none_or(|b| p[d] <= b + tol)
+                    && self.above.is_none_or(|a| p[d] >= a - tol)
+            })
             .collect()
     }
 }
@@ -47,9 +54,15 @@ impl Selector {
 /// or material file, which name that file and line.
 pub fn prepare(scene: &Scene) -> Result<Prepared> {
     prepare_inner(scene).map_err(|e| match e {
-        Error::InvalidParameter { name, msg } => Error::Scene { file: scene.file.clone(), msg: format!("invalid `{name}`: {msg}") },
+        Error::InvalidParameter { name, msg } => Error::Scene {
+            file: scene.file.clone(),
+            msg: format!("invalid `{name}`: {msg}"),
+        },
         e @ (Error::Io { .. } | Error::InvalidMesh { .. } | Error::Unsupported(_)) => {
-            Error::Scene { file: scene.file.clone(), msg: e.to_string() }
+            Error::Scene {
+                file: scene.file.clone(),
+                msg: e.to_string(),
+            }
         }
         e => e,
     })
@@ -57,8 +70,15 @@ pub fn prepare(scene: &Scene) -> Result<Prepared> {
 
 fn prepare_inner(scene: &Scene) -> Result<Prepared> {
     let spec = &scene.spec;
-    let opts = ValidationOptions { reorient: spec.mesh.reorient };
-    let (LoadedMesh { mut mesh, labels, .. }, validation) = if let Some(p) = &spec.mesh.path {
+    let opts = ValidationOptions {
+        reorient: spec.mesh.reorient,
+    };
+    let (
+        LoadedMesh {
+            mut mesh, labels, ..
+        },
+        validation,
+    ) = if let Some(p) = &spec.mesh.path {
         load_mesh(&scene.resolve(p), opts)?
     } else {
         let mut mesh = if let Some(b) = spec.mesh.box_ {
@@ -68,7 +88,14 @@ fn prepare_inner(scene: &Scene) -> Result<Prepared> {
             generate::cylinder_mesh(c.radius, c.length, c.cells)?
         };
         let report = validate(&mut mesh, opts)?;
-        (LoadedMesh { mesh, labels: None, tet_locations: None }, report)
+        (
+            LoadedMesh {
+                mesh,
+                labels: None,
+                tet_locations: None,
+            },
+            report,
+        )
     };
     if spec.mesh.scale != 1.0 {
         let s = spec.mesh.scale;
@@ -81,19 +108,33 @@ fn prepare_inner(scene: &Scene) -> Result<Prepared> {
     for (i, p) in spec.pin.iter().enumerate() {
         let sel = Selector::from_spec(p).select(&mesh);
         if !sel.iter().any(|&s| s) {
-            return Err(Error::Scene { file: scene.file.clone(), msg: format!("pin[{i}] selects no vertex") });
+            return Err(Error::Scene {
+                file: scene.file.clone(),
+                msg: format!("pin[{i}] selects no vertex"),
+            });
         }
         pinned.iter_mut().zip(sel).for_each(|(a, b)| *a |= b);
     }
     if pinned.iter().all(|&p| p) {
-        return Err(Error::Scene { file: scene.file.clone(), msg: "the pins select every vertex".into() });
+        return Err(Error::Scene {
+            file: scene.file.clone(),
+            msg: "the pins select every vertex".into(),
+        });
     }
     let mut loads = vec![0.0; 3 * n];
     for (i, f) in spec.force.iter().enumerate() {
-        let sel = Selector { axis: f.axis, below: f.below, above: f.above }.select(&mesh);
+        let sel = Selector {
+            axis: f.axis,
+            below: f.below,
+            above: f.above,
+        }
+        .select(&mesh);
         let count = sel.iter().filter(|&&s| s).count();
         if count == 0 {
-            return Err(Error::Scene { file: scene.file.clone(), msg: format!("force[{i}] selects no vertex") });
+            return Err(Error::Scene {
+                file: scene.file.clone(),
+                msg: format!("force[{i}] selects no vertex"),
+            });
         }
         for (v, _) in sel.iter().enumerate().filter(|(_, s)| **s) {
             for d in 0..3 {
@@ -108,13 +149,25 @@ fn prepare_inner(scene: &Scene) -> Result<Prepared> {
         let c = centroid(&mesh);
         for (v, p) in mesh.vertices.iter().enumerate() {
             let r = [p[0] - c[0], p[1] - c[1], p[2] - c[2]];
-            let wxr = [w[1] * r[2] - w[2] * r[1], w[2] * r[0] - w[0] * r[2], w[0] * r[1] - w[1] * r[0]];
+            let wxr = [
+                w[1] * r[2] - w[2] * r[1],
+                w[2] * r[0] - w[0] * r[2],
+                w[0] * r[1] - w[1] * r[0],
+            ];
             for d in 0..3 {
                 velocity[3 * v + d] = lin[d] + wxr[d];
             }
         }
     }
-    Ok(Prepared { mesh, labels, materials, pinned, loads, velocity, validation })
+    Ok(Prepared {
+        mesh,
+        labels,
+        materials,
+        pinned,
+        loads,
+        velocity,
+        validation,
+    })
 }
 
 /// Volume-weighted centroid of the rest shape.
@@ -134,7 +187,11 @@ pub fn centroid(mesh: &TetMesh) -> [f64; 3] {
 
 fn materials(scene: &Scene, mesh: &TetMesh, labels: Option<&[i32]>) -> Result<MaterialField> {
     let m = &scene.spec.material;
-    let base = Material { youngs: m.youngs, poisson: m.poisson, density: m.density };
+    let base = Material {
+        youngs: m.youngs,
+        poisson: m.poisson,
+        density: m.density,
+    };
     let mut field = match &m.per_tet {
         Some(p) => read_per_tet(&scene.resolve(p), mesh.num_tets())?,
         None => MaterialField::uniform(base, mesh.num_tets()),
@@ -168,7 +225,10 @@ fn materials(scene: &Scene, mesh: &TetMesh, labels: Option<&[i32]>) -> Result<Ma
             }
         }
         if hits == 0 {
-            return Err(Error::Scene { file: scene.file.clone(), msg: format!("material.region[{i}] matches no tet") });
+            return Err(Error::Scene {
+                file: scene.file.clone(),
+                msg: format!("material.region[{i}] matches no tet"),
+            });
         }
     }
     Ok(field)
@@ -177,7 +237,11 @@ fn materials(scene: &Scene, mesh: &TetMesh, labels: Option<&[i32]>) -> Result<Ma
 /// One `youngs poisson density` line per tet; `#` starts a comment.
 pub fn read_per_tet(path: &Path, num_tets: usize) -> Result<MaterialField> {
     let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
-    let err = |line: usize, msg: String| Error::Parse { file: path.to_path_buf(), at: Location::Line(line), msg };
+    let err = |line: usize, msg: String| Error::Parse {
+        file: path.to_path_buf(),
+        at: Location::Line(line),
+        msg,
+    };
     let mut materials = Vec::with_capacity(num_tets);
     for (i, line) in text.lines().enumerate() {
         let content = line.split('#').next().unwrap_or("").trim();
@@ -186,16 +250,32 @@ pub fn read_per_tet(path: &Path, num_tets: usize) -> Result<MaterialField> {
         }
         let vals: Vec<f64> = content
             .split_ascii_whitespace()
-            .map(|t| t.parse::<f64>().map_err(|_| err(i + 1, format!("expected a number, found `{t}`"))))
+            .map(|t| {
+                t.parse::<f64>()
+                    .map_err(|_| err(i + 1, format!("expected a number, found `{t}`")))
+            })
             .collect::<Result<_>>()?;
         if vals.len() != 3 {
-            return Err(err(i + 1, format!("expected `youngs poisson density`, found {} numbers", vals.len())));
+            return Err(err(
+                i + 1,
+                format!(
+                    "expected `youngs poisson density`, found {} numbers",
+                    vals.len()
+                ),
+            ));
         }
-        let m = Material { youngs: vals[0], poisson: vals[1], density: vals[2] }
-            .validated("")
-            .map_err(|e| err(i + 1, e.to_string()))?;
+        let m = Material {
+            youngs: vals[0],
+            poisson: vals[1],
+            density: vals[2],
+        }
+        .validated("")
+        .map_err(|e| err(i + 1, e.to_string()))?;
         if materials.len() == num_tets {
-            return Err(err(i + 1, format!("more lines than the mesh's {num_tets} tets")));
+            return Err(err(
+                i + 1,
+                format!("more lines than the mesh's {num_tets} tets"),
+            ));
         }
         materials.push(m);
     }

@@ -27,7 +27,9 @@ impl Scene {
     /// Parses scene text; `path` is used for messages and to resolve relative mesh paths.
     pub fn from_str(text: &str, path: &Path) -> Result<Self> {
         let spec: SceneSpec = toml::from_str(text).map_err(|e| {
-            let line = e.span().map(|s| text[..s.start.min(text.len())].lines().count().max(1));
+            let line = e
+                .span()
+                .map(|s| text[..s.start.min(text.len())].lines().count().max(1));
             let msg = e.message().trim().to_string();
             Error::Scene {
                 file: path.to_path_buf(),
@@ -38,17 +40,26 @@ impl Scene {
             }
         })?;
         let base_dir = path.parent().map(Path::to_path_buf).unwrap_or_default();
-        let scene = Scene { spec, file: path.to_path_buf(), base_dir };
+        let scene = Scene {
+            spec,
+            file: path.to_path_buf(),
+            base_dir,
+        };
         scene.spec.validate().map_err(|e| match e {
-            Error::InvalidParameter { name, msg } => {
-                Error::Scene { file: path.to_path_buf(), msg: format!("invalid `{name}`: {msg}") }
-            }
+            Error::InvalidParameter { name, msg } => Error::Scene {
+                file: path.to_path_buf(),
+                msg: format!("invalid `{name}`: {msg}"),
+            },
             e => e,
         })?;
         Ok(scene)
     }
 
     pub fn resolve(&self, p: &Path) -> PathBuf {
-        if p.is_absolute() { p.to_path_buf() } else { self.base_dir.join(p) }
+        if p.is_absolute() {
+            p.to_path_buf()
+        } else {
+            self.base_dir.join(p)
+        }
     }
 }

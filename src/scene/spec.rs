@@ -253,11 +253,18 @@ impl SceneSpec {
         let m = &self.mesh;
         let sources = m.path.is_some() as u8 + m.box_.is_some() as u8 + m.cylinder.is_some() as u8;
         if sources != 1 {
-            return Err(Error::param("mesh", "give exactly one of `path`, `box` or `cylinder`"));
+            return Err(Error::param(
+                "mesh",
+                "give exactly one of `path`, `box` or `cylinder`",
+            ));
         }
         require_positive("mesh.scale", m.scale)?;
-        Material { youngs: self.material.youngs, poisson: self.material.poisson, density: self.material.density }
-            .validated("material.")?;
+        Material {
+            youngs: self.material.youngs,
+            poisson: self.material.poisson,
+            density: self.material.density,
+        }
+        .validated("material.")?;
         for (i, r) in self.material.region.iter().enumerate() {
             let ctx = format!("material.region[{i}]");
             if r.box_.is_some() == r.label.is_some() {
@@ -268,7 +275,10 @@ impl SceneSpec {
                     require_finite(&format!("{ctx}.box.min"), b.min[d])?;
                     require_finite(&format!("{ctx}.box.max"), b.max[d])?;
                     if b.min[d] > b.max[d] {
-                        return Err(Error::param(format!("{ctx}.box"), "min must not exceed max"));
+                        return Err(Error::param(
+                            format!("{ctx}.box"),
+                            "min must not exceed max",
+                        ));
                     }
                 }
             }
@@ -288,7 +298,10 @@ impl SceneSpec {
                 require_finite(&format!("force[{i}].total[{d}]"), *v)?;
             }
         }
-        for (name, v) in [("initial.velocity", self.initial.velocity), ("initial.angular_velocity", self.initial.angular_velocity)] {
+        for (name, v) in [
+            ("initial.velocity", self.initial.velocity),
+            ("initial.angular_velocity", self.initial.angular_velocity),
+        ] {
             if let Some(v) = v {
                 for x in v {
                     require_finite(name, x)?;
@@ -300,13 +313,19 @@ impl SceneSpec {
             return Err(Error::param("solve.steps", "must be ≥ 1"));
         }
         if self.solve.kind == SolveKind::Static && self.pin.is_empty() {
-            return Err(Error::param("pin", "a static solve needs at least one [[pin]]"));
+            return Err(Error::param(
+                "pin",
+                "a static solve needs at least one [[pin]]",
+            ));
         }
         if self.output.every == 0 {
             return Err(Error::param("output.every", "must be ≥ 1"));
         }
         if self.output.formats.contains(&OutputFormat::H5) && !cfg!(feature = "hdf5") {
-            return Err(Error::param("output.formats", "`h5` needs romflex built with the `hdf5` feature"));
+            return Err(Error::param(
+                "output.formats",
+                "`h5` needs romflex built with the `hdf5` feature",
+            ));
         }
         Ok(())
     }

@@ -55,13 +55,22 @@ impl SimConfig {
         for (d, g) in self.gravity.iter().enumerate() {
             crate::error::require_finite(&format!("solve.gravity[{d}]"), *g)?;
         }
-        for (name, v) in [("solve.rayleigh_alpha", self.rayleigh_alpha), ("solve.rayleigh_beta", self.rayleigh_beta)] {
+        for (name, v) in [
+            ("solve.rayleigh_alpha", self.rayleigh_alpha),
+            ("solve.rayleigh_beta", self.rayleigh_beta),
+        ] {
             if !(v.is_finite() && v >= 0.0) {
-                return Err(Error::param(name, format!("must be finite and ≥ 0, got {v}")));
+                return Err(Error::param(
+                    name,
+                    format!("must be finite and ≥ 0, got {v}"),
+                ));
             }
         }
         if !(self.newton_tol.is_finite() && self.newton_tol > 0.0 && self.newton_tol < 1.0) {
-            return Err(Error::param("solve.tol", format!("must lie in (0, 1), got {}", self.newton_tol)));
+            return Err(Error::param(
+                "solve.tol",
+                format!("must lie in (0, 1), got {}", self.newton_tol),
+            ));
         }
         if self.max_newton_iters == 0 {
             return Err(Error::param("solve.max_iters", "must be ≥ 1"));
@@ -122,25 +131,42 @@ impl FullSpaceSim {
         config.validate()?;
         let n = mesh.num_vertices();
         if pinned.len() != n || density.len() != mesh.num_tets() || lame.len() != mesh.num_tets() {
-            return Err(Error::param("simulation", "pins, densities or materials do not match the mesh"));
+            return Err(Error::param(
+                "simulation",
+                "pins, densities or materials do not match the mesh",
+            ));
         }
         let geometry = Arc::new(ElementGeometry::new(mesh)?);
         let dofs = DofMap::from_pinned(pinned);
         if dofs.num_free() == 0 {
-            return Err(Error::param("pin", "every vertex is pinned: nothing to simulate"));
+            return Err(Error::param(
+                "pin",
+                "every vertex is pinned: nothing to simulate",
+            ));
         }
         let pattern = Pattern::new(mesh, dofs);
         let vertex_mass = mass::lumped_vertex_masses(mesh, &geometry, density);
         let inertia = match config.mass {
             MassKind::Lumped => Inertia::Lumped(vertex_mass.clone()),
-            MassKind::Consistent => Inertia::Consistent(mass::consistent_mass(&pattern, &geometry, density)),
+            MassKind::Consistent => {
+                Inertia::Consistent(mass::consistent_mass(&pattern, &geometry, density))
+            }
         };
         let damping = if config.rayleigh_alpha > 0.0 || config.rayleigh_beta > 0.0 {
             let mut d = stiffness_matrix(mesh, Arc::clone(&geometry), lame.clone(), &pattern);
             d.values.iter_mut().for_each(|v| *v *= config.rayleigh_beta);
-            let m: Vec<f64> = pattern.dofs.free_vertices.iter().flat_map(|&v| [vertex_mass[v as usize]; 3]).collect();
+            let m: Vec<f64> = pattern
+                .dofs
+                .free_vertices
+                .iter()
+                .flat_map(|&v| [vertex_mass[v as usize]; 3])
+                .collect();
             match &inertia {
-                Inertia::Lumped(_) => d.add_diagonal(&m.iter().map(|x| x * config.rayleigh_alpha).collect::<Vec<_>>()),
+                Inertia::Lumped(_) => d.add_diagonal(
+                    &m.iter()
+                        .map(|x| x * config.rayleigh_alpha)
+                        .collect::<Vec<_>>(),
+                ),
                 Inertia::Consistent(mc) => d.add_scaled(config.rayleigh_alpha, mc),
             }
             Some(d)
@@ -162,7 +188,10 @@ impl FullSpaceSim {
         let x: Vec<f64> = mesh.vertices.iter().flatten().copied().collect();
         let rest = x.clone();
         let model = ElasticModel::new(mesh, geometry, energy, lame);
-        let hessian = BlockMatrix { values: vec![0.0; pattern.nnz()], pattern: Arc::clone(&pattern) };
+        let hessian = BlockMatrix {
+            values: vec![0.0; pattern.nnz()],
+            pattern: Arc::clone(&pattern),
+        };
         Ok(FullSpaceSim {
             config,
             model,
@@ -188,7 +217,10 @@ impl FullSpaceSim {
     /// Sets initial velocities (flat 3n); pinned vertices keep zero velocity.
     pub fn set_velocity(&mut self, v: &[f64]) -> Result<()> {
         if v.len() != self.v.len() || v.iter().any(|x| !x.is_finite()) {
-            return Err(Error::param("initial velocity", "must be finite, 3 per vertex"));
+            return Err(Error::param(
+                "initial velocity",
+                "must be finite, 3 per vertex",
+            ));
         }
         self.v.fill(0.0);
         for &fv in &self.pattern.dofs.free_vertices {
@@ -203,7 +235,10 @@ impl FullSpaceSim {
         match &self.inertia {
             Inertia::Lumped(m) => {
                 let fv = &self.pattern.dofs.free_vertices;
-                y.par_iter().enumerate().map(|(i, yi)| m[fv[i / 3] as usize] * yi).collect()
+                y.par_iter()
+                    .enumerate()
+                    .map(|(i, yi)| m[fv[i / 3] as usize] * yi)
+                    .collect()
             }
             Inertia::Consistent(mc) => mc.mul_vec(y),
         }
@@ -214,7 +249,12 @@ impl FullSpaceSim {
     pub fn total_energy(&self) -> Result<f64> {
         let vf = self.pattern.dofs.restrict(&self.v);
         let kinetic = 0.5 * dot(&vf, &self.mass_times(&vf));
-        let work: f64 = self.f_ext.iter().zip(self.x.iter().zip(&self.rest)).map(|(f, (x, r))| f * (x - r)).sum();
+        let work: f64 = self
+            .f_ext
+            .iter()
+            .zip(self.x.iter().zip(&self.rest))
+            .map(|(f, (x, r))| f * (x - r))
+            .sum();
         Ok(kinetic + self.model.energy(&self.x)? - work)
     }
 
@@ -244,7 +284,10 @@ impl FullSpaceSim {
     /// (otherwise the problem has rigid-motion null space and no unique minimizer).
     pub fn solve_static(&mut self) -> Result<StepStats> {
         if self.pattern.dofs.num_free() == self.x.len() / 3 {
-            return Err(Error::param("pin", "a static solve needs at least one pinned vertex"));
+            return Err(Error::param(
+                "pin",
+                "a static solve needs at least one pinned vertex",
+            ));
         }
         let mut y = self.pattern.dofs.restrict(&self.x);
         let stats = self.minimize(&mut y, None)?;
@@ -255,7 +298,12 @@ impl FullSpaceSim {
 
     /// Φ at free positions `y`, and the sum of its terms' magnitudes (the scale of Φ's
     /// roundoff). `inertia` = (x̃, x_n) for a dynamic step, None for statics.
-    fn objective(&self, y: &[f64], inertia: Option<(&[f64], &[f64])>, full: &mut [f64]) -> Result<(f64, f64)> {
+    fn objective(
+        &self,
+        y: &[f64],
+        inertia: Option<(&[f64], &[f64])>,
+        full: &mut [f64],
+    ) -> Result<(f64, f64)> {
         self.pattern.dofs.scatter_into(y, full);
         let f = self.pattern.dofs.restrict(&self.f_ext);
         let elastic = self.model.energy(full)?;
@@ -278,7 +326,11 @@ impl FullSpaceSim {
         Ok((phi, magnitude))
     }
 
-    fn minimize(&mut self, y: &mut Vec<f64>, inertia: Option<(&[f64], &[f64])>) -> Result<StepStats> {
+    fn minimize(
+        &mut self,
+        y: &mut Vec<f64>,
+        inertia: Option<(&[f64], &[f64])>,
+    ) -> Result<StepStats> {
         let h = self.config.dt;
         let mut full = self.x.clone();
         let mut stats = StepStats::default();
@@ -315,7 +367,9 @@ impl FullSpaceSim {
                 }
             }
             if g.iter().any(|v| !v.is_finite()) {
-                return Err(Error::Solver(format!("non-finite gradient at Newton iteration {iter}")));
+                return Err(Error::Solver(format!(
+                    "non-finite gradient at Newton iteration {iter}"
+                )));
             }
             let mut dir: Vec<f64> = g.iter().map(|v| -v).collect();
             // The exact Hessian converges quadratically; when it is not positive definite the
@@ -333,7 +387,10 @@ impl FullSpaceSim {
             if project {
                 self.factor_regularized()?;
             }
-            self.chol.as_mut().expect("factored above").solve_in_place(&mut dir)?;
+            self.chol
+                .as_mut()
+                .expect("factored above")
+                .solve_in_place(&mut dir)?;
             stats.linear_solve_s += t.elapsed().as_secs_f64();
             // Roundoff floor of the gradient: the summed terms' magnitudes plus the rounding of
             // the positions themselves propagated through the Hessian (|H|·|y|). A decrement
@@ -343,10 +400,14 @@ impl FullSpaceSim {
                 .iter()
                 .zip(&h_abs_y)
                 .zip(self.hessian.diagonal())
-                .map(|((a, hy), d)| (ROUNDOFF_FACTOR * f64::EPSILON * (a + hy)).powi(2) / d.max(f64::MIN_POSITIVE))
+                .map(|((a, hy), d)| {
+                    (ROUNDOFF_FACTOR * f64::EPSILON * (a + hy)).powi(2) / d.max(f64::MIN_POSITIVE)
+                })
                 .sum();
             // Roundoff of Φ itself, for the line search below: δΦ ≈ ε Σ |gᵢ terms|·|yᵢ|.
-            phi_noise = ROUNDOFF_FACTOR * f64::EPSILON * (phi_magnitude + dot_abs(&g_abs, y) + dot_abs(&h_abs_y, y));
+            phi_noise = ROUNDOFF_FACTOR
+                * f64::EPSILON
+                * (phi_magnitude + dot_abs(&g_abs, y) + dot_abs(&h_abs_y, y));
             let slope = dot(&g, &dir); // = −λ²
             let decrement = (-slope).max(0.0).sqrt();
             stats.final_decrement = decrement;
@@ -363,8 +424,11 @@ impl FullSpaceSim {
             let mut trial: Vec<f64>;
             loop {
                 trial = y.iter().zip(&dir).map(|(a, d)| a + alpha * d).collect();
-                let (phi_trial, mag) = self.objective(&trial, inertia, &mut full).unwrap_or((f64::INFINITY, f64::INFINITY));
-                if phi_trial <= phi + 1e-4 * alpha * slope || (!resolvable && phi_trial.is_finite()) {
+                let (phi_trial, mag) = self
+                    .objective(&trial, inertia, &mut full)
+                    .unwrap_or((f64::INFINITY, f64::INFINITY));
+                if phi_trial <= phi + 1e-4 * alpha * slope || (!resolvable && phi_trial.is_finite())
+                {
                     phi = phi_trial;
                     phi_magnitude = mag;
                     break;
@@ -385,14 +449,19 @@ impl FullSpaceSim {
     /// Assembles the Hessian of Φ at `full` into `self.hessian`.
     fn assemble_hessian(&mut self, full: &[f64], project: bool, dynamic: bool) -> Result<()> {
         let h = self.config.dt;
-        self.element_buffer.resize(self.model.num_tets(), ElementMatrix::zeros());
-        self.model.element_hessians_into(full, project, &mut self.element_buffer)?;
-        self.pattern.gather_matrix_into(&self.element_buffer, &mut self.hessian.values);
+        self.element_buffer
+            .resize(self.model.num_tets(), ElementMatrix::zeros());
+        self.model
+            .element_hessians_into(full, project, &mut self.element_buffer)?;
+        self.pattern
+            .gather_matrix_into(&self.element_buffer, &mut self.hessian.values);
         if dynamic {
             match &self.inertia {
                 Inertia::Lumped(m) => {
                     let fv = &self.pattern.dofs.free_vertices;
-                    let diag: Vec<f64> = (0..3 * fv.len()).map(|i| m[fv[i / 3] as usize] / (h * h)).collect();
+                    let diag: Vec<f64> = (0..3 * fv.len())
+                        .map(|i| m[fv[i / 3] as usize] / (h * h))
+                        .collect();
                     self.hessian.add_diagonal(&diag);
                 }
                 Inertia::Consistent(mc) => self.hessian.add_scaled(1.0 / (h * h), mc),
@@ -409,7 +478,10 @@ impl FullSpaceSim {
         if self.chol.is_none() {
             self.chol = Some(SparseCholesky::analyse(&self.hessian)?);
         }
-        self.chol.as_mut().expect("analysed above").factor(&self.hessian)
+        self.chol
+            .as_mut()
+            .expect("analysed above")
+            .factor(&self.hessian)
     }
 
     /// Factors a projected Hessian, which is PSD but can be singular in statics (e.g. a fully
@@ -419,9 +491,16 @@ impl FullSpaceSim {
             return Ok(());
         }
         let diag = self.hessian.diagonal();
-        let scale = diag.iter().fold(0.0f64, |a, b| a.max(b.abs())).max(f64::MIN_POSITIVE);
+        let scale = diag
+            .iter()
+            .fold(0.0f64, |a, b| a.max(b.abs()))
+            .max(f64::MIN_POSITIVE);
         self.hessian.add_diagonal(&vec![1e-10 * scale; diag.len()]);
-        self.factor().map_err(|e| Error::Solver(format!("Newton Hessian is singular even after regularization: {e}")))
+        self.factor().map_err(|e| {
+            Error::Solver(format!(
+                "Newton Hessian is singular even after regularization: {e}"
+            ))
+        })
     }
 
     /// Free DOF pattern (for benchmarks and diagnostics).

@@ -15,7 +15,13 @@ pub struct Tokens<'a> {
 
 impl<'a> Tokens<'a> {
     pub fn new(file: &Path, text: &'a str, comment: Option<char>) -> Self {
-        Tokens { file: file.to_path_buf(), text, pos: 0, line: 1, comment }
+        Tokens {
+            file: file.to_path_buf(),
+            text,
+            pos: 0,
+            line: 1,
+            comment,
+        }
     }
 
     pub fn line(&self) -> usize {
@@ -23,11 +29,19 @@ impl<'a> Tokens<'a> {
     }
 
     pub fn err(&self, msg: impl Into<String>) -> Error {
-        Error::Parse { file: self.file.clone(), at: Location::Line(self.line), msg: msg.into() }
+        Error::Parse {
+            file: self.file.clone(),
+            at: Location::Line(self.line),
+            msg: msg.into(),
+        }
     }
 
     pub fn err_at(&self, line: usize, msg: impl Into<String>) -> Error {
-        Error::Parse { file: self.file.clone(), at: Location::Line(line), msg: msg.into() }
+        Error::Parse {
+            file: self.file.clone(),
+            at: Location::Line(line),
+            msg: msg.into(),
+        }
     }
 
     fn skip_space(&mut self) {
@@ -67,18 +81,28 @@ impl<'a> Tokens<'a> {
     }
 
     pub fn expect_token(&mut self, what: &str) -> Result<(&'a str, usize), Error> {
-        self.next_token().ok_or_else(|| self.err(format!("file ended while reading {what}")))
+        self.next_token()
+            .ok_or_else(|| self.err(format!("file ended while reading {what}")))
     }
 
     pub fn expect_usize(&mut self, what: &str) -> Result<usize, Error> {
         let (tok, line) = self.expect_token(what)?;
-        tok.parse::<usize>()
-            .map_err(|_| self.err_at(line, format!("expected a non-negative integer for {what}, found `{tok}`")))
+        tok.parse::<usize>().map_err(|_| {
+            self.err_at(
+                line,
+                format!("expected a non-negative integer for {what}, found `{tok}`"),
+            )
+        })
     }
 
     pub fn expect_i64(&mut self, what: &str) -> Result<i64, Error> {
         let (tok, line) = self.expect_token(what)?;
-        tok.parse::<i64>().map_err(|_| self.err_at(line, format!("expected an integer for {what}, found `{tok}`")))
+        tok.parse::<i64>().map_err(|_| {
+            self.err_at(
+                line,
+                format!("expected an integer for {what}, found `{tok}`"),
+            )
+        })
     }
 
     /// A finite float (NaN and inf are rejected here, where the line is still known).
@@ -92,9 +116,16 @@ impl<'a> Tokens<'a> {
 pub fn parse_finite(tok: &str) -> Result<f64, String> {
     let v: f64 = match tok.parse() {
         Ok(v) => v,
-        Err(_) => tok.replace(['D', 'd'], "e").parse().map_err(|_| format!("expected a number, found `{tok}`"))?,
+        Err(_) => tok
+            .replace(['D', 'd'], "e")
+            .parse()
+            .map_err(|_| format!("expected a number, found `{tok}`"))?,
     };
-    if v.is_finite() { Ok(v) } else { Err(format!("non-finite number `{tok}`")) }
+    if v.is_finite() {
+        Ok(v)
+    } else {
+        Err(format!("non-finite number `{tok}`"))
+    }
 }
 
 /// A byte cursor for formats that mix ASCII lines and binary blocks (binary Gmsh).
@@ -108,7 +139,13 @@ pub struct Bytes<'a> {
 
 impl<'a> Bytes<'a> {
     pub fn new(file: &Path, data: &'a [u8]) -> Self {
-        Bytes { file: file.to_path_buf(), data, pos: 0, line: 1, little_endian: true }
+        Bytes {
+            file: file.to_path_buf(),
+            data,
+            pos: 0,
+            line: 1,
+            little_endian: true,
+        }
     }
 
     pub fn pos(&self) -> usize {
@@ -117,12 +154,20 @@ impl<'a> Bytes<'a> {
 
     /// An error at the current line (for the ASCII parts).
     pub fn err_line(&self, msg: impl Into<String>) -> Error {
-        Error::Parse { file: self.file.clone(), at: Location::Line(self.line), msg: msg.into() }
+        Error::Parse {
+            file: self.file.clone(),
+            at: Location::Line(self.line),
+            msg: msg.into(),
+        }
     }
 
     /// An error at a byte offset (for the binary parts).
     pub fn err_byte(&self, at: usize, msg: impl Into<String>) -> Error {
-        Error::Parse { file: self.file.clone(), at: Location::Byte(at), msg: msg.into() }
+        Error::Parse {
+            file: self.file.clone(),
+            at: Location::Byte(at),
+            msg: msg.into(),
+        }
     }
 
     /// The next line without its terminator (\n or \r\n); None at end of data. Non-UTF-8 text is
@@ -132,11 +177,15 @@ impl<'a> Bytes<'a> {
             return Ok(None);
         }
         let start = self.pos;
-        let end = self.data[start..].iter().position(|&b| b == b'\n').map_or(self.data.len(), |i| start + i);
+        let end = self.data[start..]
+            .iter()
+            .position(|&b| b == b'\n')
+            .map_or(self.data.len(), |i| start + i);
         self.pos = (end + 1).min(self.data.len());
         let raw = &self.data[start..end];
         let raw = raw.strip_suffix(b"\r").unwrap_or(raw);
-        let text = std::str::from_utf8(raw).map_err(|_| self.err_line("expected a text line, found binary data"))?;
+        let text = std::str::from_utf8(raw)
+            .map_err(|_| self.err_line("expected a text line, found binary data"))?;
         self.line += 1;
         Ok(Some(text))
     }
@@ -160,7 +209,9 @@ impl<'a> Bytes<'a> {
 
     /// Skips `\n` and `\r` bytes (the optional newline after binary blocks).
     pub fn skip_newlines(&mut self) {
-        while self.pos < self.data.len() && (self.data[self.pos] == b'\n' || self.data[self.pos] == b'\r') {
+        while self.pos < self.data.len()
+            && (self.data[self.pos] == b'\n' || self.data[self.pos] == b'\r')
+        {
             self.pos += 1;
         }
     }
@@ -185,12 +236,20 @@ impl<'a> Bytes<'a> {
 
     pub fn read_i32(&mut self, what: &str) -> Result<i32, Error> {
         let b: [u8; 4] = self.take(4, what)?.try_into().expect("4 bytes");
-        Ok(if self.little_endian { i32::from_le_bytes(b) } else { i32::from_be_bytes(b) })
+        Ok(if self.little_endian {
+            i32::from_le_bytes(b)
+        } else {
+            i32::from_be_bytes(b)
+        })
     }
 
     pub fn read_f64(&mut self, what: &str) -> Result<f64, Error> {
         let b: [u8; 8] = self.take(8, what)?.try_into().expect("8 bytes");
-        Ok(if self.little_endian { f64::from_le_bytes(b) } else { f64::from_be_bytes(b) })
+        Ok(if self.little_endian {
+            f64::from_le_bytes(b)
+        } else {
+            f64::from_be_bytes(b)
+        })
     }
 
     /// Skips to just after the next line equal to `tag` (for sections we do not read, which may
@@ -203,7 +262,10 @@ impl<'a> Bytes<'a> {
         while i + needle.len() <= self.data.len() {
             // The tag need not start a line: binary blocks end without a newline.
             if &self.data[i..i + needle.len()] == needle
-                && self.data.get(i + needle.len()).is_none_or(|&c| c == b'\n' || c == b'\r')
+                && self
+                    .data
+                    .get(i + needle.len())
+                    .is_none_or(|&c| c == b'\n' || c == b'\r')
             {
                 self.line += self.data[start..i].iter().filter(|&&b| b == b'\n').count();
                 self.pos = i;

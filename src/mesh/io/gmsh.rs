@@ -71,7 +71,10 @@ impl NodeIndex {
 
 fn ints(line: &str, cur: &Bytes, what: &str) -> Result<Vec<i64>> {
     line.split_ascii_whitespace()
-        .map(|t| t.parse::<i64>().map_err(|_| cur.err_line_prev(format!("expected integers in {what}, found `{t}`"))))
+        .map(|t| {
+            t.parse::<i64>()
+                .map_err(|_| cur.err_line_prev(format!("expected integers in {what}, found `{t}`")))
+        })
         .collect()
 }
 
@@ -80,9 +83,11 @@ impl Bytes<'_> {
     fn err_line_prev(&self, msg: impl Into<String>) -> Error {
         let e = self.err_line(msg);
         match e {
-            Error::Parse { file, msg, .. } => {
-                Error::Parse { file, at: crate::error::Location::Line(self.line() - 1), msg }
-            }
+            Error::Parse { file, msg, .. } => Error::Parse {
+                file,
+                at: crate::error::Location::Line(self.line() - 1),
+                msg,
+            },
             e => e,
         }
     }
@@ -92,22 +97,34 @@ pub fn parse(file: &Path, data: &[u8]) -> Result<LoadedMesh> {
     let mut cur = Bytes::new(file, data);
     let first = cur.expect_line("the `$MeshFormat` header")?;
     if first != "$MeshFormat" {
-        return Err(cur.err_line_prev(format!("not a Gmsh file: expected `$MeshFormat`, found `{}`", truncate(first))));
+        return Err(cur.err_line_prev(format!(
+            "not a Gmsh file: expected `$MeshFormat`, found `{}`",
+            truncate(first)
+        )));
     }
     let fmt = cur.expect_line("the mesh format line")?;
     let parts: Vec<&str> = fmt.split_ascii_whitespace().collect();
     if parts.len() != 3 {
-        return Err(cur.err_line_prev(format!("expected `version file-type data-size`, found `{}`", truncate(fmt))));
+        return Err(cur.err_line_prev(format!(
+            "expected `version file-type data-size`, found `{}`",
+            truncate(fmt)
+        )));
     }
     let version = parts[0];
     let binary = match parts[1] {
         "0" => false,
         "1" => true,
-        t => return Err(cur.err_line_prev(format!("file-type must be 0 (ASCII) or 1 (binary), found `{t}`"))),
+        t => {
+            return Err(cur.err_line_prev(format!(
+                "file-type must be 0 (ASCII) or 1 (binary), found `{t}`"
+            )));
+        }
     };
     if binary {
         if parts[2] != "8" {
-            return Err(cur.err_line_prev(format!("binary data-size must be 8, found `{}`", parts[2])));
+            return Err(
+                cur.err_line_prev(format!("binary data-size must be 8, found `{}`", parts[2]))
+            );
         }
         let at = cur.pos();
         cur.little_endian = true;
@@ -121,13 +138,21 @@ pub fn parse(file: &Path, data: &[u8]) -> Result<LoadedMesh> {
     }
     let end = cur.expect_line("`$EndMeshFormat`")?;
     if end != "$EndMeshFormat" {
-        return Err(cur.err_line_prev(format!("expected `$EndMeshFormat`, found `{}`", truncate(end))));
+        return Err(cur.err_line_prev(format!(
+            "expected `$EndMeshFormat`, found `{}`",
+            truncate(end)
+        )));
     }
     match (version, binary) {
         ("2.2" | "2.1" | "2", _) => parse_v2(&mut cur, binary),
         ("4.1", false) => parse_v41(&mut cur),
-        ("4.1", true) => Err(Error::Unsupported(format!("{}: binary Gmsh 4.1 (save as ASCII 4.1 or 2.2)", file.display()))),
-        (v, _) => Err(cur.err_line(format!("unsupported Gmsh version {v} (2.2 and 4.1 are supported)"))),
+        ("4.1", true) => Err(Error::Unsupported(format!(
+            "{}: binary Gmsh 4.1 (save as ASCII 4.1 or 2.2)",
+            file.display()
+        ))),
+        (v, _) => Err(cur.err_line(format!(
+            "unsupported Gmsh version {v} (2.2 and 4.1 are supported)"
+        ))),
     }
 }
 
@@ -163,7 +188,12 @@ fn parse_v2(cur: &mut Bytes, binary: bool) -> Result<LoadedMesh> {
                 let tag = format!("$End{}", &s[1..]);
                 cur.skip_past(&tag)?;
             }
-            s => return Err(cur.err_line_prev(format!("expected a section like `$Nodes`, found `{}`", truncate(s)))),
+            s => {
+                return Err(cur.err_line_prev(format!(
+                    "expected a section like `$Nodes`, found `{}`",
+                    truncate(s)
+                )));
+            }
         }
     }
     let (vertices, _) = nodes.ok_or_else(|| cur.err_line("no `$Nodes` section"))?;
@@ -175,7 +205,8 @@ fn parse_v2(cur: &mut Bytes, binary: bool) -> Result<LoadedMesh> {
 
 fn read_count(cur: &mut Bytes, what: &str) -> Result<usize> {
     let l = cur.expect_line(what)?;
-    l.parse::<usize>().map_err(|_| cur.err_line_prev(format!("expected {what}, found `{}`", truncate(l))))
+    l.parse::<usize>()
+        .map_err(|_| cur.err_line_prev(format!("expected {what}, found `{}`", truncate(l))))
 }
 
 /// Checks the closing tag of a section. After a binary block the newline before the tag is
@@ -185,12 +216,18 @@ fn expect_end(cur: &mut Bytes, tag: &str, binary: bool) -> Result<()> {
         cur.skip_newlines();
         let at = cur.pos();
         if !cur.starts_with(tag.as_bytes()) {
-            return Err(cur.err_byte(at, format!("expected `{tag}` after the binary data (wrong count?)")));
+            return Err(cur.err_byte(
+                at,
+                format!("expected `{tag}` after the binary data (wrong count?)"),
+            ));
         }
     }
     let l = cur.expect_line(tag)?;
     if l != tag {
-        return Err(cur.err_line_prev(format!("expected `{tag}`, found `{}` (wrong count?)", truncate(l))));
+        return Err(cur.err_line_prev(format!(
+            "expected `{tag}`, found `{}` (wrong count?)",
+            truncate(l)
+        )));
     }
     Ok(())
 }
@@ -203,7 +240,11 @@ fn read_nodes_v2(cur: &mut Bytes, binary: bool) -> Result<(Vec<[f64; 3]>, NodeIn
         if binary {
             let at = cur.pos();
             let tag = cur.read_i32("node tag")?;
-            let p = [cur.read_f64("node x")?, cur.read_f64("node y")?, cur.read_f64("node z")?];
+            let p = [
+                cur.read_f64("node x")?,
+                cur.read_f64("node y")?,
+                cur.read_f64("node z")?,
+            ];
             if tag <= 0 {
                 return Err(cur.err_byte(at, format!("node {} has non-positive tag {tag}", i + 1)));
             }
@@ -216,7 +257,9 @@ fn read_nodes_v2(cur: &mut Bytes, binary: bool) -> Result<(Vec<[f64; 3]>, NodeIn
             let l = cur.expect_line("a node")?;
             let f: Vec<&str> = l.split_ascii_whitespace().collect();
             if f.len() < 4 {
-                return Err(cur.err_line_prev(format!("a node needs `tag x y z`, found `{}`", truncate(l))));
+                return Err(
+                    cur.err_line_prev(format!("a node needs `tag x y z`, found `{}`", truncate(l)))
+                );
             }
             let tag: u64 = f[0]
                 .parse()
@@ -225,7 +268,8 @@ fn read_nodes_v2(cur: &mut Bytes, binary: bool) -> Result<(Vec<[f64; 3]>, NodeIn
                 .ok_or_else(|| cur.err_line_prev(format!("bad node tag `{}`", f[0])))?;
             let mut p = [0.0; 3];
             for d in 0..3 {
-                p[d] = parse_finite(f[1 + d]).map_err(|m| cur.err_line_prev(format!("node {tag}: {m}")))?;
+                p[d] = parse_finite(f[1 + d])
+                    .map_err(|m| cur.err_line_prev(format!("node {tag}: {m}")))?;
             }
             tags.push(tag);
             verts.push(p);
@@ -247,7 +291,10 @@ struct Elements {
 impl Elements {
     fn into_loaded(self, vertices: Vec<[f64; 3]>) -> LoadedMesh {
         LoadedMesh {
-            mesh: TetMesh { vertices, tets: self.tets },
+            mesh: TetMesh {
+                vertices,
+                tets: self.tets,
+            },
             labels: Some(self.labels),
             tet_locations: Some(self.locations),
         }
@@ -271,10 +318,15 @@ fn push_element(
     }
     let mut tet = [0u32; 4];
     for (slot, &t) in tet.iter_mut().zip(node_tags) {
-        *slot = index.get(t, n).ok_or_else(|| err(cur, format!("element references unknown node {t}")))?;
+        *slot = index
+            .get(t, n)
+            .ok_or_else(|| err(cur, format!("element references unknown node {t}")))?;
     }
     out.tets.push(tet);
-    out.labels.push(tags.first().map_or(0, |&t| t.clamp(i32::MIN as i64, i32::MAX as i64) as i32));
+    out.labels.push(
+        tags.first()
+            .map_or(0, |&t| t.clamp(i32::MIN as i64, i32::MAX as i64) as i32),
+    );
     out.locations.push(at);
     Ok(())
 }
@@ -294,9 +346,13 @@ fn read_elements_v2(
             let kind = cur.read_i32("element block header")? as i64;
             let count = cur.read_i32("element block header")?;
             let ntags = cur.read_i32("element block header")?;
-            let nn = nodes_per_element(kind).ok_or_else(|| cur.err_byte(at, format!("unknown element type {kind}")))?;
-            if count <= 0 || ntags < 0 || ntags > 64 || read + count as usize > total {
-                return Err(cur.err_byte(at, format!("bad element block header (count {count}, tags {ntags})")));
+            let nn = nodes_per_element(kind)
+                .ok_or_else(|| cur.err_byte(at, format!("unknown element type {kind}")))?;
+            if count <= 0 || !(0..=64).contains(&ntags) || read + count as usize > total {
+                return Err(cur.err_byte(
+                    at,
+                    format!("bad element block header (count {count}, tags {ntags})"),
+                ));
             }
             let mut rec = vec![0i64; 1 + ntags as usize + nn];
             for _ in 0..count {
@@ -305,7 +361,17 @@ fn read_elements_v2(
                     *r = cur.read_i32("element record")? as i64;
                 }
                 let err = |c: &Bytes, m: String| c.err_byte(at, m);
-                push_element(cur, kind, &rec[1..1 + ntags as usize], &rec[1 + ntags as usize..], n, index, out, Location::Byte(at), &err)?;
+                push_element(
+                    cur,
+                    kind,
+                    &rec[1..1 + ntags as usize],
+                    &rec[1 + ntags as usize..],
+                    n,
+                    index,
+                    out,
+                    Location::Byte(at),
+                    &err,
+                )?;
             }
             read += count as usize;
         }
@@ -317,7 +383,8 @@ fn read_elements_v2(
                 return Err(cur.err_line_prev("an element needs `id type ntags ...`"));
             }
             let (kind, ntags) = (v[1], v[2]);
-            let nn = nodes_per_element(kind).ok_or_else(|| cur.err_line_prev(format!("unknown element type {kind}")))?;
+            let nn = nodes_per_element(kind)
+                .ok_or_else(|| cur.err_line_prev(format!("unknown element type {kind}")))?;
             if ntags < 0 || v.len() != 3 + ntags as usize + nn {
                 return Err(cur.err_line_prev(format!(
                     "element {} of type {kind} with {ntags} tags needs {} numbers, found {}",
@@ -328,7 +395,17 @@ fn read_elements_v2(
             }
             let err = |c: &Bytes, m: String| c.err_line_prev(m);
             let line = Location::Line(cur.line() - 1);
-            push_element(cur, kind, &v[3..3 + ntags as usize], &v[3 + ntags as usize..], n, index, out, line, &err)?;
+            push_element(
+                cur,
+                kind,
+                &v[3..3 + ntags as usize],
+                &v[3 + ntags as usize..],
+                n,
+                index,
+                out,
+                line,
+                &err,
+            )?;
         }
     }
     expect_end(cur, "$EndElements", binary)
@@ -345,39 +422,54 @@ fn parse_v41(cur: &mut Bytes) -> Result<LoadedMesh> {
                 if nodes.is_some() {
                     return Err(cur.err_line_prev("a second `$Nodes` section"));
                 }
-                let h = ints(cur.expect_line("the `$Nodes` header")?, cur, "the `$Nodes` header")?;
+                let h = ints(
+                    cur.expect_line("the `$Nodes` header")?,
+                    cur,
+                    "the `$Nodes` header",
+                )?;
                 if h.len() != 4 || h[0] < 0 || h[1] < 0 {
-                    return Err(cur.err_line_prev("`$Nodes` header must be `numEntityBlocks numNodes minTag maxTag`"));
+                    return Err(cur.err_line_prev(
+                        "`$Nodes` header must be `numEntityBlocks numNodes minTag maxTag`",
+                    ));
                 }
                 let total = h[1] as usize;
                 let mut tags = Vec::with_capacity(total.min(1 << 20));
                 let mut verts = Vec::with_capacity(total.min(1 << 20));
                 for _ in 0..h[0] {
-                    let b = ints(cur.expect_line("a node block header")?, cur, "a node block header")?;
+                    let b = ints(
+                        cur.expect_line("a node block header")?,
+                        cur,
+                        "a node block header",
+                    )?;
                     if b.len() != 4 || b[3] < 0 {
-                        return Err(cur.err_line_prev("node block header must be `entityDim entityTag parametric numNodes`"));
+                        return Err(cur.err_line_prev(
+                            "node block header must be `entityDim entityTag parametric numNodes`",
+                        ));
                     }
                     if b[2] != 0 {
                         return Err(cur.err_line_prev("parametric nodes are not supported"));
                     }
                     let count = b[3] as usize;
                     if tags.len() + count > total {
-                        return Err(cur.err_line_prev(format!("node blocks hold more than the {total} nodes announced")));
+                        return Err(cur.err_line_prev(format!(
+                            "node blocks hold more than the {total} nodes announced"
+                        )));
                     }
                     for _ in 0..count {
                         let l = cur.expect_line("a node tag")?;
-                        let t: u64 = l
-                            .parse()
-                            .ok()
-                            .filter(|&t| t > 0)
-                            .ok_or_else(|| cur.err_line_prev(format!("bad node tag `{}`", truncate(l))))?;
+                        let t: u64 = l.parse().ok().filter(|&t| t > 0).ok_or_else(|| {
+                            cur.err_line_prev(format!("bad node tag `{}`", truncate(l)))
+                        })?;
                         tags.push(t);
                     }
                     for _ in 0..count {
                         let l = cur.expect_line("node coordinates")?;
                         let f: Vec<&str> = l.split_ascii_whitespace().collect();
                         if f.len() != 3 {
-                            return Err(cur.err_line_prev(format!("expected `x y z`, found `{}`", truncate(l))));
+                            return Err(cur.err_line_prev(format!(
+                                "expected `x y z`, found `{}`",
+                                truncate(l)
+                            )));
                         }
                         let mut p = [0.0; 3];
                         for d in 0..3 {
@@ -387,7 +479,10 @@ fn parse_v41(cur: &mut Bytes) -> Result<LoadedMesh> {
                     }
                 }
                 if verts.len() != total {
-                    return Err(cur.err_line(format!("`$Nodes` announced {total} nodes, blocks hold {}", verts.len())));
+                    return Err(cur.err_line(format!(
+                        "`$Nodes` announced {total} nodes, blocks hold {}",
+                        verts.len()
+                    )));
                 }
                 expect_end(cur, "$EndNodes", false)?;
                 let index = NodeIndex::new(&tags).map_err(|m| cur.err_line(m))?;
@@ -401,21 +496,35 @@ fn parse_v41(cur: &mut Bytes) -> Result<LoadedMesh> {
                     return Err(cur.err_line_prev("a second `$Elements` section"));
                 }
                 saw_elements = true;
-                let h = ints(cur.expect_line("the `$Elements` header")?, cur, "the `$Elements` header")?;
+                let h = ints(
+                    cur.expect_line("the `$Elements` header")?,
+                    cur,
+                    "the `$Elements` header",
+                )?;
                 if h.len() != 4 || h[0] < 0 || h[1] < 0 {
-                    return Err(cur.err_line_prev("`$Elements` header must be `numEntityBlocks numElements minTag maxTag`"));
+                    return Err(cur.err_line_prev(
+                        "`$Elements` header must be `numEntityBlocks numElements minTag maxTag`",
+                    ));
                 }
                 let mut seen = 0usize;
                 for _ in 0..h[0] {
-                    let b = ints(cur.expect_line("an element block header")?, cur, "an element block header")?;
+                    let b = ints(
+                        cur.expect_line("an element block header")?,
+                        cur,
+                        "an element block header",
+                    )?;
                     if b.len() != 4 || b[3] < 0 {
                         return Err(cur.err_line_prev("element block header must be `entityDim entityTag elementType numElements`"));
                     }
                     let (entity, kind, count) = (b[1], b[2], b[3] as usize);
-                    let nn = nodes_per_element(kind).ok_or_else(|| cur.err_line_prev(format!("unknown element type {kind}")))?;
+                    let nn = nodes_per_element(kind)
+                        .ok_or_else(|| cur.err_line_prev(format!("unknown element type {kind}")))?;
                     seen += count;
                     if seen > h[1] as usize {
-                        return Err(cur.err_line_prev(format!("element blocks hold more than the {} elements announced", h[1])));
+                        return Err(cur.err_line_prev(format!(
+                            "element blocks hold more than the {} elements announced",
+                            h[1]
+                        )));
                     }
                     for _ in 0..count {
                         let v = ints(cur.expect_line("an element")?, cur, "an element")?;
@@ -427,11 +536,24 @@ fn parse_v41(cur: &mut Bytes) -> Result<LoadedMesh> {
                         }
                         let err = |c: &Bytes, m: String| c.err_line_prev(m);
                         let line = Location::Line(cur.line() - 1);
-                        push_element(cur, kind, &[entity], &v[1..], verts.len(), index, &mut elements, line, &err)?;
+                        push_element(
+                            cur,
+                            kind,
+                            &[entity],
+                            &v[1..],
+                            verts.len(),
+                            index,
+                            &mut elements,
+                            line,
+                            &err,
+                        )?;
                     }
                 }
                 if seen != h[1] as usize {
-                    return Err(cur.err_line(format!("`$Elements` announced {} elements, blocks hold {seen}", h[1])));
+                    return Err(cur.err_line(format!(
+                        "`$Elements` announced {} elements, blocks hold {seen}",
+                        h[1]
+                    )));
                 }
                 expect_end(cur, "$EndElements", false)?;
             }
@@ -439,7 +561,12 @@ fn parse_v41(cur: &mut Bytes) -> Result<LoadedMesh> {
                 let tag = format!("$End{}", &s[1..]);
                 cur.skip_past(&tag)?;
             }
-            s => return Err(cur.err_line_prev(format!("expected a section like `$Nodes`, found `{}`", truncate(s)))),
+            s => {
+                return Err(cur.err_line_prev(format!(
+                    "expected a section like `$Nodes`, found `{}`",
+                    truncate(s)
+                )));
+            }
         }
     }
     let (vertices, _) = nodes.ok_or_else(|| cur.err_line("no `$Nodes` section"))?;
@@ -459,7 +586,15 @@ pub fn write_v22_ascii(mesh: &TetMesh) -> String {
     }
     let _ = writeln!(s, "$EndNodes\n$Elements\n{}", mesh.tets.len());
     for (i, t) in mesh.tets.iter().enumerate() {
-        let _ = writeln!(s, "{} 4 2 1 1 {} {} {} {}", i + 1, t[0] + 1, t[1] + 1, t[2] + 1, t[3] + 1);
+        let _ = writeln!(
+            s,
+            "{} 4 2 1 1 {} {} {} {}",
+            i + 1,
+            t[0] + 1,
+            t[1] + 1,
+            t[2] + 1,
+            t[3] + 1
+        );
     }
     s.push_str("$EndElements\n");
     s
@@ -479,7 +614,15 @@ pub fn write_v41_ascii(mesh: &TetMesh) -> String {
     }
     let _ = writeln!(s, "$EndNodes\n$Elements\n1 {m} 1 {m}\n3 1 4 {m}");
     for (i, t) in mesh.tets.iter().enumerate() {
-        let _ = writeln!(s, "{} {} {} {} {}", i + 1, t[0] + 1, t[1] + 1, t[2] + 1, t[3] + 1);
+        let _ = writeln!(
+            s,
+            "{} {} {} {} {}",
+            i + 1,
+            t[0] + 1,
+            t[1] + 1,
+            t[2] + 1,
+            t[3] + 1
+        );
     }
     s.push_str("$EndElements\n");
     s

@@ -26,7 +26,8 @@ fn entry_width(keyword: &str) -> Option<usize> {
 pub fn parse(file: &Path, text: &str) -> Result<LoadedMesh> {
     let mut tok = Tokens::new(file, text, Some('#'));
     let mut vertices: Option<Vec<[f64; 3]>> = None;
-    let mut tets: Option<(Vec<[u32; 4]>, Vec<i32>, Vec<u32>)> = None;
+    type TetSection = (Vec<[u32; 4]>, Vec<i32>, Vec<u32>);
+    let mut tets: Option<TetSection> = None;
     let mut saw_header = false;
     while let Some((kw, line)) = tok.next_token() {
         match kw {
@@ -40,7 +41,10 @@ pub fn parse(file: &Path, text: &str) -> Result<LoadedMesh> {
             "Dimension" => {
                 let d = tok.expect_usize("the dimension")?;
                 if d != 3 {
-                    return Err(tok.err_at(line, format!("only 3D meshes are supported, found Dimension {d}")));
+                    return Err(tok.err_at(
+                        line,
+                        format!("only 3D meshes are supported, found Dimension {d}"),
+                    ));
                 }
             }
             "Vertices" => {
@@ -51,7 +55,11 @@ pub fn parse(file: &Path, text: &str) -> Result<LoadedMesh> {
                 let mut v = Vec::with_capacity(n.min(1 << 20));
                 for i in 0..n {
                     let what = format!("vertex {}", i + 1);
-                    let p = [tok.expect_f64(&what)?, tok.expect_f64(&what)?, tok.expect_f64(&what)?];
+                    let p = [
+                        tok.expect_f64(&what)?,
+                        tok.expect_f64(&what)?,
+                        tok.expect_f64(&what)?,
+                    ];
                     tok.expect_i64(&format!("the reference of {what}"))?;
                     v.push(p);
                 }
@@ -74,7 +82,13 @@ pub fn parse(file: &Path, text: &str) -> Result<LoadedMesh> {
                             first_line = l;
                         }
                         let idx: u64 = s.parse().map_err(|_| {
-                            tok.err_at(l, format!("tetrahedron {}: expected a vertex index, found `{s}`", i + 1))
+                            tok.err_at(
+                                l,
+                                format!(
+                                    "tetrahedron {}: expected a vertex index, found `{s}`",
+                                    i + 1
+                                ),
+                            )
                         })?;
                         if idx == 0 || idx > u32::MAX as u64 {
                             return Err(tok.err_at(l, format!("tetrahedron {}: vertex index {idx} out of range (indices are 1-based)", i + 1)));
@@ -106,14 +120,31 @@ pub fn parse(file: &Path, text: &str) -> Result<LoadedMesh> {
     let vertices = vertices.ok_or_else(|| tok.err("no `Vertices` section"))?;
     let (tets, refs, lines) = tets.ok_or_else(|| tok.err("no `Tetrahedra` section"))?;
     let n = vertices.len();
-    if let Some((i, t)) = tets.iter().enumerate().find(|(_, t)| t.iter().any(|&v| v as usize >= n)) {
+    if let Some((i, t)) = tets
+        .iter()
+        .enumerate()
+        .find(|(_, t)| t.iter().any(|&v| v as usize >= n))
+    {
         return Err(tok.err_at(
             lines[i] as usize,
-            format!("tetrahedron {} references vertex {} but the file has {n} vertices", i + 1, t.iter().max().unwrap() + 1),
+            format!(
+                "tetrahedron {} references vertex {} but the file has {n} vertices",
+                i + 1,
+                t.iter().max().unwrap() + 1
+            ),
         ));
     }
-    let tet_locations = Some(lines.iter().map(|&l| crate::error::Location::Line(l as usize)).collect());
-    Ok(LoadedMesh { mesh: TetMesh { vertices, tets }, labels: Some(refs), tet_locations })
+    let tet_locations = Some(
+        lines
+            .iter()
+            .map(|&l| crate::error::Location::Line(l as usize))
+            .collect(),
+    );
+    Ok(LoadedMesh {
+        mesh: TetMesh { vertices, tets },
+        labels: Some(refs),
+        tet_locations,
+    })
 }
 
 pub fn write(mesh: &TetMesh, labels: Option<&[i32]>) -> String {

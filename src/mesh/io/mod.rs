@@ -32,7 +32,12 @@ pub enum MeshFormat {
 
 impl MeshFormat {
     pub fn from_path(path: &Path) -> Result<Self> {
-        match path.extension().and_then(|e| e.to_str()).map(|e| e.to_ascii_lowercase()).as_deref() {
+        match path
+            .extension()
+            .and_then(|e| e.to_str())
+            .map(|e| e.to_ascii_lowercase())
+            .as_deref()
+        {
             Some("mesh") => Ok(MeshFormat::Medit),
             Some("msh") => Ok(MeshFormat::Gmsh),
             Some("node") | Some("ele") => Ok(MeshFormat::TetGen),
@@ -52,7 +57,11 @@ fn read_text(path: &Path) -> Result<String> {
     let bytes = read_bytes(path)?;
     String::from_utf8(bytes).map_err(|e| {
         let at = e.utf8_error().valid_up_to();
-        Error::Parse { file: path.to_path_buf(), at: Location::Byte(at), msg: "not a text file".into() }
+        Error::Parse {
+            file: path.to_path_buf(),
+            at: Location::Byte(at),
+            msg: "not a text file".into(),
+        }
     })
 }
 
@@ -73,7 +82,8 @@ pub fn read_mesh(path: &Path) -> Result<LoadedMesh> {
 pub fn load_mesh(path: &Path, opts: ValidationOptions) -> Result<(LoadedMesh, ValidationReport)> {
     let mut loaded = read_mesh(path)?;
     let before = loaded.mesh.vertices.len();
-    let report = validate_located(&mut loaded.mesh, opts, loaded.tet_locations.as_deref()).map_err(|e| e.with_origin(path))?;
+    let report = validate_located(&mut loaded.mesh, opts, loaded.tet_locations.as_deref())
+        .map_err(|e| e.with_origin(path))?;
     debug_assert!(loaded.mesh.vertices.len() + report.removed_vertices == before);
     Ok((loaded, report))
 }

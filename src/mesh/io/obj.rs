@@ -27,7 +27,13 @@ pub fn write_faces(faces: &[[u32; 3]], positions: &[[f64; 3]]) -> String {
         let _ = writeln!(s, "v {:?} {:?} {:?}", p[0], p[1], p[2]);
     }
     for f in faces {
-        let _ = writeln!(s, "f {} {} {}", index[f[0] as usize] + 1, index[f[1] as usize] + 1, index[f[2] as usize] + 1);
+        let _ = writeln!(
+            s,
+            "f {} {} {}",
+            index[f[0] as usize] + 1,
+            index[f[1] as usize] + 1,
+            index[f[2] as usize] + 1
+        );
     }
     s
 }

@@ -28,7 +28,12 @@ fn array(s: &mut String, field: &Field) {
     let (name, ty, comps, data) = match field {
         Field::Scalar(n, v) => (*n, "Float64", 1, f64_bytes(v.iter().copied())),
         Field::Vector(n, v) => (*n, "Float64", 3, f64_bytes(v.iter().flatten().copied())),
-        Field::Int(n, v) => (*n, "Int32", 1, v.iter().flat_map(|x| x.to_le_bytes()).collect()),
+        Field::Int(n, v) => (
+            *n,
+            "Int32",
+            1,
+            v.iter().flat_map(|x| x.to_le_bytes()).collect(),
+        ),
     };
     let _ = writeln!(
         s,
@@ -38,7 +43,12 @@ fn array(s: &mut String, field: &Field) {
 }
 
 /// Writes the mesh at `positions` (deformed or rest) with point and cell fields.
-pub fn write(mesh: &TetMesh, positions: &[[f64; 3]], point_data: &[Field], cell_data: &[Field]) -> String {
+pub fn write(
+    mesh: &TetMesh,
+    positions: &[[f64; 3]],
+    point_data: &[Field],
+    cell_data: &[Field],
+) -> String {
     let (n, m) = (positions.len(), mesh.tets.len());
     let mut s = String::with_capacity(48 * n + 64 * m + 1024);
     s.push_str("<?xml version=\"1.0\"?>\n<VTKFile type=\"UnstructuredGrid\" version=\"1.0\" byte_order=\"LittleEndian\" header_type=\"UInt64\">\n<UnstructuredGrid>\n");
@@ -46,12 +56,29 @@ pub fn write(mesh: &TetMesh, positions: &[[f64; 3]], point_data: &[Field], cell_
     s.push_str("<Points>\n");
     array(&mut s, &Field::Vector("Points", positions));
     s.push_str("</Points>\n<Cells>\n");
-    let conn: Vec<u8> = mesh.tets.iter().flatten().flat_map(|&v| (v as i64).to_le_bytes()).collect();
+    let conn: Vec<u8> = mesh
+        .tets
+        .iter()
+        .flatten()
+        .flat_map(|&v| (v as i64).to_le_bytes())
+        .collect();
     let offsets: Vec<u8> = (1..=m).flat_map(|i| (4 * i as i64).to_le_bytes()).collect();
     let types = vec![10u8; m]; // VTK_TETRA
-    let _ = writeln!(s, "<DataArray type=\"Int64\" Name=\"connectivity\" format=\"binary\">{}</DataArray>", encode(&conn));
-    let _ = writeln!(s, "<DataArray type=\"Int64\" Name=\"offsets\" format=\"binary\">{}</DataArray>", encode(&offsets));
-    let _ = writeln!(s, "<DataArray type=\"UInt8\" Name=\"types\" format=\"binary\">{}</DataArray>", encode(&types));
+    let _ = writeln!(
+        s,
+        "<DataArray type=\"Int64\" Name=\"connectivity\" format=\"binary\">{}</DataArray>",
+        encode(&conn)
+    );
+    let _ = writeln!(
+        s,
+        "<DataArray type=\"Int64\" Name=\"offsets\" format=\"binary\">{}</DataArray>",
+        encode(&offsets)
+    );
+    let _ = writeln!(
+        s,
+        "<DataArray type=\"UInt8\" Name=\"types\" format=\"binary\">{}</DataArray>",
+        encode(&types)
+    );
     s.push_str("</Cells>\n<PointData>\n");
     for f in point_data {
         array(&mut s, f);
@@ -66,9 +93,14 @@ pub fn write(mesh: &TetMesh, positions: &[[f64; 3]], point_data: &[Field], cell_
 
 /// A ParaView collection listing frame files with their times.
 pub fn write_pvd(frames: &[(f64, String)]) -> String {
-    let mut s = String::from("<?xml version=\"1.0\"?>\n<VTKFile type=\"Collection\" version=\"0.1\">\n<Collection>\n");
+    let mut s = String::from(
+        "<?xml version=\"1.0\"?>\n<VTKFile type=\"Collection\" version=\"0.1\">\n<Collection>\n",
+    );
     for (t, file) in frames {
-        let _ = writeln!(s, "<DataSet timestep=\"{t:?}\" part=\"0\" file=\"{file}\"/>");
+        let _ = writeln!(
+            s,
+            "<DataSet timestep=\"{t:?}\" part=\"0\" file=\"{file}\"/>"
+        );
     }
     s.push_str("</Collection>\n</VTKFile>\n");
     s
