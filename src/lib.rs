@@ -11,6 +11,7 @@ pub mod mesh;
 pub mod plot;
 pub mod scene;
 pub mod sim;
+pub mod subspace;
 
 pub use error::{Error, Result};
 #[cfg(feature = "hdf5")]

@@ -49,6 +49,24 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Compute the smallest eigenmodes (displacement or skinning) of a mesh.
+    Modes {
+        mesh: PathBuf,
+        #[arg(long, value_enum, default_value = "skinning")]
+        kind: ModeKindArg,
+        #[arg(short = 'm', long = "modes", default_value_t = 16)]
+        count: usize,
+        #[arg(long, default_value_t = 1e5)]
+        youngs: f64,
+        #[arg(long, default_value_t = 0.4)]
+        poisson: f64,
+        #[arg(long, default_value_t = 1000.0)]
+        density: f64,
+        #[arg(long)]
+        json: bool,
+        #[arg(long)]
+        reorient: bool,
+    },
     /// Convert a mesh to .mesh (MEDIT), .msh (Gmsh 2.2), .node/.ele (TetGen), .vtu, or .obj (boundary).
     Convert {
         input: PathBuf,
@@ -56,6 +74,78 @@ enum Command {
         #[arg(long)]
         reorient: bool,
     },
+}
+
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum ModeKindArg {
+    Skinning,
+    Displacement,
+}
+
+fn modes(
+    path: &Path,
+    kind: ModeKindArg,
+    count: usize,
+    material: romflex::fem::Material,
+    json: bool,
+    reorient: bool,
+) -> Result<()> {
+    use romflex::subspace::{ModeKind, ModeOptions, compute_modes};
+    let material = material.validated("")?;
+    let t0 = std::time::Instant::now();
+    let (loaded, report) = load_mesh(path, ValidationOptions { reorient })?;
+    warn(json, &report.warnings);
+    let mesh = &loaded.mesh;
+    let kind = match kind {
+        ModeKindArg::Skinning => ModeKind::Skinning,
+        ModeKindArg::Displacement => ModeKind::Displacement,
+    };
+    let spinner = progress_bar(json);
+    spinner.set_message("eigensolve");
+    let mats = romflex::fem::MaterialField::uniform(material, mesh.num_tets());
+    let m = compute_modes(
+        mesh,
+        &mats,
+        &ModeOptions {
+            kind,
+            count,
+            pinned: None,
+        },
+    )?;
+    spinner.finish_and_clear();
+    let p = &m.pairs;
+    let out = json!({
+        "mesh": path,
+        "vertices": mesh.num_vertices(),
+        "tets": mesh.num_tets(),
+        "kind": kind,
+        "eigenvalues": p.values,
+        "residuals": p.residuals,
+        "shift": p.shift,
+        "factor_values": p.factor_len,
+        "seconds": {
+            "assembly": m.assembly_s,
+            "factorization": p.factorization_s,
+            "eigensolve": p.eigensolve_s,
+            "total": t0.elapsed().as_secs_f64(),
+        },
+    });
+    if json {
+        println!("{out}");
+    } else {
+        println!(
+            "{} {kind:?} modes of {} ({} vertices, {} tets)",
+            count,
+            path.display(),
+            mesh.num_vertices(),
+            mesh.num_tets()
+        );
+        for (j, (v, r)) in p.values.iter().zip(&p.residuals).enumerate() {
+            println!("  {j:3}  λ = {v:<24e} residual {r:.1e}");
+        }
+        println!("  seconds: {}", out["seconds"]);
+    }
+    Ok(())
 }
 
 fn progress_bar(json: bool) -> indicatif::ProgressBar {
@@ -271,6 +361,23 @@ fn main() {
             output,
             reorient,
         } => convert(&input, &output, reorient),
+        Command::Modes {
+            mesh,
+            kind,
+            count,
+            youngs,
+            poisson,
+            density,
+            json,
+            reorient,
+        } => {
+            let material = romflex::fem::Material {
+                youngs,
+                poisson,
+                density,
+            };
+            modes(&mesh, kind, count, material, json, reorient)
+        }
     };
     if let Err(e) = result {
         eprintln!("error: {e}");

@@ -186,3 +186,47 @@ fn hdf5_trajectory_round_trips_bit_exactly() {
     );
     assert!((t.frames[3].0 - 0.03).abs() < 1e-15);
 }
+
+#[test]
+fn modes_json_reports_eigenvalues_residuals_and_timings() {
+    let dir = tmp("modes");
+    let mesh = romflex::mesh::generate::box_mesh([1.0, 0.5, 0.5], [6, 3, 3]).unwrap();
+    std::fs::write(
+        dir.join("b.mesh"),
+        romflex::mesh::io::medit::write(&mesh, None),
+    )
+    .unwrap();
+    for kind in ["skinning", "displacement"] {
+        let (code, out, err) = romflex(
+            &["modes", "b.mesh", "--kind", kind, "-m", "8", "--json"],
+            &dir,
+        );
+        assert_eq!(code, 0, "{err}");
+        let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+        let vals: Vec<f64> = v["eigenvalues"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_f64().unwrap())
+            .collect();
+        assert_eq!(vals.len(), 8);
+        assert!(vals.windows(2).all(|w| w[0] <= w[1]), "ascending");
+        assert!(vals[0].abs() < 1e-9 * vals[7], "the kernel shows up as ≈ 0");
+        assert!(
+            v["residuals"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .all(|r| r.as_f64().unwrap() < 1e-10)
+        );
+        for k in ["assembly", "factorization", "eigensolve", "total"] {
+            assert!(v["seconds"][k].as_f64().unwrap() >= 0.0, "{k}");
+        }
+    }
+    let (code, _, err) = romflex(&["modes", "b.mesh", "-m", "500"], &dir);
+    assert_eq!(code, 1);
+    assert!(err.contains("modes") && err.lines().count() == 1, "{err}");
+    let (code, _, err) = romflex(&["modes", "b.mesh", "--poisson", "0.5"], &dir);
+    assert_eq!(code, 1);
+    assert!(err.contains("poisson"), "{err}");
+}

@@ -379,6 +379,28 @@ impl BlockMatrix {
             .collect()
     }
 
+    /// The vertex-level matrix of block traces, H[i][k] = Σ_d A[3i+d, 3k+d] (free vertices):
+    /// for the rest stiffness this is the skinning-eigenmode operator H_w = Σ_d P_dᵀ K P_d.
+    pub fn block_traces(&self) -> faer::sparse::SparseColMat<usize, f64> {
+        let p = &self.pattern;
+        let nf = p.dofs.num_free();
+        let col_ptr: Vec<usize> = p.vptr.clone();
+        let row_idx: Vec<usize> = p.neighbours.iter().map(|&i| i as usize).collect();
+        let values: Vec<f64> = (0..nf)
+            .into_par_iter()
+            .flat_map_iter(|j| {
+                let (base, deg) = (p.vptr[j], p.vptr[j + 1] - p.vptr[j]);
+                (0..deg).map(move |q| {
+                    (0..3)
+                        .map(|d| self.values[9 * base + 3 * d * deg + 3 * q + d])
+                        .sum::<f64>()
+                })
+            })
+            .collect();
+        let sym = SymbolicSparseColMat::new_checked(nf, nf, col_ptr, None, row_idx);
+        faer::sparse::SparseColMat::new(sym, values)
+    }
+
     /// Dense copy for tests on small problems.
     pub fn to_dense(&self) -> faer::Mat<f64> {
         self.as_faer().to_dense()

@@ -1,9 +1,9 @@
 //! Sparse Cholesky (faer) that analyses the pattern once and refactors numerically many times:
 //! Newton iterations and time steps change the values of the Hessian, never its pattern.
 
-use super::BlockMatrix;
 use crate::error::{Error, Result};
 use faer::dyn_stack::{MemBuffer, MemStack};
+use faer::sparse::SparseColMatRef;
 use faer::sparse::linalg::cholesky::{LltRef, SymbolicCholesky, factorize_symbolic_cholesky};
 use faer::{Conj, MatMut, Side};
 
@@ -18,9 +18,9 @@ pub struct SparseCholesky {
 impl SparseCholesky {
     /// Symbolic analysis (AMD fill-reducing ordering, elimination tree, supernodes) of `a`'s
     /// pattern; done once per pattern.
-    pub fn analyse(a: &BlockMatrix) -> Result<Self> {
+    pub fn analyse(a: SparseColMatRef<'_, usize, f64>) -> Result<Self> {
         let symbolic = factorize_symbolic_cholesky(
-            a.pattern.symbolic().as_ref(),
+            a.symbolic(),
             Side::Lower,
             Default::default(),
             Default::default(),
@@ -52,13 +52,13 @@ impl SparseCholesky {
 
     /// Numeric factorization of `a` (same pattern as at `analyse`). Fails if `a` is not
     /// numerically positive definite.
-    pub fn factor(&mut self, a: &BlockMatrix) -> Result<()> {
+    pub fn factor(&mut self, a: SparseColMatRef<'_, usize, f64>) -> Result<()> {
         self.factored = false;
         let par = faer::get_global_parallelism();
         self.symbolic
             .factorize_numeric_llt::<f64>(
                 &mut self.values,
-                a.as_faer(),
+                a,
                 Side::Lower,
                 Default::default(),
                 par,
@@ -86,6 +86,20 @@ impl SparseCholesky {
             MemStack::new(&mut self.solve_scratch),
         );
         Ok(())
+    }
+
+    /// The factor, for solves that bring their own workspace (e.g. from parallel operators).
+    pub fn factor_ref(&self) -> Result<LltRef<'_, usize, f64>> {
+        if !self.factored {
+            return Err(Error::Solver("no successful factorization".into()));
+        }
+        Ok(LltRef::new(&self.symbolic, &self.values))
+    }
+
+    /// Workspace needed by one solve with `ncols` right-hand sides.
+    pub fn solve_scratch(&self, ncols: usize) -> faer::dyn_stack::StackReq {
+        self.symbolic
+            .solve_in_place_scratch::<f64>(ncols, faer::get_global_parallelism())
     }
 
     /// Values stored in the factor L (memory ≈ 8 bytes each).

@@ -3,6 +3,7 @@
 
 pub mod assembly;
 pub mod cholesky;
+pub mod eigen;
 pub mod small;
 
 pub use assembly::{BlockMatrix, DofMap, Pattern};

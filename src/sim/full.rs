@@ -476,12 +476,12 @@ impl FullSpaceSim {
     /// Numeric factorization of the current Hessian (symbolic analysis on first use).
     fn factor(&mut self) -> Result<()> {
         if self.chol.is_none() {
-            self.chol = Some(SparseCholesky::analyse(&self.hessian)?);
+            self.chol = Some(SparseCholesky::analyse(self.hessian.as_faer())?);
         }
         self.chol
             .as_mut()
             .expect("analysed above")
-            .factor(&self.hessian)
+            .factor(self.hessian.as_faer())
     }
 
     /// Factors a projected Hessian, which is PSD but can be singular in statics (e.g. a fully

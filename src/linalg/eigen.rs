@@ -1,0 +1,328 @@
+//! The m smallest eigenpairs of A x = λ B x, A symmetric PSD (possibly singular with a small
+//! kernel: constants, rigid motions), B diagonal SPD (lumped mass).
+//!
+//! Shift-invert: with B = L Lᵀ (L = diag √b) and σ < 0, the operator Lᵀ(A − σB)⁻¹L is SPD and
+//! its largest eigenvalues θ = 1/(λ − σ) belong to the smallest λ. faer's Krylov–Schur Lanczos
+//! (`partial_self_adjoint_eigen`, full reorthogonalization) finds them, applying one sparse
+//! Cholesky of A − σB factored once. σ is a fraction of a Rayleigh–Ritz estimate of the first
+//! nonzero eigenvalue from quadratic polynomials in the rest coordinates: far enough from zero to
+//! keep A − σB well conditioned (a tiny shift costs digits), close enough to separate the wanted
+//! eigenvalues. Eigenvalues are then refined as Rayleigh quotients, and every pair's relative
+//! residual ‖Ax − λBx‖ / (‖A‖‖x‖) is reported.
+
+use super::SparseCholesky;
+use crate::error::{Error, Result};
+use faer::dyn_stack::{MemBuffer, MemStack, StackReq};
+use faer::matrix_free::LinOp;
+use faer::matrix_free::eigen::{
+    PartialEigenParams, partial_self_adjoint_eigen, partial_self_adjoint_eigen_scratch,
+};
+use faer::reborrow::ReborrowMut;
+use faer::sparse::{SparseColMat, SparseColMatRef, Triplet};
+use faer::{Conj, Mat, MatMut, MatRef, Par};
+use rayon::prelude::*;
+use std::time::Instant;
+
+/// Eigenpairs, ascending; `vectors` columns are B-orthonormal.
+#[derive(Debug, Clone)]
+pub struct EigenPairs {
+    pub values: Vec<f64>,
+    pub vectors: Mat<f64>,
+    pub residuals: Vec<f64>,
+    pub shift: f64,
+    pub factorization_s: f64,
+    pub eigensolve_s: f64,
+    /// Values in the Cholesky factor of A − σB (memory ≈ 8 bytes each).
+    pub factor_len: usize,
+}
+
+/// Lᵀ (A − σB)⁻¹ L with L = diag(√b).
+#[derive(Debug)]
+struct ShiftInvert<'a> {
+    sqrt_b: &'a [f64],
+    factor: faer::sparse::linalg::cholesky::LltRef<'a, usize, f64>,
+    solve_req: StackReq,
+}
+
+impl LinOp<f64> for ShiftInvert<'_> {
+    fn apply_scratch(&self, rhs_ncols: usize, _par: Par) -> StackReq {
+        StackReq::all_of(&[
+            self.solve_req,
+            faer::linalg::temp_mat_scratch::<f64>(self.sqrt_b.len(), rhs_ncols),
+        ])
+    }
+    fn nrows(&self) -> usize {
+        self.sqrt_b.len()
+    }
+    fn ncols(&self) -> usize {
+        self.sqrt_b.len()
+    }
+    fn apply(&self, out: MatMut<'_, f64>, rhs: MatRef<'_, f64>, par: Par, stack: &mut MemStack) {
+        let mut out = out;
+        for j in 0..rhs.ncols() {
+            for i in 0..rhs.nrows() {
+                out[(i, j)] = self.sqrt_b[i] * rhs[(i, j)];
+            }
+        }
+        self.factor
+            .solve_in_place_with_conj(Conj::No, out.rb_mut(), par, stack);
+        for j in 0..rhs.ncols() {
+            for i in 0..rhs.nrows() {
+                out[(i, j)] *= self.sqrt_b[i];
+            }
+        }
+    }
+    fn conj_apply(
+        &self,
+        out: MatMut<'_, f64>,
+        rhs: MatRef<'_, f64>,
+        par: Par,
+        stack: &mut MemStack,
+    ) {
+        self.apply(out, rhs, par, stack)
+    }
+}
+
+/// y = A x for a CSC matrix holding both triangles.
+pub fn sparse_mul(a: SparseColMatRef<'_, usize, f64>, x: &[f64]) -> Vec<f64> {
+    // A is symmetric: (A x)_c = Σ_k A[k, c] x[k] reads column c only (parallel, deterministic).
+    let (cp, ri, v) = (a.symbolic().col_ptr(), a.symbolic().row_idx(), a.val());
+    (0..a.ncols())
+        .into_par_iter()
+        .map(|c| (cp[c]..cp[c + 1]).map(|k| v[k] * x[ri[k]]).sum())
+        .collect()
+}
+
+/// The largest absolute column sum (‖A‖₁ = ‖A‖∞ for symmetric A), the norm in the residuals.
+fn norm_1(a: SparseColMatRef<'_, usize, f64>) -> f64 {
+    let (cp, v) = (a.symbolic().col_ptr(), a.val());
+    (0..a.ncols())
+        .map(|c| (cp[c]..cp[c + 1]).map(|k| v[k].abs()).sum::<f64>())
+        .fold(0.0, f64::max)
+}
+
+/// Smallest Rayleigh–Ritz value above the kernel on the span of `trial` columns (upper bound
+/// of the first nonzero eigenvalue by Courant–Fischer).
+fn ritz_estimate(a: SparseColMatRef<'_, usize, f64>, b: &[f64], trial: &Mat<f64>) -> Result<f64> {
+    let k = trial.ncols();
+    let cols: Vec<Vec<f64>> = (0..k)
+        .map(|j| trial.col(j).iter().copied().collect())
+        .collect();
+    let acols: Vec<Vec<f64>> = cols.iter().map(|c| sparse_mul(a, c)).collect();
+    let mut ka = Mat::<f64>::zeros(k, k);
+    let mut kb = Mat::<f64>::zeros(k, k);
+    for i in 0..k {
+        for j in 0..k {
+            ka[(i, j)] = cols[i].iter().zip(&acols[j]).map(|(x, y)| x * y).sum();
+            kb[(i, j)] = cols[i]
+                .iter()
+                .zip(&cols[j])
+                .zip(b)
+                .map(|((x, y), w)| x * y * w)
+                .sum();
+        }
+    }
+    // Whiten with the eigendecomposition of the (possibly rank-deficient) projected B.
+    let eb = kb
+        .self_adjoint_eigen(faer::Side::Lower)
+        .map_err(|e| Error::Solver(format!("{e:?}")))?;
+    let bmax = (0..k).map(|i| eb.S()[i]).fold(0.0, f64::max);
+    let keep: Vec<usize> = (0..k).filter(|&i| eb.S()[i] > 1e-12 * bmax).collect();
+    let mut w = Mat::<f64>::zeros(k, keep.len());
+    for (c, &i) in keep.iter().enumerate() {
+        let s = eb.S()[i].sqrt();
+        for r in 0..k {
+            w[(r, c)] = eb.U()[(r, i)] / s;
+        }
+    }
+    let proj = w.transpose() * &ka * &w;
+    let ea = proj
+        .self_adjoint_eigen(faer::Side::Lower)
+        .map_err(|e| Error::Solver(format!("{e:?}")))?;
+    let vals: Vec<f64> = (0..keep.len()).map(|i| ea.S()[i]).collect();
+    let top = vals.iter().copied().fold(0.0, f64::max);
+    vals.into_iter().find(|&v| v > 1e-9 * top).ok_or_else(|| {
+        Error::Solver(
+            "could not estimate the spectrum (operator is zero on the trial space)".into(),
+        )
+    })
+}
+
+/// Trial vectors for the shift estimate: monomials of degree ≤ 2 in the rest coordinates,
+/// `dofs_per_vertex` components each (1 for scalar fields, 3 for displacements).
+pub fn polynomial_trial(rest: &[[f64; 3]], dofs_per_vertex: usize) -> Mat<f64> {
+    let n = rest.len();
+    let mut c = [0.0; 3];
+    for p in rest {
+        for d in 0..3 {
+            c[d] += p[d] / n as f64;
+        }
+    }
+    // 1, x, y, z, x², y², z², xy, yz, xz in centred coordinates.
+    const MONOMIALS: usize = 10;
+    let monomial = |f: usize, q: &[f64; 3]| match f {
+        0 => 1.0,
+        1..=3 => q[f - 1],
+        4..=6 => q[f - 4] * q[f - 4],
+        7 => q[0] * q[1],
+        8 => q[1] * q[2],
+        _ => q[0] * q[2],
+    };
+    let cols = MONOMIALS * dofs_per_vertex;
+    let mut m = Mat::<f64>::zeros(n * dofs_per_vertex, cols);
+    for (v, p) in rest.iter().enumerate() {
+        let q = [p[0] - c[0], p[1] - c[1], p[2] - c[2]];
+        for f in 0..MONOMIALS {
+            let val = monomial(f, &q);
+            for d in 0..dofs_per_vertex {
+                m[(dofs_per_vertex * v + d, dofs_per_vertex * f + d)] = val;
+            }
+        }
+    }
+    m
+}
+
+/// The `count` smallest eigenpairs of A x = λ diag(b) x. `trial` spans smooth fields used to
+/// pick the shift (see [`polynomial_trial`]); the estimate is taken on `estimate_on` when given
+/// — an operator ≤ A in Loewner order (e.g. the stiffness with every tet softened to the
+/// smallest Young's modulus), so that a stiff inclusion cannot inflate the estimate and push σ
+/// far from the wanted eigenvalues.
+pub fn smallest_eigenpairs(
+    a: SparseColMatRef<'_, usize, f64>,
+    b: &[f64],
+    count: usize,
+    trial: &Mat<f64>,
+    estimate_on: Option<SparseColMatRef<'_, usize, f64>>,
+) -> Result<EigenPairs> {
+    let n = a.nrows();
+    if a.ncols() != n || b.len() != n {
+        return Err(Error::param(
+            "eigenproblem",
+            "A must be square and B must match it",
+        ));
+    }
+    if count == 0 {
+        return Err(Error::param("modes", "must be ≥ 1"));
+    }
+    // Krylov–Schur needs a subspace at least twice the wanted count.
+    if count * 2 > n {
+        return Err(Error::param(
+            "modes",
+            format!(
+                "{count} modes requested but the problem has only {n} degrees of freedom (at most {})",
+                n / 2
+            ),
+        ));
+    }
+    if let Some(i) = b.iter().position(|&x| !(x.is_finite() && x > 0.0)) {
+        return Err(Error::param(
+            "mass",
+            format!("mass entry {i} is {} (must be > 0)", b[i]),
+        ));
+    }
+    let t0 = Instant::now();
+    let estimate = ritz_estimate(estimate_on.unwrap_or(a), b, trial)?;
+    let shift = -0.1 * estimate;
+    // A − σB on A's pattern (the diagonal is always present in FEM matrices).
+    let (cp, ri) = (a.symbolic().col_ptr(), a.symbolic().row_idx());
+    let mut vals = a.val().to_vec();
+    for c in 0..n {
+        let k = (cp[c]..cp[c + 1])
+            .find(|&k| ri[k] == c)
+            .ok_or_else(|| Error::Solver(format!("A has no diagonal entry in column {c}")))?;
+        vals[k] -= shift * b[c];
+    }
+    let shifted = SparseColMatRef::new(a.symbolic(), &vals);
+    let mut chol = SparseCholesky::analyse(shifted)?;
+    chol.factor(shifted)
+        .map_err(|e| Error::Solver(format!("A − σB is not positive definite (is A PSD?): {e}")))?;
+    let factorization_s = t0.elapsed().as_secs_f64();
+
+    let t1 = Instant::now();
+    let sqrt_b: Vec<f64> = b.iter().map(|x| x.sqrt()).collect();
+    let op = ShiftInvert {
+        sqrt_b: &sqrt_b,
+        factor: chol.factor_ref()?,
+        solve_req: chol.solve_scratch(1),
+    };
+    let par = faer::get_global_parallelism();
+    let params = PartialEigenParams {
+        max_dim: (2 * count).max(count + 32).min(n),
+        max_restarts: 200,
+        ..Default::default()
+    };
+    let mut y = Mat::<f64>::zeros(n, count);
+    let mut theta = vec![0.0; count];
+    // Deterministic start vector with components along every eigenvector (SplitMix64).
+    let mut state = 0x853c_49e6_748f_ea9bu64;
+    let v0 = faer::Col::<f64>::from_fn(n, |_| {
+        state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = state;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64 + 0.5
+    });
+    let mut mem = MemBuffer::try_new(partial_self_adjoint_eigen_scratch(&op, count, par, params))
+        .map_err(|_| Error::Solver("out of memory for the Lanczos basis".into()))?;
+    let info = partial_self_adjoint_eigen(
+        y.as_mut(),
+        &mut theta,
+        &op,
+        v0.as_ref(),
+        1e-14,
+        par,
+        MemStack::new(&mut mem),
+        params,
+    );
+    if info.n_converged_eigen < count {
+        return Err(Error::Solver(format!(
+            "Lanczos converged {} of {count} eigenpairs",
+            info.n_converged_eigen
+        )));
+    }
+
+    // x = L⁻ᵀ y; λ refined as the Rayleigh quotient xᵀAx / xᵀBx; sort ascending.
+    let anorm = norm_1(a);
+    let mut pairs: Vec<(f64, Vec<f64>, f64)> = (0..count)
+        .into_par_iter()
+        .map(|j| {
+            let mut x: Vec<f64> = (0..n).map(|i| y[(i, j)] / sqrt_b[i]).collect();
+            let bnorm = x.iter().zip(b).map(|(v, w)| v * v * w).sum::<f64>().sqrt();
+            x.iter_mut().for_each(|v| *v /= bnorm);
+            let ax = sparse_mul(a, &x);
+            let lambda = x.iter().zip(&ax).map(|(p, q)| p * q).sum::<f64>();
+            let r = ax
+                .iter()
+                .zip(&x)
+                .zip(b)
+                .map(|((p, q), w)| (p - lambda * w * q).powi(2))
+                .sum::<f64>()
+                .sqrt();
+            let xn = x.iter().map(|v| v * v).sum::<f64>().sqrt();
+            (lambda, x, r / (anorm * xn))
+        })
+        .collect();
+    pairs.sort_by(|p, q| p.0.total_cmp(&q.0));
+    let mut vectors = Mat::<f64>::zeros(n, count);
+    for (j, p) in pairs.iter().enumerate() {
+        for i in 0..n {
+            vectors[(i, j)] = p.1[i];
+        }
+    }
+    Ok(EigenPairs {
+        values: pairs.iter().map(|p| p.0).collect(),
+        residuals: pairs.iter().map(|p| p.2).collect(),
+        vectors,
+        shift,
+        factorization_s,
+        eigensolve_s: t1.elapsed().as_secs_f64(),
+        factor_len: chol.factor_len(),
+    })
+}
+
+/// Builds a symmetric CSC matrix from (row, col, value) triplets (duplicates summed).
+pub fn csc_from_triplets(n: usize, t: &[(usize, usize, f64)]) -> Result<SparseColMat<usize, f64>> {
+    let trip: Vec<Triplet<usize, usize, f64>> =
+        t.iter().map(|&(r, c, v)| Triplet::new(r, c, v)).collect();
+    SparseColMat::try_new_from_triplets(n, n, &trip).map_err(|e| Error::Solver(format!("{e:?}")))
+}

@@ -1,0 +1,146 @@
+//! Eigenmode subspaces: displacement modes K U = M U Λ (3n DOFs, optionally pinned) and
+//! skinning eigenmodes H_w W = M_w W Λ with H_w the sum of K's diagonal blocks (n DOFs).
+
+use super::{DenseBasis, SkinningBasis};
+use crate::error::{Error, Result};
+use crate::fem::{ElementGeometry, MaterialField, mass, stiffness_matrix};
+use crate::linalg::eigen::{EigenPairs, polynomial_trial, smallest_eigenpairs};
+use crate::linalg::{DofMap, Pattern};
+use crate::mesh::TetMesh;
+use faer::Mat;
+use serde::{Deserialize, Serialize};
+use std::sync::Arc;
+use std::time::Instant;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ModeKind {
+    Displacement,
+    Skinning,
+}
+
+#[derive(Debug, Clone)]
+pub struct ModeOptions {
+    pub kind: ModeKind,
+    pub count: usize,
+    /// Pinned vertices (displacement modes only); eliminated from the eigenproblem.
+    pub pinned: Option<Vec<bool>>,
+}
+
+pub struct Modes {
+    pub kind: ModeKind,
+    pub pairs: EigenPairs,
+    pub assembly_s: f64,
+    pub dofs: DofMap,
+}
+
+impl Modes {
+    /// The displacement-mode basis as 3n fields (pinned vertices get zero rows).
+    pub fn displacement_basis(&self, n: usize) -> DenseBasis {
+        let k = self.pairs.vectors.ncols();
+        let mut cols = Mat::<f64>::zeros(3 * n, k);
+        for (f, &v) in self.dofs.free_vertices.iter().enumerate() {
+            for d in 0..3 {
+                for j in 0..k {
+                    cols[(3 * v as usize + d, j)] = self.pairs.vectors[(3 * f + d, j)];
+                }
+            }
+        }
+        DenseBasis { columns: cols }
+    }
+
+    /// The skinning basis (weights = the scalar eigenvectors).
+    pub fn skinning_basis(&self, mesh: &TetMesh) -> SkinningBasis {
+        SkinningBasis {
+            rest: mesh.vertices.clone(),
+            weights: self.pairs.vectors.clone(),
+        }
+    }
+}
+
+pub fn compute_modes(
+    mesh: &TetMesh,
+    materials: &MaterialField,
+    opts: &ModeOptions,
+) -> Result<Modes> {
+    for (t, m) in materials.materials.iter().enumerate() {
+        m.validated("")
+            .map_err(|e| Error::param(format!("material of tet {t}"), e.to_string()))?;
+    }
+    let t0 = Instant::now();
+    let n = mesh.num_vertices();
+    let geom = Arc::new(ElementGeometry::new(mesh)?);
+    let masses = mass::lumped_vertex_masses(mesh, &geom, &materials.density());
+    // For heterogeneous materials the shift is estimated on the stiffness softened to E_min.
+    let youngs = materials.youngs();
+    let e_min = youngs.iter().copied().fold(f64::INFINITY, f64::min);
+    let heterogeneous = youngs.iter().any(|&e| e > e_min * (1.0 + 1e-12));
+    let softened = || {
+        let mut soft = materials.clone();
+        soft.materials.iter_mut().for_each(|m| m.youngs = e_min);
+        soft.lame()
+    };
+    match opts.kind {
+        ModeKind::Displacement => {
+            let dofs = match &opts.pinned {
+                Some(p) => DofMap::from_pinned(p),
+                None => DofMap::all_free(n),
+            };
+            let pattern = Pattern::new(mesh, dofs.clone());
+            let k = stiffness_matrix(mesh, geom.clone(), materials.lame(), &pattern);
+            let soft = heterogeneous.then(|| stiffness_matrix(mesh, geom, softened(), &pattern));
+            let b: Vec<f64> = dofs
+                .free_vertices
+                .iter()
+                .flat_map(|&v| [masses[v as usize]; 3])
+                .collect();
+            let rest: Vec<[f64; 3]> = dofs
+                .free_vertices
+                .iter()
+                .map(|&v| mesh.vertices[v as usize])
+                .collect();
+            let assembly_s = t0.elapsed().as_secs_f64();
+            let pairs = smallest_eigenpairs(
+                k.as_faer(),
+                &b,
+                opts.count,
+                &polynomial_trial(&rest, 3),
+                soft.as_ref().map(|s| s.as_faer()),
+            )?;
+            Ok(Modes {
+                kind: opts.kind,
+                pairs,
+                assembly_s,
+                dofs,
+            })
+        }
+        ModeKind::Skinning => {
+            if opts.pinned.is_some() {
+                return Err(Error::param(
+                    "pins",
+                    "skinning eigenmodes are computed on the free mesh",
+                ));
+            }
+            let dofs = DofMap::all_free(n);
+            let pattern = Pattern::new(mesh, dofs.clone());
+            let k = stiffness_matrix(mesh, geom.clone(), materials.lame(), &pattern);
+            let hw = k.block_traces();
+            let soft = heterogeneous
+                .then(|| stiffness_matrix(mesh, geom, softened(), &pattern).block_traces());
+            let assembly_s = t0.elapsed().as_secs_f64();
+            let pairs = smallest_eigenpairs(
+                hw.as_ref(),
+                &masses,
+                opts.count,
+                &polynomial_trial(&mesh.vertices, 1),
+                soft.as_ref().map(|s| s.as_ref()),
+            )?;
+            Ok(Modes {
+                kind: opts.kind,
+                pairs,
+                assembly_s,
+                dofs,
+            })
+        }
+    }
+}

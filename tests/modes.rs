@@ -1,0 +1,436 @@
+//! Sparse shift-invert eigensolver and eigenmode subspaces against dense truth, with the
+//! span, equivariance, heterogeneity and bad-input properties they must have.
+
+mod common;
+use common::Rng;
+use faer::Mat;
+use romflex::fem::{Material, MaterialField};
+use romflex::mesh::{TetMesh, generate};
+use romflex::subspace::{ModeKind, ModeOptions, Subspace, compute_modes};
+
+const MAT: Material = Material {
+    youngs: 1e5,
+    poisson: 0.35,
+    density: 1000.0,
+};
+
+fn jittered(cells: [usize; 3]) -> TetMesh {
+    let mut m = generate::box_mesh([1.0, 0.5, 0.3], cells).unwrap();
+    let mut rng = Rng(5);
+    let h = 0.12 / cells[0] as f64;
+    m.map_vertices(|p| {
+        [
+            p[0] + h * rng.sym(),
+            p[1] + h * rng.sym(),
+            p[2] + h * rng.sym(),
+        ]
+    });
+    m
+}
+
+fn uniform(mesh: &TetMesh) -> MaterialField {
+    MaterialField::uniform(MAT, mesh.num_tets())
+}
+
+/// Dense generalized eigendecomposition of A x = λ diag(b) x via M^{-1/2} A M^{-1/2}.
+fn dense_eigen(a: &Mat<f64>, b: &[f64]) -> (Vec<f64>, Mat<f64>) {
+    let n = b.len();
+    let s: Vec<f64> = b.iter().map(|x| 1.0 / x.sqrt()).collect();
+    let c = Mat::<f64>::from_fn(n, n, |i, j| s[i] * a[(i, j)] * s[j]);
+    let e = c.self_adjoint_eigen(faer::Side::Lower).unwrap();
+    let vals: Vec<f64> = (0..n).map(|i| e.S()[i]).collect();
+    // Back to x = M^{-1/2} y (B-orthonormal).
+    let vecs = Mat::<f64>::from_fn(n, n, |i, j| s[i] * e.U()[(i, j)]);
+    (vals, vecs)
+}
+
+/// sin of the largest principal angle between span(X) and span(Y), both B-orthonormal.
+fn subspace_distance(x: &Mat<f64>, y: &Mat<f64>, b: &[f64]) -> f64 {
+    // ‖(I − Y Yᵀ B) X‖_B for B-orthonormal columns = sin θ_max bound (Frobenius over columns).
+    let mut worst = 0.0f64;
+    for j in 0..x.ncols() {
+        let mut r: Vec<f64> = (0..x.nrows()).map(|i| x[(i, j)]).collect();
+        for k in 0..y.ncols() {
+            let c: f64 = (0..x.nrows()).map(|i| y[(i, k)] * b[i] * x[(i, j)]).sum();
+            for i in 0..x.nrows() {
+                r[i] -= c * y[(i, k)];
+            }
+        }
+        worst = worst.max(r.iter().zip(b).map(|(v, w)| v * v * w).sum::<f64>().sqrt());
+    }
+    worst
+}
+
+/// Groups eigenvalue indices into clusters separated by relative gaps > 1e-6.
+fn clusters(vals: &[f64], scale: f64) -> Vec<std::ops::Range<usize>> {
+    let mut out = Vec::new();
+    let mut start = 0;
+    for i in 1..=vals.len() {
+        if i == vals.len() || (vals[i] - vals[i - 1]) > 1e-6 * vals[i].abs().max(scale) {
+            out.push(start..i);
+            start = i;
+        }
+    }
+    out
+}
+
+fn check_against_dense(kind: ModeKind, mesh: &TetMesh, pinned: Option<Vec<bool>>, count: usize) {
+    let mats = uniform(mesh);
+    let modes = compute_modes(
+        mesh,
+        &mats,
+        &ModeOptions {
+            kind,
+            count,
+            pinned: pinned.clone(),
+        },
+    )
+    .unwrap();
+    // The same operators, densely.
+    let geom = std::sync::Arc::new(romflex::fem::ElementGeometry::new(mesh).unwrap());
+    let masses = romflex::fem::mass::lumped_vertex_masses(mesh, &geom, &mats.density());
+    let pattern = romflex::linalg::Pattern::new(mesh, modes.dofs.clone());
+    let k = romflex::fem::stiffness_matrix(mesh, geom, mats.lame(), &pattern);
+    let (a, b): (Mat<f64>, Vec<f64>) = match kind {
+        ModeKind::Displacement => (
+            k.to_dense(),
+            modes
+                .dofs
+                .free_vertices
+                .iter()
+                .flat_map(|&v| [masses[v as usize]; 3])
+                .collect(),
+        ),
+        ModeKind::Skinning => (k.block_traces().to_dense(), masses.clone()),
+    };
+    assert!(a.nrows() <= 2100, "dense comparison only on small problems");
+    let (dv, dx) = dense_eigen(&a, &b);
+    let scale = dv
+        .iter()
+        .copied()
+        .find(|&v| v > 1e-8 * dv[dv.len() - 1])
+        .unwrap();
+    let p = &modes.pairs;
+    for j in 0..count {
+        let err = (p.values[j] - dv[j]).abs() / dv[j].abs().max(scale);
+        assert!(
+            err <= 1e-10,
+            "{kind:?} eigenvalue {j}: {} vs dense {} (rel. err {err:e})",
+            p.values[j],
+            dv[j]
+        );
+        assert!(
+            p.residuals[j] <= 1e-10,
+            "{kind:?} residual {j} = {:e}",
+            p.residuals[j]
+        );
+    }
+    // Eigenspaces, cluster by cluster (a cluster cut by `count` is skipped).
+    for c in clusters(&dv[..count + 1], scale) {
+        if c.end > count {
+            continue;
+        }
+        let xs = Mat::<f64>::from_fn(a.nrows(), c.len(), |i, j| p.vectors[(i, c.start + j)]);
+        let ys = Mat::<f64>::from_fn(a.nrows(), c.len(), |i, j| dx[(i, c.start + j)]);
+        let d = subspace_distance(&xs, &ys, &b);
+        assert!(d <= 1e-8, "{kind:?} eigenspace {c:?}: distance {d:e}");
+    }
+    // B-orthonormality.
+    for i in 0..count {
+        for j in 0..count {
+            let g: f64 = (0..a.nrows())
+                .map(|r| p.vectors[(r, i)] * b[r] * p.vectors[(r, j)])
+                .sum();
+            assert!((g - if i == j { 1.0 } else { 0.0 }).abs() < 1e-10);
+        }
+    }
+}
+
+#[test]
+fn displacement_modes_match_dense_unpinned_and_pinned() {
+    let mesh = jittered([6, 3, 3]);
+    check_against_dense(ModeKind::Displacement, &mesh, None, 16);
+    let pinned: Vec<bool> = mesh.vertices.iter().map(|p| p[0] < 0.02).collect();
+    check_against_dense(ModeKind::Displacement, &mesh, Some(pinned), 16);
+    let mesh = generate::box_mesh([1.0, 1.0, 1.0], [4, 4, 4]).unwrap();
+    check_against_dense(ModeKind::Displacement, &mesh, None, 20);
+}
+
+#[test]
+fn skinning_modes_match_dense() {
+    check_against_dense(ModeKind::Skinning, &jittered([8, 4, 3]), None, 16);
+    // A cube has repeated eigenvalues: eigenspaces, not vectors, are compared.
+    check_against_dense(
+        ModeKind::Skinning,
+        &generate::box_mesh([1.0, 1.0, 1.0], [6, 6, 6]).unwrap(),
+        None,
+        12,
+    );
+}
+
+#[test]
+fn rigid_modes_show_up_as_zero_eigenvalues() {
+    let mesh = jittered([6, 3, 3]);
+    let m = compute_modes(
+        &mesh,
+        &uniform(&mesh),
+        &ModeOptions {
+            kind: ModeKind::Displacement,
+            count: 10,
+            pinned: None,
+        },
+    )
+    .unwrap();
+    let v = &m.pairs.values;
+    for j in 0..6 {
+        assert!(v[j].abs() < 1e-9 * v[6], "mode {j}: {}", v[j]);
+    }
+    assert!(v[6] > 0.0);
+    let s = compute_modes(
+        &mesh,
+        &uniform(&mesh),
+        &ModeOptions {
+            kind: ModeKind::Skinning,
+            count: 4,
+            pinned: None,
+        },
+    )
+    .unwrap();
+    assert!(s.pairs.values[0].abs() < 1e-9 * s.pairs.values[1]);
+}
+
+fn residual_after_projection(b: &Mat<f64>, u: &[f64]) -> f64 {
+    // Least squares min ‖B z − u‖ via normal equations with a pseudo-inverse (dense, small).
+    let btb = b.transpose() * b;
+    let ucol = faer::Col::<f64>::from_fn(u.len(), |i| u[i]);
+    let btu = b.transpose() * &ucol;
+    let e = btb.self_adjoint_eigen(faer::Side::Lower).unwrap();
+    let smax = (0..btb.nrows()).map(|i| e.S()[i]).fold(0.0, f64::max);
+    let mut z = faer::Col::<f64>::zeros(btb.nrows());
+    for i in 0..btb.nrows() {
+        if e.S()[i] > 1e-12 * smax {
+            let c: f64 = (0..btb.nrows())
+                .map(|r| e.U()[(r, i)] * btu[r])
+                .sum::<f64>()
+                / e.S()[i];
+            for r in 0..btb.nrows() {
+                z[r] += c * e.U()[(r, i)];
+            }
+        }
+    }
+    let bz = b * &z;
+    let num: f64 = (0..u.len())
+        .map(|i| (bz[i] - u[i]).powi(2))
+        .sum::<f64>()
+        .sqrt();
+    num / u.iter().map(|x| x * x).sum::<f64>().sqrt()
+}
+
+#[test]
+fn skinning_spans_affine_maps_and_rotations_displacement_modes_do_not() {
+    let mesh = jittered([6, 3, 3]);
+    let mats = uniform(&mesh);
+    let sk = compute_modes(
+        &mesh,
+        &mats,
+        &ModeOptions {
+            kind: ModeKind::Skinning,
+            count: 16,
+            pinned: None,
+        },
+    )
+    .unwrap();
+    let basis = sk.skinning_basis(&mesh).to_dense();
+    let r = common::rotation([0.2, 1.0, -0.4], 1.3);
+    let rot: Vec<f64> = mesh
+        .vertices
+        .iter()
+        .flat_map(|p| {
+            let q = r * nalgebra::Vector3::from(*p);
+            [q[0] - p[0], q[1] - p[1], q[2] - p[2]]
+        })
+        .collect();
+    let mut rng = Rng(1);
+    let a = nalgebra::Matrix3::from_fn(|_, _| rng.sym());
+    let affine: Vec<f64> = mesh
+        .vertices
+        .iter()
+        .flat_map(|p| {
+            let q = a * nalgebra::Vector3::from(*p);
+            [q[0] + 0.3, q[1] - 0.1, q[2] + 0.7]
+        })
+        .collect();
+    assert!(residual_after_projection(&basis, &rot) < 1e-10);
+    assert!(residual_after_projection(&basis, &affine) < 1e-10);
+
+    let dm = compute_modes(
+        &mesh,
+        &mats,
+        &ModeOptions {
+            kind: ModeKind::Displacement,
+            count: 16,
+            pinned: None,
+        },
+    )
+    .unwrap();
+    let dbasis = dm.displacement_basis(mesh.num_vertices()).to_dense();
+    let res = residual_after_projection(&dbasis, &rot);
+    assert!(
+        res > 1e-3,
+        "16 displacement modes should not contain a finite rotation (residual {res:e})"
+    );
+}
+
+#[test]
+fn rotating_the_rest_mesh_rotates_the_modes() {
+    let mesh = jittered([6, 3, 2]);
+    let r = common::rotation([1.0, 0.5, 0.2], 0.9);
+    let mut rotated = mesh.clone();
+    rotated.map_vertices(|p| (r * nalgebra::Vector3::from(p)).into());
+    let mats = uniform(&mesh);
+    let opts = ModeOptions {
+        kind: ModeKind::Skinning,
+        count: 10,
+        pinned: None,
+    };
+    let (a, b) = (
+        compute_modes(&mesh, &mats, &opts).unwrap(),
+        compute_modes(&rotated, &mats, &opts).unwrap(),
+    );
+    let masses = romflex::fem::mass::lumped_vertex_masses(
+        &mesh,
+        &romflex::fem::ElementGeometry::new(&mesh).unwrap(),
+        &mats.density(),
+    );
+    for j in 0..10 {
+        assert!((a.pairs.values[j] - b.pairs.values[j]).abs() <= 1e-9 * a.pairs.values[9]);
+    }
+    // Weights unchanged (as spaces, cluster by cluster; signs and rotations within a cluster are free).
+    for c in clusters(&a.pairs.values, a.pairs.values[9]) {
+        let xa = Mat::<f64>::from_fn(mesh.num_vertices(), c.len(), |i, j| {
+            a.pairs.vectors[(i, c.start + j)]
+        });
+        let xb = Mat::<f64>::from_fn(mesh.num_vertices(), c.len(), |i, j| {
+            b.pairs.vectors[(i, c.start + j)]
+        });
+        assert!(subspace_distance(&xa, &xb, &masses) < 1e-8, "cluster {c:?}");
+    }
+    // Displacement modes rotate: span(R U) = span(U').
+    let opts = ModeOptions {
+        kind: ModeKind::Displacement,
+        count: 12,
+        pinned: None,
+    };
+    let (a, b) = (
+        compute_modes(&mesh, &mats, &opts).unwrap(),
+        compute_modes(&rotated, &mats, &opts).unwrap(),
+    );
+    let n = mesh.num_vertices();
+    let m3: Vec<f64> = masses.iter().flat_map(|m| [*m; 3]).collect();
+    let ru = Mat::<f64>::from_fn(3 * n, 12, |i, j| {
+        let v = i / 3;
+        let col = nalgebra::Vector3::new(
+            a.pairs.vectors[(3 * v, j)],
+            a.pairs.vectors[(3 * v + 1, j)],
+            a.pairs.vectors[(3 * v + 2, j)],
+        );
+        (r * col)[i % 3]
+    });
+    for c in clusters(&a.pairs.values, a.pairs.values[11]) {
+        let xa = Mat::<f64>::from_fn(3 * n, c.len(), |i, j| ru[(i, c.start + j)]);
+        let xb = Mat::<f64>::from_fn(3 * n, c.len(), |i, j| b.pairs.vectors[(i, c.start + j)]);
+        assert!(
+            subspace_distance(&xa, &xb, &m3) < 1e-8,
+            "displacement cluster {c:?}"
+        );
+    }
+}
+
+#[test]
+fn stiff_inclusion_keeps_residuals_small_and_weights_flat_inside() {
+    let mesh = generate::box_mesh([2.0, 0.5, 0.5], [16, 4, 4]).unwrap();
+    let mut mats = uniform(&mesh);
+    let mut stiff = vec![false; mesh.num_vertices()];
+    for t in 0..mesh.num_tets() {
+        let c: Vec<f64> = (0..3)
+            .map(|d| mesh.tet_corners(t).iter().map(|p| p[d]).sum::<f64>() / 4.0)
+            .collect();
+        if (0.75..1.25).contains(&c[0]) {
+            mats.materials[t].youngs *= 1e5;
+            for &v in &mesh.tets[t] {
+                stiff[v as usize] = true;
+            }
+        }
+    }
+    let m = compute_modes(
+        &mesh,
+        &mats,
+        &ModeOptions {
+            kind: ModeKind::Skinning,
+            count: 16,
+            pinned: None,
+        },
+    )
+    .unwrap();
+    for (j, r) in m.pairs.residuals.iter().enumerate() {
+        assert!(*r <= 1e-10, "mode {j}: residual {r:e}");
+    }
+    let spread = |j: usize, sel: &dyn Fn(usize) -> bool| {
+        let w: Vec<f64> = (0..mesh.num_vertices())
+            .filter(|&v| sel(v))
+            .map(|v| m.pairs.vectors[(v, j)])
+            .collect();
+        w.iter().copied().fold(f64::NEG_INFINITY, f64::max)
+            - w.iter().copied().fold(f64::INFINITY, f64::min)
+    };
+    for j in 1..6 {
+        let inside = spread(j, &|v| stiff[v]);
+        let all = spread(j, &|_| true);
+        assert!(
+            inside <= 1e-2 * all,
+            "mode {j}: weight range {inside:e} on the stiff part vs {all:e} overall"
+        );
+    }
+}
+
+#[test]
+fn bad_parameters_are_clear_errors() {
+    let mesh = generate::box_mesh([1.0, 1.0, 1.0], [2, 2, 2]).unwrap();
+    let ok = uniform(&mesh);
+    let run = |mats: &MaterialField, count: usize| {
+        compute_modes(
+            &mesh,
+            mats,
+            &ModeOptions {
+                kind: ModeKind::Skinning,
+                count,
+                pinned: None,
+            },
+        )
+        .err()
+        .map(|e| e.to_string())
+        .unwrap_or_default()
+    };
+    assert!(
+        run(&ok, 100).contains("only 27 degrees of freedom"),
+        "{}",
+        run(&ok, 100)
+    );
+    assert!(run(&ok, 0).contains("modes"));
+    for (field, bad) in [
+        ("density", 0.0),
+        ("youngs", -1.0),
+        ("poisson", 0.5),
+        ("poisson", -1.0),
+    ] {
+        let mut m = ok.clone();
+        let mat = &mut m.materials[3];
+        match field {
+            "density" => mat.density = bad,
+            "youngs" => mat.youngs = bad,
+            _ => mat.poisson = bad,
+        }
+        let e = run(&m, 4);
+        assert!(e.contains(field) && e.contains("tet 3"), "{field}: {e}");
+    }
+}

@@ -1,0 +1,127 @@
+//! POD against constructed truth: snapshots built from a known M-orthonormal basis with known
+//! amplitudes must give that subspace back, the known captured energies, and the Eckart–Young
+//! projection error.
+
+mod common;
+use common::Rng;
+use faer::Mat;
+use romflex::subspace::pod::pod;
+
+#[test]
+fn pod_recovers_a_planted_subspace_and_its_energy() {
+    let (n3, s, r) = (90, 40, 5);
+    let mut rng = Rng(3);
+    let mass: Vec<f64> = (0..n3).map(|_| 1.0 + 0.5 * rng.sym()).collect();
+    // Planted basis: Gram–Schmidt in the M inner product.
+    let mut q = Mat::<f64>::from_fn(n3, r, |_, _| rng.sym());
+    for j in 0..r {
+        for k in 0..j {
+            let c: f64 = (0..n3).map(|i| q[(i, k)] * mass[i] * q[(i, j)]).sum();
+            for i in 0..n3 {
+                q[(i, j)] -= c * q[(i, k)];
+            }
+        }
+        let nrm: f64 = (0..n3)
+            .map(|i| q[(i, j)] * mass[i] * q[(i, j)])
+            .sum::<f64>()
+            .sqrt();
+        for i in 0..n3 {
+            q[(i, j)] /= nrm;
+        }
+    }
+    // Snapshots with orthogonal amplitude rows of norms 10, 5, 2, 1, 0.5.
+    let scales = [10.0, 5.0, 2.0, 1.0, 0.5];
+    let mut amp = Mat::<f64>::from_fn(r, s, |_, _| rng.sym());
+    for j in 0..r {
+        for k in 0..j {
+            let c: f64 = (0..s).map(|t| amp[(k, t)] * amp[(j, t)]).sum();
+            for t in 0..s {
+                amp[(j, t)] -= c * amp[(k, t)];
+            }
+        }
+        let nrm: f64 = (0..s).map(|t| amp[(j, t)].powi(2)).sum::<f64>().sqrt();
+        for t in 0..s {
+            amp[(j, t)] /= nrm;
+        }
+    }
+    for j in 0..r {
+        for t in 0..s {
+            amp[(j, t)] *= scales[j];
+        }
+    }
+    let snaps = &q * &amp;
+    let p = pod(&snaps, &mass, 3).unwrap();
+    let total: f64 = scales.iter().map(|x| x * x).sum();
+    for (k, e) in p.captured_energy.iter().enumerate() {
+        let want: f64 = scales[..=k].iter().map(|x| x * x).sum::<f64>() / total;
+        assert!(
+            (e - want).abs() < 1e-12,
+            "captured energy {k}: {e} vs {want}"
+        );
+    }
+    for (k, sv) in p.singular_values.iter().take(r).enumerate() {
+        assert!((sv - scales[k]).abs() < 1e-10);
+    }
+    // The basis spans the planted leading 3 directions and is M-orthonormal.
+    let b = &p.basis.columns;
+    for j in 0..3 {
+        for k in 0..3 {
+            let g: f64 = (0..n3).map(|i| b[(i, j)] * mass[i] * b[(i, k)]).sum();
+            assert!((g - f64::from(u8::from(j == k))).abs() < 1e-12);
+        }
+        let mut res: Vec<f64> = (0..n3).map(|i| q[(i, j)]).collect();
+        for k in 0..3 {
+            let c: f64 = (0..n3).map(|i| b[(i, k)] * mass[i] * q[(i, j)]).sum();
+            for i in 0..n3 {
+                res[i] -= c * b[(i, k)];
+            }
+        }
+        assert!(
+            res.iter()
+                .zip(&mass)
+                .map(|(v, m)| v * v * m)
+                .sum::<f64>()
+                .sqrt()
+                < 1e-10
+        );
+    }
+    // Eckart–Young: the M-weighted projection error is sqrt(σ₄² + σ₅²).
+    let mut err2 = 0.0;
+    for t in 0..s {
+        let mut res: Vec<f64> = (0..n3).map(|i| snaps[(i, t)]).collect();
+        for k in 0..3 {
+            let c: f64 = (0..n3).map(|i| b[(i, k)] * mass[i] * snaps[(i, t)]).sum();
+            for i in 0..n3 {
+                res[i] -= c * b[(i, k)];
+            }
+        }
+        err2 += res.iter().zip(&mass).map(|(v, m)| v * v * m).sum::<f64>();
+    }
+    assert!((err2.sqrt() - (1.0f64 + 0.25).sqrt()).abs() < 1e-10);
+}
+
+#[test]
+fn pod_rejects_bad_input() {
+    let snaps = Mat::<f64>::from_fn(6, 3, |i, j| (i + j) as f64);
+    assert!(
+        pod(&snaps, &[1.0; 6], 4)
+            .unwrap_err()
+            .to_string()
+            .contains("1..=3")
+    );
+    assert!(pod(&snaps, &[1.0; 5], 2).is_err());
+    let mut bad = snaps.clone();
+    bad[(2, 1)] = f64::NAN;
+    assert!(
+        pod(&bad, &[1.0; 6], 2)
+            .unwrap_err()
+            .to_string()
+            .contains("non-finite")
+    );
+    assert!(
+        pod(&Mat::<f64>::zeros(6, 3), &[1.0; 6], 2)
+            .unwrap_err()
+            .to_string()
+            .contains("zero")
+    );
+}
