@@ -45,18 +45,7 @@ pub fn run_scene(
     let t0 = Instant::now();
     let spec = &scene.spec;
     let prep = prepare(scene)?;
-    let lame = prep.materials.lame();
-    let density = prep.materials.density();
-    let mut sim = FullSpaceSim::new(
-        &prep.mesh,
-        spec.material.model,
-        lame,
-        &density,
-        &prep.pinned,
-        Some(&prep.loads),
-        spec.sim_config(),
-    )?;
-    sim.set_velocity(&prep.velocity)?;
+    let mut sim = prep.full_space_sim(spec)?;
     let mut writer = FrameWriter::new(
         &spec.output.dir,
         &spec.output.formats,

@@ -4,7 +4,6 @@
 //! meshes, so the deflection grows toward the analytic value).
 
 use romflex::scene::Scene;
-use romflex::sim::FullSpaceSim;
 use std::path::Path;
 
 fn tip_deflection(cells: [usize; 3]) -> f64 {
@@ -28,16 +27,7 @@ gravity = [0.0, 0.0, -9.81]
     );
     let scene = Scene::from_str(&text, Path::new("cantilever.toml")).unwrap();
     let prep = romflex::scene::prepare(&scene).unwrap();
-    let mut sim = FullSpaceSim::new(
-        &prep.mesh,
-        scene.spec.material.model,
-        prep.materials.lame(),
-        &prep.materials.density(),
-        &prep.pinned,
-        None,
-        scene.spec.sim_config(),
-    )
-    .unwrap();
+    let mut sim = prep.full_space_sim(&scene.spec).unwrap();
     let stats = sim.solve_static().unwrap();
     assert!(stats.converged, "{stats:?}");
     let u = sim.displacement();

@@ -11,17 +11,7 @@ use std::path::Path;
 fn sim_from(text: &str) -> (FullSpaceSim, romflex::scene::Prepared) {
     let scene = Scene::from_str(text, Path::new("test.toml")).unwrap();
     let prep = prepare(&scene).unwrap();
-    let mut sim = FullSpaceSim::new(
-        &prep.mesh,
-        scene.spec.material.model,
-        prep.materials.lame(),
-        &prep.materials.density(),
-        &prep.pinned,
-        Some(&prep.loads),
-        scene.spec.sim_config(),
-    )
-    .unwrap();
-    sim.set_velocity(&prep.velocity).unwrap();
+    let sim = prep.full_space_sim(&scene.spec).unwrap();
     (sim, prep)
 }
 

@@ -20,6 +20,23 @@ pub struct Prepared {
     pub validation: ValidationReport,
 }
 
+impl Prepared {
+    /// The full-space reference simulator for this scene, with its initial velocity set.
+    pub fn full_space_sim(&self, spec: &super::SceneSpec) -> Result<crate::sim::FullSpaceSim> {
+        let mut sim = crate::sim::FullSpaceSim::new(
+            &self.mesh,
+            spec.material.model,
+            self.materials.lame(),
+            &self.materials.density(),
+            &self.pinned,
+            Some(&self.loads),
+            spec.sim_config(),
+        )?;
+        sim.set_velocity(&self.velocity)?;
+        Ok(sim)
+    }
+}
+
 /// A vertex selection by coordinate threshold.
 pub struct Selector {
     pub axis: Axis,

@@ -144,8 +144,12 @@ pub fn parse(file: &Path, data: &[u8]) -> Result<LoadedMesh> {
         )));
     }
     match (version, binary) {
-        ("2.2" | "2.1" | "2", _) => parse_v2(&mut cur, binary),
-        ("4.1", false) => parse_v41(&mut cur),
+        ("2.2" | "2.1" | "2", _) => parse_sections(
+            &mut cur,
+            |c| read_nodes_v2(c, binary),
+            |c, n, index, out| read_elements_v2(c, binary, n, index, out),
+        ),
+        ("4.1", false) => parse_sections(&mut cur, read_nodes_v41, read_elements_v41),
         ("4.1", true) => Err(Error::Unsupported(format!(
             "{}: binary Gmsh 4.1 (save as ASCII 4.1 or 2.2)",
             file.display()
@@ -160,19 +164,24 @@ fn truncate(s: &str) -> String {
     s.chars().take(40).collect()
 }
 
-fn parse_v2(cur: &mut Bytes, binary: bool) -> Result<LoadedMesh> {
+/// The section loop shared by both versions: `$Nodes` then `$Elements` (read by the
+/// version's readers), any other section skipped to its `$End` tag.
+fn parse_sections(
+    cur: &mut Bytes,
+    mut read_nodes: impl FnMut(&mut Bytes) -> Result<(Vec<[f64; 3]>, NodeIndex)>,
+    mut read_elements: impl FnMut(&mut Bytes, usize, &NodeIndex, &mut Elements) -> Result<()>,
+) -> Result<LoadedMesh> {
     let mut nodes: Option<(Vec<[f64; 3]>, NodeIndex)> = None;
     let mut elements = Elements::default();
     let mut saw_elements = false;
     while let Some(line) = cur.read_line()? {
-        let line = line.trim();
-        match line {
+        match line.trim() {
             "" => continue,
             "$Nodes" => {
                 if nodes.is_some() {
                     return Err(cur.err_line_prev("a second `$Nodes` section"));
                 }
-                nodes = Some(read_nodes_v2(cur, binary)?);
+                nodes = Some(read_nodes(cur)?);
             }
             "$Elements" => {
                 let Some((verts, index)) = nodes.as_ref() else {
@@ -182,7 +191,7 @@ fn parse_v2(cur: &mut Bytes, binary: bool) -> Result<LoadedMesh> {
                     return Err(cur.err_line_prev("a second `$Elements` section"));
                 }
                 saw_elements = true;
-                read_elements_v2(cur, binary, verts.len(), index, &mut elements)?;
+                read_elements(cur, verts.len(), index, &mut elements)?;
             }
             s if s.starts_with('$') && !s.starts_with("$End") => {
                 let tag = format!("$End{}", &s[1..]);
@@ -411,169 +420,144 @@ fn read_elements_v2(
     expect_end(cur, "$EndElements", binary)
 }
 
-fn parse_v41(cur: &mut Bytes) -> Result<LoadedMesh> {
-    let mut nodes: Option<(Vec<[f64; 3]>, NodeIndex)> = None;
-    let mut elements = Elements::default();
-    let mut saw_elements = false;
-    while let Some(line) = cur.read_line()? {
-        match line.trim() {
-            "" => continue,
-            "$Nodes" => {
-                if nodes.is_some() {
-                    return Err(cur.err_line_prev("a second `$Nodes` section"));
-                }
-                let h = ints(
-                    cur.expect_line("the `$Nodes` header")?,
-                    cur,
-                    "the `$Nodes` header",
-                )?;
-                if h.len() != 4 || h[0] < 0 || h[1] < 0 {
-                    return Err(cur.err_line_prev(
-                        "`$Nodes` header must be `numEntityBlocks numNodes minTag maxTag`",
-                    ));
-                }
-                let total = h[1] as usize;
-                let mut tags = Vec::with_capacity(total.min(1 << 20));
-                let mut verts = Vec::with_capacity(total.min(1 << 20));
-                for _ in 0..h[0] {
-                    let b = ints(
-                        cur.expect_line("a node block header")?,
-                        cur,
-                        "a node block header",
-                    )?;
-                    if b.len() != 4 || b[3] < 0 {
-                        return Err(cur.err_line_prev(
-                            "node block header must be `entityDim entityTag parametric numNodes`",
-                        ));
-                    }
-                    if b[2] != 0 {
-                        return Err(cur.err_line_prev("parametric nodes are not supported"));
-                    }
-                    let count = b[3] as usize;
-                    if tags.len() + count > total {
-                        return Err(cur.err_line_prev(format!(
-                            "node blocks hold more than the {total} nodes announced"
-                        )));
-                    }
-                    for _ in 0..count {
-                        let l = cur.expect_line("a node tag")?;
-                        let t: u64 = l.parse().ok().filter(|&t| t > 0).ok_or_else(|| {
-                            cur.err_line_prev(format!("bad node tag `{}`", truncate(l)))
-                        })?;
-                        tags.push(t);
-                    }
-                    for _ in 0..count {
-                        let l = cur.expect_line("node coordinates")?;
-                        let f: Vec<&str> = l.split_ascii_whitespace().collect();
-                        if f.len() != 3 {
-                            return Err(cur.err_line_prev(format!(
-                                "expected `x y z`, found `{}`",
-                                truncate(l)
-                            )));
-                        }
-                        let mut p = [0.0; 3];
-                        for d in 0..3 {
-                            p[d] = parse_finite(f[d]).map_err(|m| cur.err_line_prev(m))?;
-                        }
-                        verts.push(p);
-                    }
-                }
-                if verts.len() != total {
-                    return Err(cur.err_line(format!(
-                        "`$Nodes` announced {total} nodes, blocks hold {}",
-                        verts.len()
-                    )));
-                }
-                expect_end(cur, "$EndNodes", false)?;
-                let index = NodeIndex::new(&tags).map_err(|m| cur.err_line(m))?;
-                nodes = Some((verts, index));
+/// The `$Nodes` section of Gmsh 4.1 (entity blocks of tags, then coordinates).
+fn read_nodes_v41(cur: &mut Bytes) -> Result<(Vec<[f64; 3]>, NodeIndex)> {
+    let h = ints(
+        cur.expect_line("the `$Nodes` header")?,
+        cur,
+        "the `$Nodes` header",
+    )?;
+    if h.len() != 4 || h[0] < 0 || h[1] < 0 {
+        return Err(
+            cur.err_line_prev("`$Nodes` header must be `numEntityBlocks numNodes minTag maxTag`")
+        );
+    }
+    let total = h[1] as usize;
+    let mut tags = Vec::with_capacity(total.min(1 << 20));
+    let mut verts = Vec::with_capacity(total.min(1 << 20));
+    for _ in 0..h[0] {
+        let b = ints(
+            cur.expect_line("a node block header")?,
+            cur,
+            "a node block header",
+        )?;
+        if b.len() != 4 || b[3] < 0 {
+            return Err(cur.err_line_prev(
+                "node block header must be `entityDim entityTag parametric numNodes`",
+            ));
+        }
+        if b[2] != 0 {
+            return Err(cur.err_line_prev("parametric nodes are not supported"));
+        }
+        let count = b[3] as usize;
+        if tags.len() + count > total {
+            return Err(cur.err_line_prev(format!(
+                "node blocks hold more than the {total} nodes announced"
+            )));
+        }
+        for _ in 0..count {
+            let l = cur.expect_line("a node tag")?;
+            let t: u64 = l
+                .parse()
+                .ok()
+                .filter(|&t| t > 0)
+                .ok_or_else(|| cur.err_line_prev(format!("bad node tag `{}`", truncate(l))))?;
+            tags.push(t);
+        }
+        for _ in 0..count {
+            let l = cur.expect_line("node coordinates")?;
+            let f: Vec<&str> = l.split_ascii_whitespace().collect();
+            if f.len() != 3 {
+                return Err(cur.err_line_prev(format!("expected `x y z`, found `{}`", truncate(l))));
             }
-            "$Elements" => {
-                let Some((verts, index)) = nodes.as_ref() else {
-                    return Err(cur.err_line_prev("`$Elements` comes before `$Nodes`"));
-                };
-                if saw_elements {
-                    return Err(cur.err_line_prev("a second `$Elements` section"));
-                }
-                saw_elements = true;
-                let h = ints(
-                    cur.expect_line("the `$Elements` header")?,
-                    cur,
-                    "the `$Elements` header",
-                )?;
-                if h.len() != 4 || h[0] < 0 || h[1] < 0 {
-                    return Err(cur.err_line_prev(
-                        "`$Elements` header must be `numEntityBlocks numElements minTag maxTag`",
-                    ));
-                }
-                let mut seen = 0usize;
-                for _ in 0..h[0] {
-                    let b = ints(
-                        cur.expect_line("an element block header")?,
-                        cur,
-                        "an element block header",
-                    )?;
-                    if b.len() != 4 || b[3] < 0 {
-                        return Err(cur.err_line_prev("element block header must be `entityDim entityTag elementType numElements`"));
-                    }
-                    let (entity, kind, count) = (b[1], b[2], b[3] as usize);
-                    let nn = nodes_per_element(kind)
-                        .ok_or_else(|| cur.err_line_prev(format!("unknown element type {kind}")))?;
-                    seen += count;
-                    if seen > h[1] as usize {
-                        return Err(cur.err_line_prev(format!(
-                            "element blocks hold more than the {} elements announced",
-                            h[1]
-                        )));
-                    }
-                    for _ in 0..count {
-                        let v = ints(cur.expect_line("an element")?, cur, "an element")?;
-                        if v.len() != 1 + nn {
-                            return Err(cur.err_line_prev(format!(
-                                "element of type {kind} needs a tag and {nn} nodes, found {} numbers",
-                                v.len()
-                            )));
-                        }
-                        let err = |c: &Bytes, m: String| c.err_line_prev(m);
-                        let line = Location::Line(cur.line() - 1);
-                        push_element(
-                            cur,
-                            kind,
-                            &[entity],
-                            &v[1..],
-                            verts.len(),
-                            index,
-                            &mut elements,
-                            line,
-                            &err,
-                        )?;
-                    }
-                }
-                if seen != h[1] as usize {
-                    return Err(cur.err_line(format!(
-                        "`$Elements` announced {} elements, blocks hold {seen}",
-                        h[1]
-                    )));
-                }
-                expect_end(cur, "$EndElements", false)?;
+            let mut p = [0.0; 3];
+            for d in 0..3 {
+                p[d] = parse_finite(f[d]).map_err(|m| cur.err_line_prev(m))?;
             }
-            s if s.starts_with('$') && !s.starts_with("$End") => {
-                let tag = format!("$End{}", &s[1..]);
-                cur.skip_past(&tag)?;
-            }
-            s => {
-                return Err(cur.err_line_prev(format!(
-                    "expected a section like `$Nodes`, found `{}`",
-                    truncate(s)
-                )));
-            }
+            verts.push(p);
         }
     }
-    let (vertices, _) = nodes.ok_or_else(|| cur.err_line("no `$Nodes` section"))?;
-    if !saw_elements {
-        return Err(cur.err_line("no `$Elements` section"));
+    if verts.len() != total {
+        return Err(cur.err_line(format!(
+            "`$Nodes` announced {total} nodes, blocks hold {}",
+            verts.len()
+        )));
     }
-    Ok(elements.into_loaded(vertices))
+    expect_end(cur, "$EndNodes", false)?;
+    let index = NodeIndex::new(&tags).map_err(|m| cur.err_line(m))?;
+    Ok((verts, index))
+}
+
+/// The `$Elements` section of Gmsh 4.1 (entity blocks of one element type each).
+fn read_elements_v41(
+    cur: &mut Bytes,
+    n: usize,
+    index: &NodeIndex,
+    elements: &mut Elements,
+) -> Result<()> {
+    let h = ints(
+        cur.expect_line("the `$Elements` header")?,
+        cur,
+        "the `$Elements` header",
+    )?;
+    if h.len() != 4 || h[0] < 0 || h[1] < 0 {
+        return Err(cur.err_line_prev(
+            "`$Elements` header must be `numEntityBlocks numElements minTag maxTag`",
+        ));
+    }
+    let mut seen = 0usize;
+    for _ in 0..h[0] {
+        let b = ints(
+            cur.expect_line("an element block header")?,
+            cur,
+            "an element block header",
+        )?;
+        if b.len() != 4 || b[3] < 0 {
+            return Err(cur.err_line_prev(
+                "element block header must be `entityDim entityTag elementType numElements`",
+            ));
+        }
+        let (entity, kind, count) = (b[1], b[2], b[3] as usize);
+        let nn = nodes_per_element(kind)
+            .ok_or_else(|| cur.err_line_prev(format!("unknown element type {kind}")))?;
+        seen += count;
+        if seen > h[1] as usize {
+            return Err(cur.err_line_prev(format!(
+                "element blocks hold more than the {} elements announced",
+                h[1]
+            )));
+        }
+        for _ in 0..count {
+            let v = ints(cur.expect_line("an element")?, cur, "an element")?;
+            if v.len() != 1 + nn {
+                return Err(cur.err_line_prev(format!(
+                    "element of type {kind} needs a tag and {nn} nodes, found {} numbers",
+                    v.len()
+                )));
+            }
+            let err = |c: &Bytes, m: String| c.err_line_prev(m);
+            let line = Location::Line(cur.line() - 1);
+            push_element(
+                cur,
+                kind,
+                &[entity],
+                &v[1..],
+                n,
+                index,
+                elements,
+                line,
+                &err,
+            )?;
+        }
+    }
+    if seen != h[1] as usize {
+        return Err(cur.err_line(format!(
+            "`$Elements` announced {} elements, blocks hold {seen}",
+            h[1]
+        )));
+    }
+    expect_end(cur, "$EndElements", false)?;
+    Ok(())
 }
 
 /// Writes Gmsh 2.2 ASCII (used by tests and for exchange with tools that read only Gmsh).
