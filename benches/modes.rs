@@ -56,6 +56,7 @@ fn main() {
                     kind,
                     count: 16,
                     pinned: None,
+                    rig: None,
                 },
             )
             .unwrap();

@@ -110,6 +110,7 @@ fn modes(
             kind,
             count,
             pinned: None,
+            rig: None,
         },
     )?;
     spinner.finish_and_clear();

@@ -83,6 +83,7 @@ fn check_against_dense(kind: ModeKind, mesh: &TetMesh, pinned: Option<Vec<bool>>
             kind,
             count,
             pinned: pinned.clone(),
+            rig: None,
         },
     )
     .unwrap();
@@ -178,6 +179,7 @@ fn rigid_modes_show_up_as_zero_eigenvalues() {
             kind: ModeKind::Displacement,
             count: 10,
             pinned: None,
+            rig: None,
         },
     )
     .unwrap();
@@ -193,6 +195,7 @@ fn rigid_modes_show_up_as_zero_eigenvalues() {
             kind: ModeKind::Skinning,
             count: 4,
             pinned: None,
+            rig: None,
         },
     )
     .unwrap();
@@ -237,6 +240,7 @@ fn skinning_spans_affine_maps_and_rotations_displacement_modes_do_not() {
             kind: ModeKind::Skinning,
             count: 16,
             pinned: None,
+            rig: None,
         },
     )
     .unwrap();
@@ -270,6 +274,7 @@ fn skinning_spans_affine_maps_and_rotations_displacement_modes_do_not() {
             kind: ModeKind::Displacement,
             count: 16,
             pinned: None,
+            rig: None,
         },
     )
     .unwrap();
@@ -292,6 +297,7 @@ fn rotating_the_rest_mesh_rotates_the_modes() {
         kind: ModeKind::Skinning,
         count: 10,
         pinned: None,
+        rig: None,
     };
     let (a, b) = (
         compute_modes(&mesh, &mats, &opts).unwrap(),
@@ -320,6 +326,7 @@ fn rotating_the_rest_mesh_rotates_the_modes() {
         kind: ModeKind::Displacement,
         count: 12,
         pinned: None,
+        rig: None,
     };
     let (a, b) = (
         compute_modes(&mesh, &mats, &opts).unwrap(),
@@ -369,6 +376,7 @@ fn stiff_inclusion_keeps_residuals_small_and_weights_flat_inside() {
             kind: ModeKind::Skinning,
             count: 16,
             pinned: None,
+            rig: None,
         },
     )
     .unwrap();
@@ -405,6 +413,7 @@ fn bad_parameters_are_clear_errors() {
                 kind: ModeKind::Skinning,
                 count,
                 pinned: None,
+                rig: None,
             },
         )
         .err()
@@ -432,5 +441,99 @@ fn bad_parameters_are_clear_errors() {
         }
         let e = run(&m, 4);
         assert!(e.contains(field) && e.contains("tet 3"), "{field}: {e}");
+    }
+}
+
+#[test]
+fn rig_orthogonal_skinning_modes_satisfy_the_constraint_and_match_dense() {
+    use romflex::subspace::RigOrthogonality;
+    let mesh = jittered([6, 3, 3]);
+    let n = mesh.num_vertices();
+    let mats = uniform(&mesh);
+    let geom = romflex::fem::ElementGeometry::new(&mesh).unwrap();
+    let masses = romflex::fem::mass::lumped_vertex_masses(&mesh, &geom, &mats.density());
+    let mut rng = Rng(4);
+    for leak in [
+        vec![1.0; n],
+        (0..n).map(|_| 0.6 + 0.4 * rng.sym()).collect::<Vec<f64>>(),
+    ] {
+        let rig = RigOrthogonality {
+            handle_weights: Mat::<f64>::from_fn(n, 1, |_, _| 1.0),
+            leak_weight: leak.clone(),
+        };
+        let count = 8;
+        let m = compute_modes(
+            &mesh,
+            &mats,
+            &ModeOptions {
+                kind: ModeKind::Skinning,
+                count,
+                pinned: None,
+                rig: Some(rig),
+            },
+        )
+        .unwrap();
+        // ‖JᵀMDB‖ / (‖JᵀMD‖‖B‖) for the single affine handle J_i = X̄_iᵀ ⊗ I₃.
+        let b = m.skinning_basis(&mesh).to_dense();
+        let j = Mat::<f64>::from_fn(3 * n, 12, |row, col| {
+            let (i, r) = (row / 3, row % 3);
+            let (c, rr) = (col / 3, col % 3);
+            let p = mesh.vertices[i];
+            if r == rr {
+                [p[0], p[1], p[2], 1.0][c]
+            } else {
+                0.0
+            }
+        });
+        let md: Vec<f64> = (0..3 * n)
+            .map(|row| masses[row / 3] * leak[row / 3])
+            .collect();
+        let jtmd = Mat::<f64>::from_fn(12, 3 * n, |r, c| j[(c, r)] * md[c]);
+        let prod = &jtmd * &b;
+        let ratio = prod.norm_l2() / (jtmd.norm_l2() * b.norm_l2());
+        assert!(ratio <= 1e-12, "‖JᵀMDB‖ / (‖JᵀMD‖‖B‖) = {ratio:e}");
+
+        // Dense truth: eigenvalues of P M^{-1/2} H M^{-1/2} P, P projecting out M^{-1/2} C.
+        let pattern = romflex::linalg::Pattern::new(&mesh, romflex::linalg::DofMap::all_free(n));
+        let h = romflex::fem::stiffness_matrix(
+            &mesh,
+            std::sync::Arc::new(geom.clone()),
+            mats.lame(),
+            &pattern,
+        )
+        .block_traces()
+        .to_dense();
+        let s: Vec<f64> = masses.iter().map(|x| 1.0 / x.sqrt()).collect();
+        let c = Mat::<f64>::from_fn(n, 10, |i, col| {
+            let p = mesh.vertices[i];
+            let xh = [p[0], p[1], p[2], 1.0];
+            let pairs: Vec<(usize, usize)> =
+                (0..4).flat_map(|a| (a..4).map(move |b| (a, b))).collect();
+            let (a, bb) = pairs[col];
+            masses[i] * leak[i] * xh[a] * xh[bb] * s[i]
+        });
+        let u = c.thin_svd().unwrap();
+        let proj = Mat::<f64>::from_fn(n, n, |r, k| {
+            let uu: f64 = (0..10).map(|q| u.U()[(r, q)] * u.U()[(k, q)]).sum();
+            f64::from(u8::from(r == k)) - uu
+        });
+        let hs = Mat::<f64>::from_fn(n, n, |r, k| s[r] * h[(r, k)] * s[k]);
+        let e = (&proj * &hs * &proj)
+            .self_adjoint_eigen(faer::Side::Lower)
+            .unwrap();
+        let dense: Vec<f64> = (10..10 + count).map(|i| e.S()[i]).collect();
+        for k in 0..count {
+            let rel = (m.pairs.values[k] - dense[k]).abs() / dense[k];
+            assert!(
+                rel <= 1e-10,
+                "constrained eigenvalue {k}: {} vs dense {} ({rel:e})",
+                m.pairs.values[k],
+                dense[k]
+            );
+        }
+        assert!(
+            m.pairs.values[0] > 1e-6 * m.pairs.values[count - 1],
+            "the constraint removes the constant mode"
+        );
     }
 }

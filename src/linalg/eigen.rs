@@ -36,12 +36,23 @@ pub struct EigenPairs {
     pub factor_len: usize,
 }
 
-/// Lᵀ (A − σB)⁻¹ L with L = diag(√b).
+/// Lᵀ (A − σB)⁻¹ L with L = diag(√b), or with a linear constraint Cᵀx = 0 the same operator
+/// on the constrained space: x = G r − GC S⁻¹ CᵀG r with G = (A − σB)⁻¹ and S = CᵀGC (the
+/// Schur complement of the KKT system), which is still symmetric PSD.
 #[derive(Debug)]
 struct ShiftInvert<'a> {
     sqrt_b: &'a [f64],
     factor: faer::sparse::linalg::cholesky::LltRef<'a, usize, f64>,
     solve_req: StackReq,
+    constraint: Option<&'a Constraint>,
+}
+
+/// Precomputed pieces of a constraint Cᵀx = 0 for the shift-invert operator.
+#[derive(Debug)]
+struct Constraint {
+    c: Mat<f64>,
+    gc: Mat<f64>,
+    schur: faer::linalg::solvers::Llt<f64>,
 }
 
 impl LinOp<f64> for ShiftInvert<'_> {
@@ -66,6 +77,17 @@ impl LinOp<f64> for ShiftInvert<'_> {
         }
         self.factor
             .solve_in_place_with_conj(Conj::No, out.rb_mut(), par, stack);
+        if let Some(k) = self.constraint {
+            use faer::linalg::solvers::Solve;
+            let mut mu: Mat<f64> = k.c.transpose() * out.as_ref();
+            k.schur.solve_in_place(mu.as_mut());
+            let corr = &k.gc * &mu;
+            for j in 0..rhs.ncols() {
+                for i in 0..rhs.nrows() {
+                    out[(i, j)] -= corr[(i, j)];
+                }
+            }
+        }
         for j in 0..rhs.ncols() {
             for i in 0..rhs.nrows() {
                 out[(i, j)] *= self.sqrt_b[i];
@@ -193,6 +215,7 @@ pub fn smallest_eigenpairs(
     count: usize,
     trial: &Mat<f64>,
     estimate_on: Option<SparseColMatRef<'_, usize, f64>>,
+    constraint: Option<&Mat<f64>>,
 ) -> Result<EigenPairs> {
     let n = a.nrows();
     if a.ncols() != n || b.len() != n {
@@ -204,8 +227,15 @@ pub fn smallest_eigenpairs(
     if count == 0 {
         return Err(Error::param("modes", "must be ≥ 1"));
     }
+    let q = constraint.map_or(0, |c| c.ncols());
+    if constraint.is_some_and(|c| c.nrows() != n) {
+        return Err(Error::param(
+            "constraint",
+            "must have one row per degree of freedom",
+        ));
+    }
     // Krylov–Schur needs a subspace at least twice the wanted count.
-    if count * 2 > n {
+    if count * 2 + q > n {
         return Err(Error::param(
             "modes",
             format!(
@@ -240,10 +270,36 @@ pub fn smallest_eigenpairs(
 
     let t1 = Instant::now();
     let sqrt_b: Vec<f64> = b.iter().map(|x| x.sqrt()).collect();
+    let prepared = match constraint {
+        Some(c) => {
+            let mut gc = c.clone();
+            for j in 0..gc.ncols() {
+                let mut col: Vec<f64> = gc.col(j).iter().copied().collect();
+                chol.solve_in_place(&mut col)?;
+                for i in 0..n {
+                    gc[(i, j)] = col[i];
+                }
+            }
+            let s = c.transpose() * &gc;
+            let schur = s.llt(faer::Side::Lower).map_err(|_| {
+                Error::param(
+                    "constraint",
+                    "is rank deficient (the rig's handles are not independent on this mesh)",
+                )
+            })?;
+            Some(Constraint {
+                c: c.clone(),
+                gc,
+                schur,
+            })
+        }
+        None => None,
+    };
     let op = ShiftInvert {
         sqrt_b: &sqrt_b,
         factor: chol.factor_ref()?,
         solve_req: chol.solve_scratch(1),
+        constraint: prepared.as_ref(),
     };
     let par = faer::get_global_parallelism();
     let params = PartialEigenParams {

@@ -4,7 +4,7 @@
 pub mod modes;
 pub mod pod;
 
-pub use modes::{ModeKind, ModeOptions, Modes, compute_modes};
+pub use modes::{ModeKind, ModeOptions, Modes, RigOrthogonality, compute_modes};
 
 use faer::Mat;
 

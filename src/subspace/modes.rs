@@ -25,6 +25,71 @@ pub struct ModeOptions {
     pub count: usize,
     /// Pinned vertices (displacement modes only); eliminated from the eigenproblem.
     pub pinned: Option<Vec<bool>>,
+    /// Make skinning eigenmodes orthogonal to a rig (complementary dynamics).
+    pub rig: Option<RigOrthogonality>,
+}
+
+/// A linear-blend-skinning rig u_i = Σ_k ω_ik T_k [X_i; 1] (Jacobian J, 3n × 12b) and the
+/// momentum-leak weight D (per vertex). The modes B must satisfy Jᵀ M D B z = 0 for all z.
+/// Block (k, j) of JᵀMDB is Σ_i m_i d_i ω_ik w_ij X̄_i X̄_iᵀ ⊗ I₃, so the condition is the linear
+/// constraint Cᵀ w_j = 0 on every weight column, with the 10 columns per handle
+/// c_{k,ab}(i) = m_i d_i ω_ik X̄_ia X̄_ib (a ≤ b, X̄ = [X; 1]).
+#[derive(Debug, Clone)]
+pub struct RigOrthogonality {
+    /// n × b rig weights (a single affine handle: one column of ones).
+    pub handle_weights: Mat<f64>,
+    /// Per-vertex D (1 everywhere for D = I).
+    pub leak_weight: Vec<f64>,
+}
+
+impl RigOrthogonality {
+    fn constraint(&self, mesh: &TetMesh, masses: &[f64]) -> Result<Mat<f64>> {
+        let n = mesh.num_vertices();
+        if self.handle_weights.nrows() != n || self.leak_weight.len() != n {
+            return Err(Error::param(
+                "rig",
+                format!("rig weights must have one row per vertex ({n})"),
+            ));
+        }
+        if self
+            .handle_weights
+            .col_iter()
+            .any(|c| c.iter().any(|v| !v.is_finite()))
+            || self.leak_weight.iter().any(|d| !d.is_finite() || *d < 0.0)
+        {
+            return Err(Error::param(
+                "rig",
+                "weights must be finite and D non-negative",
+            ));
+        }
+        let b = self.handle_weights.ncols();
+        let mut c = Mat::<f64>::zeros(n, 10 * b);
+        for i in 0..n {
+            let p = mesh.vertices[i];
+            let xh = [p[0], p[1], p[2], 1.0];
+            for k in 0..b {
+                let s = masses[i] * self.leak_weight[i] * self.handle_weights[(i, k)];
+                let mut col = 10 * k;
+                for a in 0..4 {
+                    for bb in a..4 {
+                        c[(i, col)] = s * xh[a] * xh[bb];
+                        col += 1;
+                    }
+                }
+            }
+        }
+        // Columns scaled to unit norm: the Schur complement's conditioning then reflects the
+        // geometry, not the units.
+        for j in 0..c.ncols() {
+            let nrm = c.col(j).norm_l2();
+            if nrm > 0.0 {
+                for i in 0..n {
+                    c[(i, j)] /= nrm;
+                }
+            }
+        }
+        Ok(c)
+    }
 }
 
 pub struct Modes {
@@ -82,6 +147,12 @@ pub fn compute_modes(
     };
     match opts.kind {
         ModeKind::Displacement => {
+            if opts.rig.is_some() {
+                return Err(Error::param(
+                    "rig",
+                    "rig orthogonality applies to skinning eigenmodes",
+                ));
+            }
             let dofs = match &opts.pinned {
                 Some(p) => DofMap::from_pinned(p),
                 None => DofMap::all_free(n),
@@ -106,6 +177,7 @@ pub fn compute_modes(
                 opts.count,
                 &polynomial_trial(&rest, 3),
                 soft.as_ref().map(|s| s.as_faer()),
+                None,
             )?;
             Ok(Modes {
                 kind: opts.kind,
@@ -121,6 +193,11 @@ pub fn compute_modes(
                     "skinning eigenmodes are computed on the free mesh",
                 ));
             }
+            let constraint = opts
+                .rig
+                .as_ref()
+                .map(|r| r.constraint(mesh, &masses))
+                .transpose()?;
             let dofs = DofMap::all_free(n);
             let pattern = Pattern::new(mesh, dofs.clone());
             let k = stiffness_matrix(mesh, geom.clone(), materials.lame(), &pattern);
@@ -134,6 +211,7 @@ pub fn compute_modes(
                 opts.count,
                 &polynomial_trial(&mesh.vertices, 1),
                 soft.as_ref().map(|s| s.as_ref()),
+                constraint.as_ref(),
             )?;
             Ok(Modes {
                 kind: opts.kind,
