@@ -66,6 +66,9 @@ enum Command {
         json: bool,
         #[arg(long)]
         reorient: bool,
+        /// Cache directory: a basis computed before for the same inputs is read, not recomputed.
+        #[arg(long)]
+        cache: Option<PathBuf>,
     },
     /// Convert a mesh to .mesh (MEDIT), .msh (Gmsh 2.2), .node/.ele (TetGen), .vtu, or .obj (boundary).
     Convert {
@@ -89,6 +92,7 @@ fn modes(
     material: romflex::fem::Material,
     json: bool,
     reorient: bool,
+    cache: Option<&Path>,
 ) -> Result<()> {
     use romflex::subspace::{ModeKind, ModeOptions, compute_modes};
     let material = material.validated("")?;
@@ -103,16 +107,16 @@ fn modes(
     let spinner = progress_bar(json);
     spinner.set_message("eigensolve");
     let mats = romflex::fem::MaterialField::uniform(material, mesh.num_tets());
-    let m = compute_modes(
-        mesh,
-        &mats,
-        &ModeOptions {
-            kind,
-            count,
-            pinned: None,
-            rig: None,
-        },
-    )?;
+    let opts = ModeOptions {
+        kind,
+        count,
+        pinned: None,
+        rig: None,
+    };
+    let (m, cached) = match cache {
+        Some(dir) => romflex::subspace::cache::compute_modes_cached(mesh, &mats, &opts, dir)?,
+        None => (compute_modes(mesh, &mats, &opts)?, false),
+    };
     spinner.finish_and_clear();
     let p = &m.pairs;
     let out = json!({
@@ -124,6 +128,7 @@ fn modes(
         "residuals": p.residuals,
         "shift": p.shift,
         "factor_values": p.factor_len,
+        "cached": cached,
         "seconds": {
             "assembly": m.assembly_s,
             "factorization": p.factorization_s,
@@ -371,13 +376,22 @@ fn main() {
             density,
             json,
             reorient,
+            cache,
         } => {
             let material = romflex::fem::Material {
                 youngs,
                 poisson,
                 density,
             };
-            modes(&mesh, kind, count, material, json, reorient)
+            modes(
+                &mesh,
+                kind,
+                count,
+                material,
+                json,
+                reorient,
+                cache.as_deref(),
+            )
         }
     };
     if let Err(e) = result {

@@ -223,6 +223,18 @@ fn modes_json_reports_eigenvalues_residuals_and_timings() {
             assert!(v["seconds"][k].as_f64().unwrap() >= 0.0, "{k}");
         }
     }
+    for want in [false, true] {
+        let (code, out, err) = romflex(
+            &["modes", "b.mesh", "-m", "6", "--cache", "cache", "--json"],
+            &dir,
+        );
+        assert_eq!(code, 0, "{err}");
+        let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+        assert_eq!(
+            v["cached"], want,
+            "the second run must read the cached basis"
+        );
+    }
     let (code, _, err) = romflex(&["modes", "b.mesh", "-m", "500"], &dir);
     assert_eq!(code, 1);
     assert!(err.contains("modes") && err.lines().count() == 1, "{err}");

@@ -537,3 +537,63 @@ fn rig_orthogonal_skinning_modes_satisfy_the_constraint_and_match_dense() {
         );
     }
 }
+
+#[test]
+fn cached_modes_are_read_not_recomputed_and_bit_identical() {
+    use romflex::subspace::cache::{cache_key, compute_modes_cached, read_modes};
+    let dir = std::env::temp_dir().join(format!("romflex-cache-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let mesh = jittered([5, 3, 2]);
+    let mats = uniform(&mesh);
+    for kind in [ModeKind::Skinning, ModeKind::Displacement] {
+        let pinned = (kind == ModeKind::Displacement)
+            .then(|| mesh.vertices.iter().map(|p| p[0] < 0.02).collect());
+        let opts = ModeOptions {
+            kind,
+            count: 6,
+            pinned,
+            rig: None,
+        };
+        let (a, hit_a) = compute_modes_cached(&mesh, &mats, &opts, &dir).unwrap();
+        let (b, hit_b) = compute_modes_cached(&mesh, &mats, &opts, &dir).unwrap();
+        assert!(!hit_a && hit_b, "second call must come from the cache");
+        assert_eq!(b.pairs.eigensolve_s, 0.0, "a cache hit does no eigensolve");
+        assert!(
+            a.pairs
+                .values
+                .iter()
+                .zip(&b.pairs.values)
+                .all(|(x, y)| x.to_bits() == y.to_bits())
+        );
+        for j in 0..6 {
+            for i in 0..a.pairs.vectors.nrows() {
+                assert_eq!(
+                    a.pairs.vectors[(i, j)].to_bits(),
+                    b.pairs.vectors[(i, j)].to_bits()
+                );
+            }
+        }
+        assert_eq!(a.dofs.free_vertices, b.dofs.free_vertices);
+        // Any change to the inputs changes the key.
+        let mut other = mats.clone();
+        other.materials[0].density *= 2.0;
+        assert_ne!(
+            cache_key(&mesh, &mats, &opts),
+            cache_key(&mesh, &other, &opts)
+        );
+        let (_, hit_c) = compute_modes_cached(&mesh, &other, &opts, &dir).unwrap();
+        assert!(!hit_c);
+        // A damaged entry is an error when read directly and is recomputed through the cache.
+        let file = dir.join(format!("modes-{}.rfxm", cache_key(&mesh, &mats, &opts)));
+        let bytes = std::fs::read(&file).unwrap();
+        std::fs::write(&file, &bytes[..bytes.len() / 2]).unwrap();
+        let e = read_modes(&file, mesh.num_vertices())
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(e.contains("byte") && e.contains("ended early"), "{e}");
+        let (_, hit_d) = compute_modes_cached(&mesh, &mats, &opts, &dir).unwrap();
+        assert!(!hit_d);
+        assert!(compute_modes_cached(&mesh, &mats, &opts, &dir).unwrap().1);
+    }
+}

@@ -1,6 +1,7 @@
 //! Linear subspaces u = B z of the displacement field, built from eigenmodes, skinning
 //! eigenmodes or snapshots. Every integrator consumes them through [`Subspace`].
 
+pub mod cache;
 pub mod modes;
 pub mod pod;
 
