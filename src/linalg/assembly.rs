@@ -314,6 +314,16 @@ impl Pattern {
     }
 }
 
+/// y = A x for a symmetric CSC matrix holding both triangles, computed as Aᵀx so each output
+/// is one column's dot product: parallel, no write conflicts, bit-identical for any thread count.
+pub fn symmetric_mul(a: SparseColMatRef<'_, usize, f64>, x: &[f64]) -> Vec<f64> {
+    let (cp, ri, v) = (a.symbolic().col_ptr(), a.symbolic().row_idx(), a.val());
+    (0..a.ncols())
+        .into_par_iter()
+        .map(|c| (cp[c]..cp[c + 1]).map(|k| v[k] * x[ri[k]]).sum())
+        .collect()
+}
+
 /// A square sparse matrix on a [`Pattern`] (free DOFs only).
 #[derive(Debug, Clone)]
 pub struct BlockMatrix {
@@ -353,16 +363,9 @@ impl BlockMatrix {
         self.pattern.diag.iter().map(|&s| self.values[s]).collect()
     }
 
-    /// y = A x, parallel over columns' rows via the symmetric structure: computed as Aᵀx,
-    /// which equals A x for the symmetric matrices assembled here, so each output is one dot
-    /// product (deterministic, no write conflicts).
+    /// y = A x (see [`symmetric_mul`]).
     pub fn mul_vec(&self, x: &[f64]) -> Vec<f64> {
-        let sym = self.pattern.symbolic();
-        let (cp, ri) = (sym.col_ptr(), sym.row_idx());
-        (0..self.nrows())
-            .into_par_iter()
-            .map(|c| (cp[c]..cp[c + 1]).map(|k| self.values[k] * x[ri[k]]).sum())
-            .collect()
+        symmetric_mul(self.as_faer(), x)
     }
 
     /// |A|·|x| (entrywise absolute values): bounds how rounding in x propagates through A.

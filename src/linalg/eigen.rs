@@ -11,6 +11,7 @@
 //! residual ‖Ax − λBx‖ / (‖A‖‖x‖) is reported.
 
 use super::SparseCholesky;
+use super::assembly::symmetric_mul;
 use crate::error::{Error, Result};
 use faer::dyn_stack::{MemBuffer, MemStack, StackReq};
 use faer::matrix_free::LinOp;
@@ -18,7 +19,7 @@ use faer::matrix_free::eigen::{
     PartialEigenParams, partial_self_adjoint_eigen, partial_self_adjoint_eigen_scratch,
 };
 use faer::reborrow::ReborrowMut;
-use faer::sparse::{SparseColMat, SparseColMatRef, Triplet};
+use faer::sparse::SparseColMatRef;
 use faer::{Conj, Mat, MatMut, MatRef, Par};
 use rayon::prelude::*;
 use std::time::Instant;
@@ -105,16 +106,6 @@ impl LinOp<f64> for ShiftInvert<'_> {
     }
 }
 
-/// y = A x for a CSC matrix holding both triangles.
-pub fn sparse_mul(a: SparseColMatRef<'_, usize, f64>, x: &[f64]) -> Vec<f64> {
-    // A is symmetric: (A x)_c = Σ_k A[k, c] x[k] reads column c only (parallel, deterministic).
-    let (cp, ri, v) = (a.symbolic().col_ptr(), a.symbolic().row_idx(), a.val());
-    (0..a.ncols())
-        .into_par_iter()
-        .map(|c| (cp[c]..cp[c + 1]).map(|k| v[k] * x[ri[k]]).sum())
-        .collect()
-}
-
 /// The largest absolute column sum (‖A‖₁ = ‖A‖∞ for symmetric A), the norm in the residuals.
 fn norm_1(a: SparseColMatRef<'_, usize, f64>) -> f64 {
     let (cp, v) = (a.symbolic().col_ptr(), a.val());
@@ -130,7 +121,7 @@ fn ritz_estimate(a: SparseColMatRef<'_, usize, f64>, b: &[f64], trial: &Mat<f64>
     let cols: Vec<Vec<f64>> = (0..k)
         .map(|j| trial.col(j).iter().copied().collect())
         .collect();
-    let acols: Vec<Vec<f64>> = cols.iter().map(|c| sparse_mul(a, c)).collect();
+    let acols: Vec<Vec<f64>> = cols.iter().map(|c| symmetric_mul(a, c)).collect();
     let mut ka = Mat::<f64>::zeros(k, k);
     let mut kb = Mat::<f64>::zeros(k, k);
     for i in 0..k {
@@ -345,7 +336,7 @@ pub fn smallest_eigenpairs(
             let mut x: Vec<f64> = (0..n).map(|i| y[(i, j)] / sqrt_b[i]).collect();
             let bnorm = x.iter().zip(b).map(|(v, w)| v * v * w).sum::<f64>().sqrt();
             x.iter_mut().for_each(|v| *v /= bnorm);
-            let ax = sparse_mul(a, &x);
+            let ax = symmetric_mul(a, &x);
             let lambda = x.iter().zip(&ax).map(|(p, q)| p * q).sum::<f64>();
             let r = ax
                 .iter()
@@ -374,11 +365,4 @@ pub fn smallest_eigenpairs(
         eigensolve_s: t1.elapsed().as_secs_f64(),
         factor_len: chol.factor_len(),
     })
-}
-
-/// Builds a symmetric CSC matrix from (row, col, value) triplets (duplicates summed).
-pub fn csc_from_triplets(n: usize, t: &[(usize, usize, f64)]) -> Result<SparseColMat<usize, f64>> {
-    let trip: Vec<Triplet<usize, usize, f64>> =
-        t.iter().map(|&(r, c, v)| Triplet::new(r, c, v)).collect();
-    SparseColMat::try_new_from_triplets(n, n, &trip).map_err(|e| Error::Solver(format!("{e:?}")))
 }

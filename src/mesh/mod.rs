@@ -5,7 +5,7 @@ pub mod io;
 mod topology;
 mod validate;
 
-pub use topology::{boundary_faces, connected_components, vertex_adjacency};
+pub use topology::{boundary_faces, connected_components};
 pub use validate::{ValidationOptions, ValidationReport, validate, validate_located};
 
 use crate::error::{Error, Result};

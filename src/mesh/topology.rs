@@ -34,30 +34,6 @@ pub fn boundary_faces(mesh: &TetMesh) -> Vec<[u32; 3]> {
     out
 }
 
-/// For every vertex, the sorted list of vertices sharing a tet with it, itself included:
-/// the block sparsity pattern of every FEM matrix. Returned in compressed form (offsets, indices).
-pub fn vertex_adjacency(num_vertices: usize, tets: &[[u32; 4]]) -> (Vec<usize>, Vec<u32>) {
-    let mut pairs: Vec<(u32, u32)> = Vec::with_capacity(tets.len() * 16);
-    for tet in tets {
-        for &a in tet {
-            for &b in tet {
-                pairs.push((b, a));
-            }
-        }
-    }
-    pairs.sort_unstable();
-    pairs.dedup();
-    let mut offsets = vec![0usize; num_vertices + 1];
-    for &(c, _) in &pairs {
-        offsets[c as usize + 1] += 1;
-    }
-    for i in 0..num_vertices {
-        offsets[i + 1] += offsets[i];
-    }
-    let indices = pairs.into_iter().map(|(_, r)| r).collect();
-    (offsets, indices)
-}
-
 /// Labels each vertex with its connected component (through shared tets); returns
 /// (labels, number of components). Vertices used by no tet form components of their own.
 pub fn connected_components(mesh: &TetMesh) -> (Vec<u32>, usize) {
