@@ -4,6 +4,8 @@
 //! assembly and solvers ([`linalg`]), the full-space reference integrator ([`sim`]) and the
 //! scene description that drives them ([`scene`]).
 
+pub mod bench;
+pub mod cubature;
 pub mod error;
 pub mod fem;
 pub mod linalg;

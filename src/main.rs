@@ -70,6 +70,22 @@ enum Command {
         #[arg(long)]
         cache: Option<PathBuf>,
     },
+    /// Reduced integrator against the full-space reference over a sweep of modes × clusters:
+    /// a table (or JSON) of precompute, ms per step and max relative error, and a PNG.
+    Bench {
+        scene: PathBuf,
+        /// Comma-separated mode counts.
+        #[arg(long, value_delimiter = ',', default_value = "4,8,16,32")]
+        modes: Vec<usize>,
+        /// Comma-separated cluster counts.
+        #[arg(long, value_delimiter = ',', default_value = "25,50,100,200")]
+        clusters: Vec<usize>,
+        /// Where to write the error-against-time plot.
+        #[arg(long, default_value = "bench_pareto.png")]
+        plot: PathBuf,
+        #[arg(long)]
+        json: bool,
+    },
     /// Convert a mesh to .mesh (MEDIT), .msh (Gmsh 2.2), .node/.ele (TetGen), .vtu, or .obj (boundary).
     Convert {
         input: PathBuf,
@@ -150,6 +166,51 @@ fn modes(
             println!("  {j:3}  λ = {v:<24e} residual {r:.1e}");
         }
         println!("  seconds: {}", out["seconds"]);
+    }
+    Ok(())
+}
+
+fn bench(path: &Path, modes: &[usize], clusters: &[usize], plot: &Path, json: bool) -> Result<()> {
+    let scene = Scene::load(path)?;
+    let spinner = progress_bar(json);
+    let report = romflex::bench::sweep(&scene, modes, clusters, |m| {
+        spinner.set_message(m.to_string());
+        spinner.tick();
+    })?;
+    spinner.finish_and_clear();
+    romflex::bench::pareto_plot(&report, plot)?;
+    if json {
+        let mut v = serde_json::to_value(&report).expect("report serializes");
+        v["plot"] = json!(plot);
+        println!("{v}");
+    } else {
+        println!(
+            "{:?} subspace, {} vertices / {} tets, {} steps; full space: {:.3} ms per step",
+            report.kind, report.vertices, report.tets, report.steps, report.full_ms_per_step
+        );
+        println!(
+            "{:>6} {:>9} {:>6} {:>14} {:>12} {:>14} {:>11}",
+            "modes",
+            "clusters",
+            "dim",
+            "precompute s",
+            "ms per step",
+            "max rel error",
+            "iterations"
+        );
+        for r in &report.runs {
+            println!(
+                "{:>6} {:>9} {:>6} {:>14.3} {:>12.4} {:>14.3e} {:>11.1}",
+                r.modes,
+                r.clusters_used,
+                r.dim,
+                r.precompute_s,
+                r.ms_per_step,
+                r.max_rel_error,
+                r.mean_iterations
+            );
+        }
+        println!("plot: {}", plot.display());
     }
     Ok(())
 }
@@ -258,7 +319,7 @@ fn demo(out: &Path, json: bool) -> Result<()> {
         &scene,
         |view| {
             if view.step == 0 {
-                let rest = &view.sim.x;
+                let rest = view.sim.positions();
                 let xmax = rest
                     .chunks_exact(3)
                     .map(|p| p[0])
@@ -362,6 +423,13 @@ fn main() {
         } => inspect(&mesh, json, reorient),
         Command::Simulate { scene, json, out } => simulate(&scene, json, out),
         Command::Demo { out, json } => demo(&out, json),
+        Command::Bench {
+            scene,
+            modes,
+            clusters,
+            plot,
+            json,
+        } => bench(&scene, &modes, &clusters, &plot, json),
         Command::Convert {
             input,
             output,

@@ -1,10 +1,13 @@
-//! Runs a scene with the full-space reference integrator, writing frames and timing each phase.
+//! Runs a scene with the integrator it names (full-space reference or reduced), writing frames
+//! and timing each phase.
 
-use crate::error::Result;
+use crate::error::{Error, Result};
 use crate::output::FrameWriter;
-use crate::scene::{Scene, SolveKind, prepare};
-use crate::sim::{FullSpaceSim, StepStats};
+use crate::scene::reduced::{build_clusters, build_subspace};
+use crate::scene::{Integrator, Prepared, Scene, SceneSpec, SolveKind, prepare};
+use crate::sim::{FullSpaceSim, ReducedSim};
 use serde::Serialize;
+use std::borrow::Cow;
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -15,24 +18,153 @@ pub struct Seconds {
     pub per_step_median: f64,
 }
 
+/// What the reduced integrator's precompute built, and how long each part took.
+#[derive(Debug, Clone, Serialize)]
+pub struct SubspaceReport {
+    pub kind: crate::scene::SubspaceKind,
+    pub dim: usize,
+    pub clusters: usize,
+    pub from_cache: bool,
+    pub subspace_s: f64,
+    pub clusters_s: f64,
+    pub reduced_matrices_s: f64,
+}
+
 #[derive(Debug, Clone, Serialize)]
 pub struct RunReport {
+    pub integrator: Integrator,
     pub steps: usize,
     pub seconds: Seconds,
     pub output_dir: PathBuf,
     pub frames: usize,
     pub vertices: usize,
     pub tets: usize,
-    pub newton_iterations: usize,
+    /// Newton iterations (full) or local-global iterations (reduced), summed over steps.
+    pub iterations: usize,
     pub unconverged_steps: usize,
+    pub subspace: Option<SubspaceReport>,
     pub warnings: Vec<String>,
+}
+
+/// Either integrator behind one interface.
+pub enum Simulator {
+    Full(Box<FullSpaceSim>),
+    Reduced(Box<ReducedSim>),
+}
+
+/// Iterations and convergence of one step, whichever integrator.
+#[derive(Debug, Clone, Copy)]
+pub struct StepSummary {
+    pub iterations: usize,
+    pub converged: bool,
+}
+
+impl Simulator {
+    pub fn step(&mut self, kind: SolveKind) -> Result<StepSummary> {
+        match self {
+            Simulator::Full(s) => {
+                let st = match kind {
+                    SolveKind::Dynamic => s.step()?,
+                    SolveKind::Static => s.solve_static()?,
+                };
+                Ok(StepSummary {
+                    iterations: st.newton_iters,
+                    converged: st.converged,
+                })
+            }
+            Simulator::Reduced(s) => {
+                if kind == SolveKind::Static {
+                    return Err(Error::Unsupported(
+                        "static solves with the reduced integrator".into(),
+                    ));
+                }
+                let st = s.step()?;
+                Ok(StepSummary {
+                    iterations: st.iterations,
+                    converged: st.converged,
+                })
+            }
+        }
+    }
+
+    pub fn time(&self) -> f64 {
+        match self {
+            Simulator::Full(s) => s.time,
+            Simulator::Reduced(s) => s.time,
+        }
+    }
+
+    /// Positions, flat 3n (computed from the subspace on request for the reduced integrator).
+    pub fn positions(&self) -> Cow<'_, [f64]> {
+        match self {
+            Simulator::Full(s) => Cow::Borrowed(&s.x),
+            Simulator::Reduced(s) => Cow::Owned(s.positions()),
+        }
+    }
+
+    pub fn velocities(&self) -> Cow<'_, [f64]> {
+        match self {
+            Simulator::Full(s) => Cow::Borrowed(&s.v),
+            Simulator::Reduced(s) => Cow::Owned(s.velocities()),
+        }
+    }
+
+    pub fn displacement(&self) -> Vec<f64> {
+        match self {
+            Simulator::Full(s) => s.displacement(),
+            Simulator::Reduced(s) => s.displacement(),
+        }
+    }
+}
+
+/// Builds the simulator the scene asks for: the full-space one, or the subspace, clusters and
+/// reduced one (nothing of the other is built).
+pub fn build_simulator(
+    scene: &Scene,
+    prep: &Prepared,
+) -> Result<(Simulator, Option<SubspaceReport>)> {
+    let spec: &SceneSpec = &scene.spec;
+    match spec.solve.integrator {
+        Integrator::Full => Ok((Simulator::Full(Box::new(prep.full_space_sim(spec)?)), None)),
+        Integrator::Reduced => {
+            let sub = spec
+                .subspace
+                .as_ref()
+                .expect("validated: the reduced integrator has a [subspace]");
+            let cache = sub.cache.as_ref().map(|c| scene.resolve(c));
+            let built = build_subspace(
+                prep,
+                spec,
+                sub.kind,
+                sub.modes,
+                cache.as_deref(),
+                None,
+                sub.snapshot_steps.unwrap_or(spec.solve.steps),
+            )?;
+            let t = Instant::now();
+            let clusters = build_clusters(prep, &built, sub.clusters, sub.seed)?;
+            let clusters_s = t.elapsed().as_secs_f64();
+            let t = Instant::now();
+            let sim = prep.reduced_sim(spec, built.basis.clone(), &clusters)?;
+            let report = SubspaceReport {
+                kind: sub.kind,
+                dim: sim.dim(),
+                clusters: sim.num_clusters(),
+                from_cache: built.from_cache,
+                subspace_s: built.seconds,
+                clusters_s,
+                reduced_matrices_s: t.elapsed().as_secs_f64(),
+            };
+            Ok((Simulator::Reduced(Box::new(sim)), Some(report)))
+        }
+    }
 }
 
 /// What an observer sees after each step (and once before the first, at step 0).
 pub struct StepView<'a> {
     pub step: usize,
     pub time: f64,
-    pub sim: &'a FullSpaceSim,
+    pub sim: &'a Simulator,
 }
 
 /// Runs `scene`; `observe` is called at step 0 and after every step; `progress` gets the step
@@ -45,7 +177,7 @@ pub fn run_scene(
     let t0 = Instant::now();
     let spec = &scene.spec;
     let prep = prepare(scene)?;
-    let mut sim = prep.full_space_sim(spec)?;
+    let (mut sim, subspace) = build_simulator(scene, &prep)?;
     let mut writer = FrameWriter::new(
         &spec.output.dir,
         &spec.output.formats,
@@ -60,30 +192,27 @@ pub fn run_scene(
         SolveKind::Static => 1,
     };
     progress.set_length(steps as u64);
-    writer.write(&prep.mesh, 0.0, &sim.x, &sim.v)?;
+    writer.write(&prep.mesh, 0.0, &sim.positions(), &sim.velocities())?;
     observe(StepView {
         step: 0,
         time: 0.0,
         sim: &sim,
     });
     let mut step_times = Vec::with_capacity(steps);
-    let mut newton_iterations = 0;
+    let mut iterations = 0;
     let mut unconverged = 0;
     for step in 1..=steps {
         let ts = Instant::now();
-        let stats: StepStats = match spec.solve.kind {
-            SolveKind::Dynamic => sim.step()?,
-            SolveKind::Static => sim.solve_static()?,
-        };
+        let stats = sim.step(spec.solve.kind)?;
         step_times.push(ts.elapsed().as_secs_f64());
-        newton_iterations += stats.newton_iters;
+        iterations += stats.iterations;
         unconverged += usize::from(!stats.converged);
         if step % spec.output.every == 0 || step == steps {
-            writer.write(&prep.mesh, sim.time, &sim.x, &sim.v)?;
+            writer.write(&prep.mesh, sim.time(), &sim.positions(), &sim.velocities())?;
         }
         observe(StepView {
             step,
-            time: sim.time,
+            time: sim.time(),
             sim: &sim,
         });
         progress.inc(1);
@@ -93,10 +222,14 @@ pub fn run_scene(
     let mut warnings = prep.validation.warnings.clone();
     if unconverged > 0 {
         warnings.push(format!(
-            "{unconverged} steps stopped at the Newton iteration cap before converging"
+            "{unconverged} steps stopped at the iteration cap before converging"
         ));
     }
+    if spec.solve.integrator == Integrator::Full && spec.subspace.is_some() {
+        warnings.push("[subspace] is ignored by the full-space integrator".into());
+    }
     Ok(RunReport {
+        integrator: spec.solve.integrator,
         steps,
         seconds: Seconds {
             precompute,
@@ -107,8 +240,9 @@ pub fn run_scene(
         frames: writer.frames_written(),
         vertices: prep.mesh.num_vertices(),
         tets: prep.mesh.num_tets(),
-        newton_iterations,
+        iterations,
         unconverged_steps: unconverged,
+        subspace,
         warnings,
     })
 }

@@ -242,3 +242,82 @@ fn modes_json_reports_eigenvalues_residuals_and_timings() {
     assert_eq!(code, 1);
     assert!(err.contains("poisson"), "{err}");
 }
+
+const REDUCED_SCENE: &str = r#"
+[mesh]
+box = { size = [1.0, 0.2, 0.2], cells = [8, 2, 2] }
+[material]
+model = "arap"
+youngs = 5e6
+poisson = 0.0
+density = 1000.0
+[[pin]]
+axis = "x"
+below = 0.0
+[solve]
+integrator = "reduced"
+steps = 8
+[subspace]
+kind = "skinning"
+modes = 3
+clusters = 12
+[output]
+dir = "frames"
+every = 4
+formats = ["vtu"]
+"#;
+
+#[test]
+fn simulate_reduced_scene_reports_its_subspace() {
+    let dir = tmp("reduced_sim");
+    std::fs::write(dir.join("r.toml"), REDUCED_SCENE).unwrap();
+    let (code, out, err) = romflex(&["simulate", "r.toml", "--json"], &dir);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(v["integrator"], "reduced");
+    assert_eq!(v["subspace"]["dim"], 36);
+    assert!(v["subspace"]["clusters"].as_u64().unwrap() >= 12);
+    assert_eq!(v["frames"], 3);
+    assert!(dir.join("frames/frame_00002.vtu").exists());
+    assert!(dir.join("frames/frames.pvd").exists());
+}
+
+#[test]
+fn bench_json_has_the_sweep_and_writes_a_plot() {
+    let dir = tmp("bench");
+    std::fs::write(dir.join("b.toml"), REDUCED_SCENE).unwrap();
+    let (code, out, err) = romflex(
+        &[
+            "bench",
+            "b.toml",
+            "--modes",
+            "2,3",
+            "--clusters",
+            "4,12",
+            "--json",
+            "--plot",
+            "p.png",
+        ],
+        &dir,
+    );
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    let runs = v["runs"].as_array().unwrap();
+    assert_eq!(runs.len(), 4);
+    for r in runs {
+        for k in [
+            "modes",
+            "clusters",
+            "precompute_s",
+            "ms_per_step",
+            "max_rel_error",
+        ] {
+            assert!(
+                r[k].as_f64().is_some_and(|x| x.is_finite() && x > 0.0),
+                "{k}: {r}"
+            );
+        }
+    }
+    assert!(v["full_ms_per_step"].as_f64().unwrap() > 0.0);
+    assert!(std::fs::metadata(dir.join("p.png")).unwrap().len() > 1000);
+}

@@ -6,6 +6,7 @@ pub mod energy;
 pub mod mass;
 pub mod material;
 pub mod model;
+pub mod operators;
 
 pub use element::ElementGeometry;
 pub use energy::EnergyModel;

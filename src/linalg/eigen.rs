@@ -37,6 +37,95 @@ pub struct EigenPairs {
     pub factor_len: usize,
 }
 
+/// Problems up to this many DOFs are solved densely (exact, and Krylov–Schur needs a Krylov
+/// space well below the problem size).
+const DENSE_MAX: usize = 64;
+
+/// The dense path for small problems: C = L⁻¹AL⁻ᵀ (L = diag √b) restricted to the null space
+/// of the scaled constraint, fully diagonalized.
+fn dense_smallest(
+    a: SparseColMatRef<'_, usize, f64>,
+    b: &[f64],
+    count: usize,
+    constraint: Option<&Mat<f64>>,
+) -> Result<EigenPairs> {
+    let t0 = Instant::now();
+    let n = a.nrows();
+    let sqrt_b: Vec<f64> = b.iter().map(|x| x.sqrt()).collect();
+    let ad = a.to_dense();
+    let c = Mat::<f64>::from_fn(n, n, |i, j| ad[(i, j)] / (sqrt_b[i] * sqrt_b[j]));
+    // Orthonormal basis N of the allowed space (y = Lᵀx with Cᵀx = 0 ⇔ (L⁻¹C)ᵀ y = 0).
+    let basis = match constraint {
+        None => Mat::<f64>::identity(n, n),
+        Some(cm) => {
+            let scaled = Mat::<f64>::from_fn(n, cm.ncols(), |i, j| cm[(i, j)] / sqrt_b[i]);
+            let svd = scaled
+                .svd()
+                .map_err(|e| Error::Solver(format!("constraint SVD failed: {e:?}")))?;
+            let sv = svd.S();
+            let top = (0..sv.dim()).map(|i| sv[i]).fold(0.0f64, f64::max);
+            let rank = (0..sv.dim()).filter(|&i| sv[i] > 1e-12 * top).count();
+            if rank < cm.ncols() {
+                return Err(Error::param(
+                    "constraint",
+                    "is rank deficient (the rig's handles are not independent on this mesh)",
+                ));
+            }
+            let u = svd.U();
+            Mat::<f64>::from_fn(n, n - rank, |i, j| u[(i, rank + j)])
+        }
+    };
+    if count > basis.ncols() {
+        return Err(Error::param(
+            "modes",
+            format!(
+                "{count} modes requested but the problem has only {} degrees of freedom",
+                basis.ncols()
+            ),
+        ));
+    }
+    let reduced = basis.transpose() * &c * &basis;
+    let sym = Mat::<f64>::from_fn(reduced.nrows(), reduced.ncols(), |i, j| {
+        0.5 * (reduced[(i, j)] + reduced[(j, i)])
+    });
+    let evd = sym
+        .self_adjoint_eigen(faer::Side::Lower)
+        .map_err(|e| Error::Solver(format!("dense eigensolve failed: {e:?}")))?;
+    let y = &basis * evd.U();
+    let factorization_s = t0.elapsed().as_secs_f64();
+    let anorm = norm_1(a);
+    let mut vectors = Mat::<f64>::zeros(n, count);
+    let mut values = Vec::with_capacity(count);
+    let mut residuals = Vec::with_capacity(count);
+    for j in 0..count {
+        let x: Vec<f64> = (0..n).map(|i| y[(i, j)] / sqrt_b[i]).collect();
+        let ax = symmetric_mul(a, &x);
+        let lambda = x.iter().zip(&ax).map(|(p, q)| p * q).sum::<f64>();
+        let r = ax
+            .iter()
+            .zip(&x)
+            .zip(b)
+            .map(|((p, q), w)| (p - lambda * w * q).powi(2))
+            .sum::<f64>()
+            .sqrt();
+        let xn = x.iter().map(|v| v * v).sum::<f64>().sqrt();
+        for i in 0..n {
+            vectors[(i, j)] = x[i];
+        }
+        values.push(lambda);
+        residuals.push(r / (anorm * xn));
+    }
+    Ok(EigenPairs {
+        values,
+        residuals,
+        vectors,
+        shift: 0.0,
+        factorization_s,
+        eigensolve_s: t0.elapsed().as_secs_f64() - factorization_s,
+        factor_len: 0,
+    })
+}
+
 /// Lᵀ (A − σB)⁻¹ L with L = diag(√b), or with a linear constraint Cᵀx = 0 the same operator
 /// on the constrained space: x = G r − GC S⁻¹ CᵀG r with G = (A − σB)⁻¹ and S = CᵀGC (the
 /// Schur complement of the KKT system), which is still symmetric PSD.
@@ -240,6 +329,9 @@ pub fn smallest_eigenpairs(
             "mass",
             format!("mass entry {i} is {} (must be > 0)", b[i]),
         ));
+    }
+    if n <= DENSE_MAX {
+        return dense_smallest(a, b, count, constraint);
     }
     let t0 = Instant::now();
     let estimate = ritz_estimate(estimate_on.unwrap_or(a), b, trial)?;

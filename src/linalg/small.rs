@@ -37,8 +37,186 @@ pub fn signed_svd(f: &Matrix3<f64>) -> Option<SignedSvd> {
     Some(SignedSvd { u, sigma, v })
 }
 
-/// The rotation R of the polar decomposition F = R S (R = U Vᵀ of the signed SVD). For a
-/// degenerate F the rotation is still a proper rotation (any one that is closest).
+/// The rotation R of the polar decomposition F = R S. For det F > 0 it is computed by Higham's
+/// scaled Newton iteration X ← ½(ζX + ζ⁻¹X⁻ᵀ) with the Frobenius-norm scaling
+/// ζ = (‖X⁻¹‖/‖X‖)^½ (quadratic convergence in a handful of 3×3 cofactor steps: an order of
+/// magnitude cheaper than an SVD, which matters in the reduced integrator's inner loop).
+/// Inverted or nearly singular F falls back to the signed SVD, which still returns a proper
+/// rotation (any one that is closest for a degenerate F).
 pub fn polar_rotation(f: &Matrix3<f64>) -> Option<Matrix3<f64>> {
+    if !f.iter().all(|x| x.is_finite()) {
+        return None;
+    }
+    let scale = f.norm();
+    if scale == 0.0 {
+        return Some(Matrix3::identity());
+    }
+    let mut x = f / scale;
+    let mut scaled = true;
+    for _ in 0..40 {
+        let det = x.determinant();
+        // Fallback threshold: σ_min/σ_max below ~1e-6 (det of the normalized matrix ≲ 1e-12).
+        if det.is_nan() || det <= 1e-12 {
+            break;
+        }
+        let cof = Matrix3::new(
+            x[(1, 1)] * x[(2, 2)] - x[(1, 2)] * x[(2, 1)],
+            x[(1, 2)] * x[(2, 0)] - x[(1, 0)] * x[(2, 2)],
+            x[(1, 0)] * x[(2, 1)] - x[(1, 1)] * x[(2, 0)],
+            x[(0, 2)] * x[(2, 1)] - x[(0, 1)] * x[(2, 2)],
+            x[(0, 0)] * x[(2, 2)] - x[(0, 2)] * x[(2, 0)],
+            x[(0, 1)] * x[(2, 0)] - x[(0, 0)] * x[(2, 1)],
+            x[(0, 1)] * x[(1, 2)] - x[(0, 2)] * x[(1, 1)],
+            x[(0, 2)] * x[(1, 0)] - x[(0, 0)] * x[(1, 2)],
+            x[(0, 0)] * x[(1, 1)] - x[(0, 1)] * x[(1, 0)],
+        );
+        // X⁻ᵀ = cof(X) / det X.
+        let inv_t = cof * (1.0 / det);
+        // Scaling speeds up the early steps; near convergence it is 1 to roundoff and is
+        // dropped so the last steps are plain Newton.
+        let zeta = if scaled {
+            (inv_t.norm() / x.norm()).sqrt()
+        } else {
+            1.0
+        };
+        let next = (x * zeta + inv_t * (1.0 / zeta)) * 0.5;
+        let change = (next - x).norm();
+        x = next;
+        scaled = change > 1e-3;
+        // The error after a step is ≈ ½ change²: below 1e-8 the next iterate is exact to
+        // roundoff, so one plain step finishes.
+        if change < 1e-8 {
+            let inv_t = x.try_inverse()?.transpose();
+            return Some((x + inv_t) * 0.5);
+        }
+    }
     signed_svd(f).map(|s| s.u * s.v.transpose())
+}
+
+/// The polar rotation of F, starting from a nearby rotation `guess` (the previous iterate of a
+/// local-global solver): Newton's method for max_R tr(RᵀF) on the rotation group. With
+/// M = RᵀF, the step is ω = H⁻¹a, a = axial(M − Mᵀ), H = tr(M)I − sym(M), applied through the
+/// Cayley map (exactly orthogonal, second-order accurate, so convergence stays quadratic). Two
+/// or three steps of ~130 flops suffice once the solver settles; a guess too far away (H not
+/// positive definite, or no convergence in 6 steps) falls back to [`polar_rotation`].
+pub fn polar_rotation_near(f: &Matrix3<f64>, guess: &Matrix3<f64>) -> Option<Matrix3<f64>> {
+    if !f.iter().all(|x| x.is_finite()) {
+        return None;
+    }
+    let scale = f.norm();
+    if scale == 0.0 {
+        return Some(Matrix3::identity());
+    }
+    let mut r = *guess;
+    for _ in 0..6 {
+        let m = r.transpose() * f;
+        let a = Vector3::new(
+            m[(2, 1)] - m[(1, 2)],
+            m[(0, 2)] - m[(2, 0)],
+            m[(1, 0)] - m[(0, 1)],
+        );
+        let tr = m.trace();
+        let (s01, s02, s12) = (
+            0.5 * (m[(0, 1)] + m[(1, 0)]),
+            0.5 * (m[(0, 2)] + m[(2, 0)]),
+            0.5 * (m[(1, 2)] + m[(2, 1)]),
+        );
+        let h = Matrix3::new(
+            tr - m[(0, 0)],
+            -s01,
+            -s02,
+            -s01,
+            tr - m[(1, 1)],
+            -s12,
+            -s02,
+            -s12,
+            tr - m[(2, 2)],
+        );
+        // Positive definiteness by leading minors (H is symmetric); relative to ‖F‖.
+        let tiny = 1e-8 * scale;
+        let d1 = h[(0, 0)];
+        let d2 = h[(0, 0)] * h[(1, 1)] - s01 * s01;
+        let d3 = h.determinant();
+        if !(d1 > tiny && d2 > tiny * tiny && d3 > tiny * tiny * tiny) {
+            break;
+        }
+        let Some(hinv) = h.try_inverse() else { break };
+        let omega = hinv * a;
+        // Cayley map of c = ω/2: Q = I + 2/(1 + |c|²) ([c]× + [c]×²).
+        let c = omega * 0.5;
+        let cx = Matrix3::new(0.0, -c[2], c[1], c[2], 0.0, -c[0], -c[1], c[0], 0.0);
+        let q = Matrix3::identity() + (cx + cx * cx) * (2.0 / (1.0 + c.norm_squared()));
+        r *= q;
+        if omega.norm() < 1e-9 {
+            return Some(r);
+        }
+    }
+    polar_rotation(f)
+}
+
+/// The inverse of a symmetric positive semi-definite A on the range of a metric M (both k × k):
+/// with M = V Λ Vᵀ and V_k the eigenvectors whose eigenvalue exceeds `rel_tol` × the largest,
+/// A⁺ = V_k (V_kᵀ A V_k)⁻¹ V_kᵀ. For a reduced system A = M/h² + K whose basis has (nearly)
+/// dependent columns, M's null directions move no vertex, so dropping them changes nothing
+/// physical and keeps the solve well posed. Returns A⁺ and the number of dropped directions.
+pub fn range_inverse(
+    a: faer::MatRef<'_, f64>,
+    metric: faer::MatRef<'_, f64>,
+    rel_tol: f64,
+) -> Option<(faer::Mat<f64>, usize)> {
+    use faer::linalg::solvers::DenseSolveCore;
+    let k = a.nrows();
+    let (vals, u) = symmetric_eigen_seq(metric)?;
+    let top = vals.iter().copied().fold(0.0f64, f64::max);
+    if !(top.is_finite() && top > 0.0) {
+        return None;
+    }
+    let keep: Vec<usize> = (0..k).filter(|&i| vals[i] > rel_tol * top).collect();
+    let vk = faer::Mat::<f64>::from_fn(k, keep.len(), |i, j| u[(i, keep[j])]);
+    let ay = mul_seq(vk.transpose(), mul_seq(a, vk.as_ref()).as_ref());
+    let inv = ay.llt(faer::Side::Lower).ok()?.inverse();
+    let full = mul_seq(vk.as_ref(), mul_seq(inv.as_ref(), vk.transpose()).as_ref());
+    let sym = faer::Mat::from_fn(k, k, |i, j| 0.5 * (full[(i, j)] + full[(j, i)]));
+    Some((sym, k - keep.len()))
+}
+
+/// A B on one thread: small dense products whose result must not depend on the thread count.
+pub fn mul_seq(a: faer::MatRef<'_, f64>, b: faer::MatRef<'_, f64>) -> faer::Mat<f64> {
+    let mut out = faer::Mat::<f64>::zeros(a.nrows(), b.ncols());
+    faer::linalg::matmul::matmul(
+        out.as_mut(),
+        faer::Accum::Replace,
+        a,
+        b,
+        1.0,
+        faer::Par::Seq,
+    );
+    out
+}
+
+/// Eigenvalues (ascending) and eigenvectors of a small symmetric matrix, on one thread.
+fn symmetric_eigen_seq(m: faer::MatRef<'_, f64>) -> Option<(Vec<f64>, faer::Mat<f64>)> {
+    use faer::dyn_stack::{MemBuffer, MemStack};
+    use faer::linalg::evd;
+    let k = m.nrows();
+    let mut s = faer::diag::Diag::<f64>::zeros(k);
+    let mut u = faer::Mat::<f64>::zeros(k, k);
+    let params = Default::default();
+    let mut mem = MemBuffer::try_new(evd::self_adjoint_evd_scratch::<f64>(
+        k,
+        evd::ComputeEigenvectors::Yes,
+        faer::Par::Seq,
+        params,
+    ))
+    .ok()?;
+    evd::self_adjoint_evd(
+        m,
+        s.as_mut(),
+        Some(u.as_mut()),
+        faer::Par::Seq,
+        MemStack::new(&mut mem),
+        params,
+    )
+    .ok()?;
+    Some(((0..k).map(|i| s[i]).collect(), u))
 }

@@ -2,6 +2,7 @@
 //! boundary and names it in errors; [`Scene::prepare`] builds only what the scene needs.
 
 mod build;
+pub mod reduced;
 mod spec;
 
 pub use build::{Prepared, Selector, prepare};

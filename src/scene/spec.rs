@@ -21,6 +21,45 @@ pub struct SceneSpec {
     pub solve: SolveSpec,
     #[serde(default)]
     pub output: OutputSpec,
+    /// The subspace of the reduced integrator (read only when `solve.integrator = "reduced"`).
+    pub subspace: Option<SubspaceSpec>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SubspaceKind {
+    Skinning,
+    Displacement,
+    Pod,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SubspaceSpec {
+    pub kind: SubspaceKind,
+    /// Skinning: weight functions (12 DOFs each); displacement and POD: basis vectors.
+    pub modes: usize,
+    #[serde(default = "default_clusters")]
+    pub clusters: usize,
+    /// Seed of the k-means++ cluster seeding.
+    #[serde(default)]
+    pub seed: u64,
+    /// Directory of the eigenmode cache (skinning, displacement).
+    pub cache: Option<PathBuf>,
+    /// POD: steps of the full-space run on this scene whose displacements are the snapshots
+    /// (default: `solve.steps`).
+    pub snapshot_steps: Option<usize>,
+}
+
+fn default_clusters() -> usize {
+    100
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Integrator {
+    Full,
+    Reduced,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -168,6 +207,19 @@ pub struct SolveSpec {
     pub tol: f64,
     #[serde(default = "default_iters")]
     pub max_iters: usize,
+    #[serde(default = "full")]
+    pub integrator: Integrator,
+    /// Anderson acceleration depth of the reduced local-global iteration (0 = plain).
+    #[serde(default = "default_anderson")]
+    pub anderson: usize,
+}
+
+fn default_anderson() -> usize {
+    5
+}
+
+fn full() -> Integrator {
+    Integrator::Full
 }
 
 fn dynamic() -> SolveKind {
@@ -318,6 +370,47 @@ impl SceneSpec {
                 "a static solve needs at least one [[pin]]",
             ));
         }
+        if self.solve.integrator == Integrator::Reduced {
+            let Some(sub) = &self.subspace else {
+                return Err(Error::param(
+                    "subspace",
+                    "the reduced integrator needs a [subspace] section",
+                ));
+            };
+            if self.material.model != EnergyModel::Arap {
+                return Err(Error::param(
+                    "material.model",
+                    "the reduced integrator simulates ARAP (set model = \"arap\")",
+                ));
+            }
+            if self.solve.kind == SolveKind::Static {
+                return Err(Error::param(
+                    "solve.kind",
+                    "the reduced integrator is dynamic only",
+                ));
+            }
+            if self.solve.rayleigh_beta != 0.0 {
+                return Err(Error::param(
+                    "solve.rayleigh_beta",
+                    "the reduced integrator supports mass-proportional damping only",
+                ));
+            }
+            if sub.modes == 0 {
+                return Err(Error::param("subspace.modes", "must be ≥ 1"));
+            }
+            if sub.clusters == 0 {
+                return Err(Error::param("subspace.clusters", "must be ≥ 1"));
+            }
+            if sub.snapshot_steps.is_some() && sub.kind != SubspaceKind::Pod {
+                return Err(Error::param(
+                    "subspace.snapshot_steps",
+                    "applies to kind = \"pod\" only",
+                ));
+            }
+            if sub.snapshot_steps == Some(0) {
+                return Err(Error::param("subspace.snapshot_steps", "must be ≥ 1"));
+            }
+        }
         if self.output.every == 0 {
             return Err(Error::param("output.every", "must be ≥ 1"));
         }
@@ -340,6 +433,7 @@ impl SceneSpec {
             rayleigh_beta: s.rayleigh_beta,
             newton_tol: s.tol,
             max_newton_iters: s.max_iters,
+            anderson_depth: s.anderson,
         }
     }
 }

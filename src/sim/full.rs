@@ -33,6 +33,9 @@ pub struct SimConfig {
     /// Stop Newton when the decrement has fallen by this factor (relative to the step's first).
     pub newton_tol: f64,
     pub max_newton_iters: usize,
+    /// Reduced integrator only: Anderson acceleration depth of the local-global iteration
+    /// (0 = plain local-global).
+    pub anderson_depth: usize,
 }
 
 impl Default for SimConfig {
@@ -45,6 +48,7 @@ impl Default for SimConfig {
             rayleigh_beta: 0.0,
             newton_tol: 1e-8,
             max_newton_iters: 50,
+            anderson_depth: 5,
         }
     }
 }

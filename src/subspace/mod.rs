@@ -1,5 +1,7 @@
 //! Linear subspaces u = B z of the displacement field, built from eigenmodes, skinning
-//! eigenmodes or snapshots. Every integrator consumes them through [`Subspace`].
+//! eigenmodes or snapshots. Every integrator consumes them through [`Subspace`], which never
+//! needs the dense 3n × k matrix: a basis hands out the three rows of one vertex at a time, and
+//! the reduced operators BᵀAB are accumulated from those rows chunk by chunk.
 
 pub mod cache;
 pub mod modes;
@@ -7,31 +9,162 @@ pub mod pod;
 
 pub use modes::{ModeKind, ModeOptions, Modes, RigOrthogonality, compute_modes};
 
-use faer::Mat;
+use faer::sparse::SparseColMatRef;
+use faer::{Accum, Mat, Par};
+use rayon::prelude::*;
+
+/// Vertices per parallel work item. Fixed (not derived from the thread count) so that every
+/// reduction sums its partial results in the same order on any number of threads.
+const CHUNK: usize = 256;
 
 /// A linear displacement subspace of dimension `dim()` over `num_vertices()` vertices.
 pub trait Subspace: Send + Sync {
     fn dim(&self) -> usize;
     fn num_vertices(&self) -> usize;
-    /// u = B z (flat 3n).
-    fn apply(&self, z: &[f64]) -> Vec<f64>;
+    /// Rows 3i, 3i+1, 3i+2 of B, row-major (`out.len() == 3 * dim()`).
+    fn vertex_rows(&self, i: usize, out: &mut [f64]);
+
+    /// u = B z into a flat 3n slice.
+    fn apply_into(&self, z: &[f64], u: &mut [f64]) {
+        let k = self.dim();
+        u.par_chunks_mut(3 * CHUNK).enumerate().for_each_init(
+            || vec![0.0; 3 * k],
+            |rows, (c, out)| {
+                for (l, ui) in out.chunks_mut(3).enumerate() {
+                    self.vertex_rows(c * CHUNK + l, rows);
+                    for d in 0..3 {
+                        ui[d] = dot(&rows[d * k..(d + 1) * k], z);
+                    }
+                }
+            },
+        );
+    }
+
+    fn apply(&self, z: &[f64]) -> Vec<f64> {
+        let mut u = vec![0.0; 3 * self.num_vertices()];
+        self.apply_into(z, &mut u);
+        u
+    }
+
     /// Bᵀ f for a flat 3n vector f.
-    fn apply_transpose(&self, f: &[f64]) -> Vec<f64>;
+    fn apply_transpose(&self, f: &[f64]) -> Vec<f64> {
+        let (n, k) = (self.num_vertices(), self.dim());
+        let partials: Vec<Vec<f64>> = (0..n.div_ceil(CHUNK))
+            .into_par_iter()
+            .map(|c| {
+                let mut acc = vec![0.0; k];
+                let mut rows = vec![0.0; 3 * k];
+                for i in c * CHUNK..((c + 1) * CHUNK).min(n) {
+                    self.vertex_rows(i, &mut rows);
+                    for d in 0..3 {
+                        let fi = f[3 * i + d];
+                        acc.iter_mut()
+                            .zip(&rows[d * k..(d + 1) * k])
+                            .for_each(|(a, r)| *a += r * fi);
+                    }
+                }
+                acc
+            })
+            .collect();
+        sum_in_order(partials, k)
+    }
+
+    /// Bᵀ (L ⊗ I₃) B for a symmetric vertex-level operator L (n × n): the reduced form of a
+    /// lumped or consistent mass, or of a vector Laplacian such as the ARAP stiffness.
+    fn project_vertex_operator(&self, l: SparseColMatRef<'_, usize, f64>) -> Mat<f64> {
+        project_rows(l, 3, self.dim(), |i, out| self.vertex_rows(i, out))
+    }
+
+    /// The skinning structure, when the basis has it: integrators then work with the 4 × 3
+    /// per-mode blocks of the deformation-gradient map instead of its dense 9 × 12m rows.
+    fn as_skinning(&self) -> Option<&SkinningBasis> {
+        None
+    }
+
     /// The dense 3n × dim matrix (materialized on request only: tests and small problems).
     fn to_dense(&self) -> Mat<f64> {
-        let (n3, k) = (3 * self.num_vertices(), self.dim());
-        let mut b = Mat::<f64>::zeros(n3, k);
-        let mut e = vec![0.0; k];
-        for j in 0..k {
-            e[j] = 1.0;
-            let col = self.apply(&e);
-            for i in 0..n3 {
-                b[(i, j)] = col[i];
+        let (n, k) = (self.num_vertices(), self.dim());
+        let mut b = Mat::<f64>::zeros(3 * n, k);
+        let mut rows = vec![0.0; 3 * k];
+        for i in 0..n {
+            self.vertex_rows(i, &mut rows);
+            for d in 0..3 {
+                for j in 0..k {
+                    b[(3 * i + d, j)] = rows[d * k + j];
+                }
             }
-            e[j] = 0.0;
         }
         b
     }
+}
+
+#[inline]
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| x * y).sum()
+}
+
+fn sum_in_order(partials: Vec<Vec<f64>>, k: usize) -> Vec<f64> {
+    let mut out = vec![0.0; k];
+    for p in partials {
+        out.iter_mut().zip(p).for_each(|(o, v)| *o += v);
+    }
+    out
+}
+
+/// Σ_a R_aᵀ Σ_b L_ab R_b, where vertex a owns `per_vertex` rows R_a of length `width`, written by
+/// `fill`. Vertices are taken in fixed chunks; each chunk stacks its rows and their L-images and
+/// adds one GEMM, and the chunk results are summed in order (deterministic on any thread count).
+fn project_rows(
+    l: SparseColMatRef<'_, usize, f64>,
+    per_vertex: usize,
+    width: usize,
+    fill: impl Fn(usize, &mut [f64]) + Sync,
+) -> Mat<f64> {
+    let n = l.ncols();
+    let partials: Vec<Mat<f64>> = (0..n.div_ceil(CHUNK))
+        .into_par_iter()
+        .map(|c| {
+            let range = c * CHUNK..((c + 1) * CHUNK).min(n);
+            let rows_n = per_vertex * range.len();
+            let mut own = Mat::<f64>::zeros(rows_n, width);
+            let mut image = Mat::<f64>::zeros(rows_n, width);
+            let mut buf = vec![0.0; per_vertex * width];
+            for (local, a) in range.clone().enumerate() {
+                fill(a, &mut buf);
+                for r in 0..per_vertex {
+                    for j in 0..width {
+                        own[(per_vertex * local + r, j)] = buf[r * width + j];
+                    }
+                }
+                let rows = l.row_idx_of_col(a);
+                let vals = l.val_of_col(a);
+                for (b, &lab) in rows.zip(vals) {
+                    fill(b, &mut buf);
+                    for r in 0..per_vertex {
+                        for j in 0..width {
+                            image[(per_vertex * local + r, j)] += lab * buf[r * width + j];
+                        }
+                    }
+                }
+            }
+            let mut part = Mat::<f64>::zeros(width, width);
+            faer::linalg::matmul::matmul(
+                part.as_mut(),
+                Accum::Replace,
+                own.transpose(),
+                image.as_ref(),
+                1.0,
+                Par::Seq,
+            );
+            part
+        })
+        .collect();
+    let mut out = Mat::<f64>::zeros(width, width);
+    for p in partials {
+        out += p;
+    }
+    // Symmetrize: L is symmetric, so any asymmetry is roundoff.
+    Mat::from_fn(width, width, |i, j| 0.5 * (out[(i, j)] + out[(j, i)]))
 }
 
 /// An explicit basis: columns are 3n displacement fields (displacement modes, POD).
@@ -47,17 +180,37 @@ impl Subspace for DenseBasis {
     fn num_vertices(&self) -> usize {
         self.columns.nrows() / 3
     }
-    fn apply(&self, z: &[f64]) -> Vec<f64> {
-        let b = &self.columns;
-        (0..b.nrows())
-            .map(|i| (0..b.ncols()).map(|j| b[(i, j)] * z[j]).sum())
-            .collect()
+    fn vertex_rows(&self, i: usize, out: &mut [f64]) {
+        let k = self.columns.ncols();
+        for d in 0..3 {
+            for j in 0..k {
+                out[d * k + j] = self.columns[(3 * i + d, j)];
+            }
+        }
+    }
+    fn apply_into(&self, z: &[f64], u: &mut [f64]) {
+        let zc = faer::ColRef::from_slice(z);
+        let uc = faer::ColMut::from_slice_mut(u);
+        faer::linalg::matmul::matmul(
+            uc,
+            Accum::Replace,
+            self.columns.as_ref(),
+            zc,
+            1.0,
+            Par::rayon(0),
+        );
     }
     fn apply_transpose(&self, f: &[f64]) -> Vec<f64> {
-        let b = &self.columns;
-        (0..b.ncols())
-            .map(|j| (0..b.nrows()).map(|i| b[(i, j)] * f[i]).sum())
-            .collect()
+        let mut out = vec![0.0; self.dim()];
+        faer::linalg::matmul::matmul(
+            faer::ColMut::from_slice_mut(&mut out),
+            Accum::Replace,
+            self.columns.transpose(),
+            faer::ColRef::from_slice(f),
+            1.0,
+            Par::Seq,
+        );
+        out
     }
     fn to_dense(&self) -> Mat<f64> {
         self.columns.clone()
@@ -66,15 +219,44 @@ impl Subspace for DenseBasis {
 
 /// Skinning-eigenmode subspace: per-vertex weights W (n × m) lifted by linear blend skinning,
 /// u_i = Σ_j w_ij T_j [X_i; 1] with T_j a 3×4 affine matrix: 12 DOFs per mode. Stores only W
-/// and the rest positions; z holds the T_j column-major (12 numbers per mode).
+/// (row-major, so one vertex's weights are contiguous) and the rest positions; z holds the T_j
+/// column-major, T_j[r][c] = z[12 j + 3 c + r].
 #[derive(Debug, Clone)]
 pub struct SkinningBasis {
-    pub rest: Vec<[f64; 3]>,
-    pub weights: Mat<f64>,
+    rest: Vec<[f64; 3]>,
+    weights: Vec<f64>,
+    modes: usize,
 }
 
 impl SkinningBasis {
-    fn homogeneous(&self, i: usize) -> [f64; 4] {
+    /// `weights`: n × m, one row per rest vertex.
+    pub fn new(rest: Vec<[f64; 3]>, weights: &Mat<f64>) -> Self {
+        assert_eq!(rest.len(), weights.nrows(), "one weight row per vertex");
+        let m = weights.ncols();
+        let mut w = vec![0.0; rest.len() * m];
+        for i in 0..rest.len() {
+            for j in 0..m {
+                w[i * m + j] = weights[(i, j)];
+            }
+        }
+        SkinningBasis {
+            rest,
+            weights: w,
+            modes: m,
+        }
+    }
+
+    pub fn num_modes(&self) -> usize {
+        self.modes
+    }
+
+    /// The weights of vertex i (length m).
+    pub fn vertex_weights(&self, i: usize) -> &[f64] {
+        &self.weights[i * self.modes..(i + 1) * self.modes]
+    }
+
+    /// [X_i; 1].
+    pub fn homogeneous(&self, i: usize) -> [f64; 4] {
         let p = self.rest[i];
         [p[0], p[1], p[2], 1.0]
     }
@@ -82,39 +264,101 @@ impl SkinningBasis {
 
 impl Subspace for SkinningBasis {
     fn dim(&self) -> usize {
-        12 * self.weights.ncols()
+        12 * self.modes
+    }
+    fn as_skinning(&self) -> Option<&SkinningBasis> {
+        Some(self)
     }
     fn num_vertices(&self) -> usize {
         self.rest.len()
     }
-    fn apply(&self, z: &[f64]) -> Vec<f64> {
-        let m = self.weights.ncols();
-        let mut u = vec![0.0; 3 * self.rest.len()];
-        for i in 0..self.rest.len() {
-            let xh = self.homogeneous(i);
-            for j in 0..m {
-                let w = self.weights[(i, j)];
-                // T_j is 3×4 column-major: T[r][c] = z[12 j + 3 c + r].
-                for c in 0..4 {
-                    for r in 0..3 {
-                        u[3 * i + r] += w * z[12 * j + 3 * c + r] * xh[c];
-                    }
+    fn vertex_rows(&self, i: usize, out: &mut [f64]) {
+        let k = self.dim();
+        out[..3 * k].fill(0.0);
+        let xh = self.homogeneous(i);
+        for (j, &w) in self.vertex_weights(i).iter().enumerate() {
+            for c in 0..4 {
+                for r in 0..3 {
+                    out[r * k + 12 * j + 3 * c + r] = w * xh[c];
                 }
             }
         }
-        u
+    }
+    /// Per chunk of vertices: the blended affine maps A = W_chunk T (one GEMM, m × 12 with T
+    /// the z entries as rows), then u_i = A_i [X_i; 1]. Weights are read once, contiguously.
+    fn apply_into(&self, z: &[f64], u: &mut [f64]) {
+        let m = self.modes;
+        let t = faer::MatRef::from_row_major_slice(z, m, 12);
+        u.par_chunks_mut(3 * CHUNK).enumerate().for_each_init(
+            || Mat::<f64>::zeros(CHUNK, 12),
+            |a, (c, out)| {
+                let len = out.len() / 3;
+                let w = faer::MatRef::from_row_major_slice(
+                    &self.weights[c * CHUNK * m..(c * CHUNK + len) * m],
+                    len,
+                    m,
+                );
+                faer::linalg::matmul::matmul(
+                    a.as_mut().subrows_mut(0, len),
+                    Accum::Replace,
+                    w,
+                    t,
+                    1.0,
+                    Par::Seq,
+                );
+                for (l, ui) in out.chunks_mut(3).enumerate() {
+                    let xh = self.homogeneous(c * CHUNK + l);
+                    for r in 0..3 {
+                        ui[r] = a[(l, r)] * xh[0]
+                            + a[(l, 3 + r)] * xh[1]
+                            + a[(l, 6 + r)] * xh[2]
+                            + a[(l, 9 + r)];
+                    }
+                }
+            },
+        );
     }
     fn apply_transpose(&self, f: &[f64]) -> Vec<f64> {
-        let m = self.weights.ncols();
-        let mut out = vec![0.0; 12 * m];
-        for i in 0..self.rest.len() {
-            let xh = self.homogeneous(i);
-            for j in 0..m {
-                let w = self.weights[(i, j)];
-                for c in 0..4 {
-                    for r in 0..3 {
-                        out[12 * j + 3 * c + r] += w * xh[c] * f[3 * i + r];
+        let (n, k) = (self.rest.len(), self.dim());
+        let partials: Vec<Vec<f64>> = (0..n.div_ceil(CHUNK))
+            .into_par_iter()
+            .map(|c| {
+                let mut acc = vec![0.0; k];
+                for i in c * CHUNK..((c + 1) * CHUNK).min(n) {
+                    let xh = self.homogeneous(i);
+                    for (j, &w) in self.vertex_weights(i).iter().enumerate() {
+                        for cc in 0..4 {
+                            for r in 0..3 {
+                                acc[12 * j + 3 * cc + r] += w * xh[cc] * f[3 * i + r];
+                            }
+                        }
                     }
+                }
+                acc
+            })
+            .collect();
+        sum_in_order(partials, k)
+    }
+    /// Bᵀ(L⊗I₃)B = Y ⊗ I₃ with Y = ΦᵀLΦ and Φ's row i = w_i ⊗ [X_i; 1] (4m wide): the
+    /// projection works on n × 4m scalars instead of 3n × 12m.
+    fn project_vertex_operator(&self, l: SparseColMatRef<'_, usize, f64>) -> Mat<f64> {
+        let m = self.modes;
+        let y = project_rows(l, 1, 4 * m, |i, out| {
+            let xh = self.homogeneous(i);
+            for (j, &w) in self.vertex_weights(i).iter().enumerate() {
+                for c in 0..4 {
+                    out[4 * j + c] = w * xh[c];
+                }
+            }
+        });
+        let k = self.dim();
+        let mut out = Mat::<f64>::zeros(k, k);
+        for a in 0..4 * m {
+            for b in 0..4 * m {
+                let v = y[(a, b)];
+                let (ia, ib) = (12 * (a / 4) + 3 * (a % 4), 12 * (b / 4) + 3 * (b % 4));
+                for r in 0..3 {
+                    out[(ia + r, ib + r)] = v;
                 }
             }
         }

@@ -23,7 +23,8 @@ pub enum ModeKind {
 pub struct ModeOptions {
     pub kind: ModeKind,
     pub count: usize,
-    /// Pinned vertices (displacement modes only); eliminated from the eigenproblem.
+    /// Pinned vertices, eliminated from the eigenproblem: displacement modes and skinning weights
+    /// vanish there.
     pub pinned: Option<Vec<bool>>,
     /// Make skinning eigenmodes orthogonal to a rig (complementary dynamics).
     pub rig: Option<RigOrthogonality>,
@@ -114,12 +115,50 @@ impl Modes {
         DenseBasis { columns: cols }
     }
 
-    /// The skinning basis (weights = the scalar eigenvectors).
+    /// The skinning basis (weights = the scalar eigenvectors; zero at pinned vertices).
     pub fn skinning_basis(&self, mesh: &TetMesh) -> SkinningBasis {
-        SkinningBasis {
-            rest: mesh.vertices.clone(),
-            weights: self.pairs.vectors.clone(),
+        SkinningBasis::new(
+            mesh.vertices.clone(),
+            &self.vertex_weights(mesh.num_vertices()),
+        )
+    }
+
+    /// Skinning weights on all n vertices (pinned rows zero).
+    pub fn vertex_weights(&self, n: usize) -> Mat<f64> {
+        let m = self.pairs.vectors.ncols();
+        let mut w = Mat::<f64>::zeros(n, m);
+        for (f, &v) in self.dofs.free_vertices.iter().enumerate() {
+            for j in 0..m {
+                w[(v as usize, j)] = self.pairs.vectors[(f, j)];
+            }
         }
+        w
+    }
+
+    /// Per-vertex clustering features (n × f, row-major): each non-rigid mode's values divided by
+    /// its eigenvalue squared, so that low-frequency modes, whose strain dominates the motion,
+    /// dominate the distance (Fast Complementary Dynamics' choice). Modes with eigenvalue ≈ 0
+    /// (constants, rigid motions) carry no strain and are left out.
+    pub fn cluster_features(&self, n: usize) -> (Vec<f64>, usize) {
+        let vals = &self.pairs.values;
+        let top = vals.iter().fold(0.0f64, |a, &b| a.max(b.abs()));
+        let keep: Vec<usize> = (0..vals.len()).filter(|&j| vals[j] > 1e-8 * top).collect();
+        let per_vertex = match self.kind {
+            ModeKind::Skinning => 1,
+            ModeKind::Displacement => 3,
+        };
+        let f = per_vertex * keep.len();
+        let mut out = vec![0.0; n * f];
+        for (fi, &v) in self.dofs.free_vertices.iter().enumerate() {
+            for (q, &j) in keep.iter().enumerate() {
+                let s = 1.0 / (vals[j] * vals[j]);
+                for d in 0..per_vertex {
+                    out[v as usize * f + per_vertex * q + d] =
+                        self.pairs.vectors[(per_vertex * fi + d, j)] * s;
+                }
+            }
+        }
+        (out, f)
     }
 }
 
@@ -187,18 +226,29 @@ pub fn compute_modes(
             })
         }
         ModeKind::Skinning => {
-            if opts.pinned.is_some() {
-                return Err(Error::param(
-                    "pins",
-                    "skinning eigenmodes are computed on the free mesh",
-                ));
-            }
+            // Pinned vertices get weight 0 (Dirichlet): every mode then vanishes there.
+            let dofs = match &opts.pinned {
+                Some(p) => DofMap::from_pinned(p),
+                None => DofMap::all_free(n),
+            };
+            let free = |v: &u32| *v as usize;
             let constraint = opts
                 .rig
                 .as_ref()
                 .map(|r| r.constraint(mesh, &masses))
-                .transpose()?;
-            let dofs = DofMap::all_free(n);
+                .transpose()?
+                .map(|c| {
+                    Mat::<f64>::from_fn(dofs.num_free(), c.ncols(), |i, j| {
+                        c[(free(&dofs.free_vertices[i]), j)]
+                    })
+                });
+            let free_masses: Vec<f64> =
+                dofs.free_vertices.iter().map(|v| masses[free(v)]).collect();
+            let free_rest: Vec<[f64; 3]> = dofs
+                .free_vertices
+                .iter()
+                .map(|v| mesh.vertices[free(v)])
+                .collect();
             let pattern = Pattern::new(mesh, dofs.clone());
             let k = stiffness_matrix(mesh, geom.clone(), materials.lame(), &pattern);
             let hw = k.block_traces();
@@ -207,9 +257,9 @@ pub fn compute_modes(
             let assembly_s = t0.elapsed().as_secs_f64();
             let pairs = smallest_eigenpairs(
                 hw.as_ref(),
-                &masses,
+                &free_masses,
                 opts.count,
-                &polynomial_trial(&mesh.vertices, 1),
+                &polynomial_trial(&free_rest, 1),
                 soft.as_ref().map(|s| s.as_ref()),
                 constraint.as_ref(),
             )?;

@@ -59,7 +59,20 @@ pub fn pod(snapshots: &Mat<f64>, dof_mass: &[f64], k: usize) -> Result<Pod> {
             acc / total
         })
         .collect();
-    let columns = Mat::<f64>::from_fn(n3, k, |i, j| svd.U()[(i, j)] / sqrt_m[i]);
+    // Directions beyond the snapshots' numerical rank are roundoff, not motion.
+    let rank = sv.iter().filter(|&&x| x > 1e-10 * sv[0]).count();
+    if k > rank {
+        return Err(Error::param(
+            "modes",
+            format!("POD dimension {k} exceeds the snapshots' numerical rank {rank}"),
+        ));
+    }
+    // B = X V Σ⁻¹ (M-orthonormal): computed from the snapshots themselves, so a DOF that never
+    // moves (a pin) has exactly zero rows, which the SVD's U would only give to roundoff.
+    let v = svd.V();
+    let columns = Mat::<f64>::from_fn(n3, k, |i, j| {
+        (0..s).map(|q| snapshots[(i, q)] * v[(q, j)]).sum::<f64>() / sv[j]
+    });
     Ok(Pod {
         basis: DenseBasis { columns },
         singular_values: sv,

@@ -1,0 +1,205 @@
+//! `romflex bench`: run time against error. One full-space reference run of a scene, then the
+//! reduced integrator over a sweep of mode and cluster counts, each measured against the
+//! reference frame by frame: e_t = ‖u_red − u_full‖_M / ‖u_full‖_M, reported as its maximum.
+
+use crate::error::{Error, Result};
+use crate::fem::{ElementGeometry, mass};
+use crate::scene::reduced::{build_clusters, build_subspace};
+use crate::scene::{Integrator, Prepared, Scene, SubspaceKind, prepare};
+use faer::Mat;
+use serde::Serialize;
+use std::time::Instant;
+
+#[derive(Debug, Clone, Serialize)]
+pub struct SweepRun {
+    pub modes: usize,
+    pub clusters: usize,
+    /// Reduced dimension k and clusters after splitting into connected pieces.
+    pub dim: usize,
+    pub clusters_used: usize,
+    pub precompute_s: f64,
+    pub ms_per_step: f64,
+    pub max_rel_error: f64,
+    pub mean_iterations: f64,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct SweepReport {
+    pub kind: SubspaceKind,
+    pub steps: usize,
+    pub vertices: usize,
+    pub tets: usize,
+    pub runs: Vec<SweepRun>,
+    pub full_ms_per_step: f64,
+    pub full_precompute_s: f64,
+}
+
+fn median_ms(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v.get(v.len() / 2).copied().unwrap_or(0.0) * 1e3
+}
+
+/// Per-frame displacement of the full-space reference (3n × steps) and its step times.
+fn reference(prep: &Prepared, scene: &Scene) -> Result<(Mat<f64>, Vec<f64>, f64)> {
+    let t = Instant::now();
+    let mut full = prep.full_space_sim(&scene.spec)?;
+    let pre = t.elapsed().as_secs_f64();
+    let steps = scene.spec.solve.steps;
+    let n3 = 3 * prep.mesh.num_vertices();
+    let mut frames = Mat::<f64>::zeros(n3, steps);
+    let mut times = Vec::with_capacity(steps);
+    for s in 0..steps {
+        let t = Instant::now();
+        full.step()?;
+        times.push(t.elapsed().as_secs_f64());
+        let u = full.displacement();
+        for i in 0..n3 {
+            frames[(i, s)] = u[i];
+        }
+    }
+    Ok((frames, times, pre))
+}
+
+/// The largest per-frame relative M-norm error of `reduced` frames against `full` frames
+/// (frames where the reference has not moved yet are skipped).
+pub fn max_relative_error(full: &Mat<f64>, reduced: &Mat<f64>, dof_mass: &[f64]) -> f64 {
+    let norms: Vec<f64> = (0..full.ncols())
+        .map(|s| {
+            (0..full.nrows())
+                .map(|i| dof_mass[i] * full[(i, s)] * full[(i, s)])
+                .sum::<f64>()
+                .sqrt()
+        })
+        .collect();
+    let top = norms.iter().copied().fold(0.0, f64::max);
+    (0..full.ncols())
+        .filter(|&s| norms[s] > 1e-9 * top)
+        .map(|s| {
+            let d: f64 = (0..full.nrows())
+                .map(|i| dof_mass[i] * (reduced[(i, s)] - full[(i, s)]).powi(2))
+                .sum();
+            d.sqrt() / norms[s]
+        })
+        .fold(0.0, f64::max)
+}
+
+/// Runs the sweep. The scene's `[subspace]` gives the kind (and seed, cache); `solve` gives the
+/// steps, dt, tolerance and iteration cap used by both integrators.
+pub fn sweep(
+    scene: &Scene,
+    modes: &[usize],
+    clusters: &[usize],
+    mut progress: impl FnMut(&str),
+) -> Result<SweepReport> {
+    let spec = &scene.spec;
+    let sub = spec.subspace.as_ref().ok_or_else(|| Error::Scene {
+        file: scene.file.clone(),
+        msg: "bench needs a [subspace] section (its kind, seed and cache are used)".into(),
+    })?;
+    if spec.solve.integrator != Integrator::Reduced {
+        return Err(Error::Scene {
+            file: scene.file.clone(),
+            msg: "bench compares the reduced integrator: set solve.integrator = \"reduced\"".into(),
+        });
+    }
+    if modes.is_empty() || clusters.is_empty() {
+        return Err(Error::param(
+            "bench",
+            "give at least one mode and cluster count",
+        ));
+    }
+    let prep = prepare(scene)?;
+    let geom = ElementGeometry::new(&prep.mesh)?;
+    let dof_mass: Vec<f64> =
+        mass::lumped_vertex_masses(&prep.mesh, &geom, &prep.materials.density())
+            .iter()
+            .flat_map(|&m| [m; 3])
+            .collect();
+    progress("full-space reference");
+    let (full, full_times, full_pre) = reference(&prep, scene)?;
+    let steps = spec.solve.steps;
+    let cache = sub.cache.as_ref().map(|c| scene.resolve(c));
+    let mut runs = Vec::new();
+    for &m in modes {
+        progress(&format!("{m} modes"));
+        let built = build_subspace(
+            &prep,
+            spec,
+            sub.kind,
+            m,
+            cache.as_deref(),
+            Some(&full),
+            steps,
+        )?;
+        for &r in clusters {
+            progress(&format!("{m} modes, {r} clusters"));
+            let t = Instant::now();
+            let cl = build_clusters(&prep, &built, r, sub.seed)?;
+            let mut sim = prep.reduced_sim(spec, built.basis.clone(), &cl)?;
+            let precompute_s = built.seconds + t.elapsed().as_secs_f64();
+            let mut frames = Mat::<f64>::zeros(full.nrows(), steps);
+            let mut times = Vec::with_capacity(steps);
+            let mut iters = 0usize;
+            for s in 0..steps {
+                let t = Instant::now();
+                iters += sim.step()?.iterations;
+                times.push(t.elapsed().as_secs_f64());
+                let u = sim.displacement();
+                for i in 0..u.len() {
+                    frames[(i, s)] = u[i];
+                }
+            }
+            runs.push(SweepRun {
+                modes: m,
+                clusters: r,
+                dim: sim.dim(),
+                clusters_used: sim.num_clusters(),
+                precompute_s,
+                ms_per_step: median_ms(times),
+                max_rel_error: max_relative_error(&full, &frames, &dof_mass),
+                mean_iterations: iters as f64 / steps as f64,
+            });
+        }
+    }
+    Ok(SweepReport {
+        kind: sub.kind,
+        steps,
+        vertices: prep.mesh.num_vertices(),
+        tets: prep.mesh.num_tets(),
+        runs,
+        full_ms_per_step: median_ms(full_times),
+        full_precompute_s: full_pre,
+    })
+}
+
+/// Error against time per step, one line per mode count (the Pareto front is the lower left).
+pub fn pareto_plot(report: &SweepReport, path: &std::path::Path) -> Result<()> {
+    let mut modes: Vec<usize> = report.runs.iter().map(|r| r.modes).collect();
+    modes.dedup();
+    let names: Vec<String> = modes.iter().map(|m| format!("{m} modes")).collect();
+    let points: Vec<Vec<(f64, f64)>> = modes
+        .iter()
+        .map(|&m| {
+            let mut p: Vec<(f64, f64)> = report
+                .runs
+                .iter()
+                .filter(|r| r.modes == m && r.max_rel_error > 0.0)
+                .map(|r| (r.ms_per_step, r.max_rel_error.log10()))
+                .collect();
+            p.sort_by(|a, b| a.0.total_cmp(&b.0));
+            p
+        })
+        .collect();
+    let series: Vec<crate::plot::Series> = names
+        .iter()
+        .zip(&points)
+        .map(|(n, p)| crate::plot::Series { name: n, points: p })
+        .collect();
+    crate::plot::line_plot(
+        path,
+        "romflex bench: error against run time (clusters vary along each line)",
+        "ms per step",
+        "log10 max relative error",
+        &series,
+    )
+}

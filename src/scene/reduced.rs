@@ -1,0 +1,157 @@
+//! Builds what the reduced integrator reads for a prepared scene: the subspace (eigenmodes,
+//! cached when asked, or POD of a full-space run), its clusters, and the simulator. Nothing is
+//! built for the full-space integrator.
+
+use super::{Prepared, SceneSpec, SubspaceKind};
+use crate::cubature::{Clusters, KMeansOptions, basis_features, cluster_tets};
+use crate::error::{Error, Result};
+use crate::fem::{ElementGeometry, mass};
+use crate::sim::ReducedSim;
+use crate::subspace::cache::compute_modes_cached;
+use crate::subspace::{ModeKind, ModeOptions, Subspace, compute_modes, pod::pod};
+use faer::Mat;
+use std::path::Path;
+use std::sync::Arc;
+use std::time::Instant;
+
+/// A subspace with its clustering features and how long it took.
+pub struct BuiltSubspace {
+    pub basis: Arc<dyn Subspace>,
+    /// Per-vertex features for k-means (n × `feature_dim`, row-major).
+    pub features: Vec<f64>,
+    pub feature_dim: usize,
+    pub seconds: f64,
+    pub from_cache: bool,
+}
+
+/// Full-space displacement snapshots (3n × steps) of the scene's own run, for POD.
+pub fn full_space_snapshots(prep: &Prepared, spec: &SceneSpec, steps: usize) -> Result<Mat<f64>> {
+    let mut sim = prep.full_space_sim(spec)?;
+    let n3 = 3 * prep.mesh.num_vertices();
+    let mut snaps = Mat::<f64>::zeros(n3, steps);
+    for s in 0..steps {
+        sim.step()?;
+        let u = sim.displacement();
+        for i in 0..n3 {
+            snaps[(i, s)] = u[i];
+        }
+    }
+    Ok(snaps)
+}
+
+/// The subspace of kind `kind` with `modes` modes for this scene (pins included). POD uses
+/// `snapshots` when given, else runs the full-space integrator for `snapshot_steps` steps.
+pub fn build_subspace(
+    prep: &Prepared,
+    spec: &SceneSpec,
+    kind: SubspaceKind,
+    modes: usize,
+    cache: Option<&Path>,
+    snapshots: Option<&Mat<f64>>,
+    snapshot_steps: usize,
+) -> Result<BuiltSubspace> {
+    let t0 = Instant::now();
+    let pinned = prep.pinned.iter().any(|&p| p).then(|| prep.pinned.clone());
+    let n = prep.mesh.num_vertices();
+    let mode_kind = match kind {
+        SubspaceKind::Skinning => Some(ModeKind::Skinning),
+        SubspaceKind::Displacement => Some(ModeKind::Displacement),
+        SubspaceKind::Pod => None,
+    };
+    if let Some(mk) = mode_kind {
+        let opts = ModeOptions {
+            kind: mk,
+            count: modes,
+            pinned,
+            rig: None,
+        };
+        let (m, from_cache) = match cache {
+            Some(dir) => {
+                std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+                compute_modes_cached(&prep.mesh, &prep.materials, &opts, dir)?
+            }
+            None => (compute_modes(&prep.mesh, &prep.materials, &opts)?, false),
+        };
+        let (features, feature_dim) = m.cluster_features(n);
+        let basis: Arc<dyn Subspace> = match mk {
+            ModeKind::Skinning => Arc::new(m.skinning_basis(&prep.mesh)),
+            ModeKind::Displacement => Arc::new(m.displacement_basis(n)),
+        };
+        return Ok(BuiltSubspace {
+            basis,
+            features,
+            feature_dim,
+            seconds: t0.elapsed().as_secs_f64(),
+            from_cache,
+        });
+    }
+    let owned;
+    let snaps = match snapshots {
+        Some(s) => s,
+        None => {
+            owned = full_space_snapshots(prep, spec, snapshot_steps)?;
+            &owned
+        }
+    };
+    let geom = ElementGeometry::new(&prep.mesh)?;
+    let vm = mass::lumped_vertex_masses(&prep.mesh, &geom, &prep.materials.density());
+    let dof_mass: Vec<f64> = vm.iter().flat_map(|&m| [m; 3]).collect();
+    let p = pod(snaps, &dof_mass, modes)?;
+    let basis = Arc::new(p.basis);
+    let (features, feature_dim) = basis_features(basis.as_ref());
+    Ok(BuiltSubspace {
+        basis,
+        features,
+        feature_dim,
+        seconds: t0.elapsed().as_secs_f64(),
+        from_cache: false,
+    })
+}
+
+/// Clusters of the scene's tets on the subspace's features.
+pub fn build_clusters(
+    prep: &Prepared,
+    sub: &BuiltSubspace,
+    count: usize,
+    seed: u64,
+) -> Result<Clusters> {
+    let volumes: Vec<f64> = (0..prep.mesh.num_tets())
+        .map(|t| prep.mesh.signed_volume(t))
+        .collect();
+    cluster_tets(
+        &prep.mesh,
+        &volumes,
+        &sub.features,
+        sub.feature_dim,
+        &KMeansOptions {
+            count,
+            seed,
+            max_iters: 100,
+        },
+    )
+}
+
+impl Prepared {
+    /// The reduced simulator for this scene on `basis` and `clusters`, initial velocity set.
+    pub fn reduced_sim(
+        &self,
+        spec: &SceneSpec,
+        basis: Arc<dyn Subspace>,
+        clusters: &Clusters,
+    ) -> Result<ReducedSim> {
+        let mut sim = ReducedSim::new(
+            &self.mesh,
+            &self.materials.lame(),
+            &self.materials.density(),
+            basis,
+            clusters,
+            Some(&self.loads),
+            Some(&self.pinned),
+            spec.sim_config(),
+        )?;
+        if self.velocity.iter().any(|&v| v != 0.0) {
+            sim.set_velocity(&self.velocity)?;
+        }
+        Ok(sim)
+    }
+}

@@ -1,0 +1,397 @@
+//! The reduced local-global integrator against independent truths: with the full space as the
+//! subspace and one cluster per tet it is the full-space ARAP integrator; otherwise its error
+//! against the full-space run falls as modes and clusters grow, it is rotation equivariant,
+//! thread-count independent, and stable under stress.
+
+mod common;
+use romflex::cubature::Clusters;
+use romflex::scene::reduced::{build_clusters, build_subspace};
+use romflex::scene::{Prepared, Scene, SubspaceKind, prepare};
+use romflex::subspace::{DenseBasis, Subspace};
+use std::path::Path;
+use std::sync::Arc;
+
+fn load(text: &str) -> (Scene, Prepared) {
+    let scene = Scene::from_str(text, Path::new("test.toml")).unwrap();
+    let prep = prepare(&scene).unwrap();
+    (scene, prep)
+}
+
+fn beam(cells: [usize; 3], extra: &str) -> String {
+    format!(
+        r#"
+[mesh]
+box = {{ size = [1.0, 0.25, 0.25], cells = {cells:?} }}
+[material]
+model = "arap"
+youngs = 2e4
+poisson = 0.3
+density = 1000.0
+[[pin]]
+axis = "x"
+below = 0.0
+{extra}
+"#
+    )
+}
+
+/// Identity basis on the free DOFs: the subspace is the whole (pinned) space.
+fn identity_basis(pinned: &[bool]) -> DenseBasis {
+    let free: Vec<usize> = (0..pinned.len()).filter(|&v| !pinned[v]).collect();
+    let mut cols = faer::Mat::<f64>::zeros(3 * pinned.len(), 3 * free.len());
+    for (f, &v) in free.iter().enumerate() {
+        for d in 0..3 {
+            cols[(3 * v + d, 3 * f + d)] = 1.0;
+        }
+    }
+    DenseBasis { columns: cols }
+}
+
+fn max_abs_diff(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).fold(0.0, |m, (x, y)| m.max((x - y).abs()))
+}
+
+#[test]
+fn full_space_as_subspace_reproduces_full_arap() {
+    let (mut scene, prep) = load(&beam(
+        [4, 2, 2],
+        "[initial]\nangular_velocity = [0.0, 2.0, 1.0]\n[solve]\ndt = 0.02\n",
+    ));
+    scene.spec.solve.tol = 1e-14;
+    scene.spec.solve.max_iters = 20000;
+    let mut full = prep.full_space_sim(&scene.spec).unwrap();
+    full.config.newton_tol = 1e-13;
+    let basis: Arc<dyn Subspace> = Arc::new(identity_basis(&prep.pinned));
+    let clusters = Clusters::per_tet(prep.mesh.num_tets());
+    let mut red = prep.reduced_sim(&scene.spec, basis, &clusters).unwrap();
+    let mut worst = 0.0f64;
+    for step in 0..40 {
+        full.step().unwrap();
+        let stats = red.step().unwrap();
+        assert!(stats.converged, "step {step}: {stats:?}");
+        let u = full.displacement();
+        let scale = u.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+        let err = max_abs_diff(&red.displacement(), &u) / scale;
+        worst = worst.max(err);
+        // The reduced energy formula is the per-tet ARAP energy here.
+        let e_full = full.model.energy(&full.x).unwrap();
+        let e_red = red.elastic_energy().unwrap();
+        assert!(
+            (e_full - e_red).abs() <= 1e-7 * e_full.abs().max(1e-300),
+            "step {step}: energy {e_full} vs {e_red}"
+        );
+    }
+    eprintln!("max relative displacement difference {worst:e}");
+    assert!(worst <= 1e-8, "reduced vs full: {worst:e}");
+}
+
+fn sweep_scene(extra: &str) -> String {
+    format!(
+        r#"
+[mesh]
+box = {{ size = [1.0, 0.2, 0.2], cells = [12, 3, 3] }}
+[material]
+model = "arap"
+youngs = 5e6
+poisson = 0.0
+density = 1000.0
+[[pin]]
+axis = "x"
+below = 0.0
+[solve]
+integrator = "reduced"
+dt = 0.01
+steps = 30
+tol = 1e-10
+max_iters = 200
+{extra}
+"#
+    )
+}
+
+#[test]
+fn error_falls_as_modes_and_clusters_grow() {
+    let text = sweep_scene("[subspace]\nkind = \"skinning\"\nmodes = 4\n");
+    let scene = Scene::from_str(&text, Path::new("sweep.toml")).unwrap();
+    let by_modes = romflex::bench::sweep(&scene, &[1, 3, 6], &[48], |_| {}).unwrap();
+    let by_clusters = romflex::bench::sweep(&scene, &[6], &[3, 12, 48], |_| {}).unwrap();
+    for (what, report) in [("modes", &by_modes), ("clusters", &by_clusters)] {
+        let errs: Vec<f64> = report.runs.iter().map(|r| r.max_rel_error).collect();
+        eprintln!("{what}: {errs:?}");
+        assert!(errs.iter().all(|e| e.is_finite() && *e > 0.0));
+        for w in errs.windows(2) {
+            assert!(w[1] < w[0], "error must fall as {what} grow: {errs:?}");
+        }
+    }
+    assert!(by_modes.full_ms_per_step > 0.0);
+}
+
+#[test]
+fn displacement_and_pod_subspaces_run_and_converge_to_the_reference() {
+    // Linear displacement modes cannot bend without spurious ARAP stretch at large deflection
+    // (they lock, stiffening the beam), so they are checked where deflections are small; POD
+    // is built from the reference run itself and must reproduce it at moderate deflection.
+    // Clusters as fine as the mesh for the linear modes: coarse clusters stiffen them (the
+    // rotation variation inside a cluster counts as strain), which the skinning test covers.
+    for (kind, youngs, clusters) in [("displacement", "5e8", 648), ("pod", "5e6", 648)] {
+        let text = sweep_scene(&format!("[subspace]\nkind = \"{kind}\"\nmodes = 4\n"))
+            .replace("youngs = 5e6", &format!("youngs = {youngs}"));
+        let scene = Scene::from_str(&text, Path::new("sweep.toml")).unwrap();
+        let report = romflex::bench::sweep(&scene, &[4, 12], &[clusters], |_| {}).unwrap();
+        let errs: Vec<f64> = report.runs.iter().map(|r| r.max_rel_error).collect();
+        eprintln!("{kind}: {errs:?}");
+        assert!(errs[1] < errs[0], "{kind}: {errs:?}");
+        assert!(errs[1] < 0.05, "{kind}: 12 modes should be close: {errs:?}");
+    }
+}
+
+fn rotate_flat(q: &nalgebra::Matrix3<f64>, v: &[f64]) -> Vec<f64> {
+    v.chunks_exact(3)
+        .flat_map(|p| {
+            let r = q * nalgebra::Vector3::new(p[0], p[1], p[2]);
+            [r[0], r[1], r[2]]
+        })
+        .collect()
+}
+
+#[test]
+fn simulation_is_rotation_equivariant() {
+    let text = beam(
+        [6, 3, 2],
+        "[initial]\nangular_velocity = [0.1, 0.2, 0.4]\n[solve]\nintegrator = \"reduced\"\ntol = 1e-12\nmax_iters = 300\n[subspace]\nkind = \"skinning\"\nmodes = 5\nclusters = 12\n",
+    );
+    let text = text.replace("youngs = 2e4", "youngs = 2e5");
+    let (scene, prep) = load(&text);
+    let q = common::rotation([0.3, -1.0, 0.6], 1.1);
+    let mut rot = load(&text).1;
+    rot.mesh.map_vertices(|p| {
+        let r = q * nalgebra::Vector3::from(p);
+        [r[0], r[1], r[2]]
+    });
+    rot.loads = rotate_flat(&q, &prep.loads);
+    rot.velocity = rotate_flat(&q, &prep.velocity);
+    let mut rot_spec = scene.spec.clone();
+    let g = q * nalgebra::Vector3::from(scene.spec.solve.gravity);
+    rot_spec.solve.gravity = [g[0], g[1], g[2]];
+
+    // The modes' own equivariance (to eigensolver accuracy) is tested with the eigensolver;
+    // here the same weights lift to the rotated mesh, so the integrator alone is under test.
+    let sub = build_subspace(&prep, &scene.spec, SubspaceKind::Skinning, 5, None, None, 0).unwrap();
+    let clusters = build_clusters(&prep, &sub, 12, 0).unwrap();
+    let opts = romflex::subspace::ModeOptions {
+        kind: romflex::subspace::ModeKind::Skinning,
+        count: 5,
+        pinned: Some(prep.pinned.clone()),
+        rig: None,
+    };
+    let modes = romflex::subspace::compute_modes(&rot.mesh, &rot.materials, &opts).unwrap();
+    let (features, f) = modes.cluster_features(rot.mesh.num_vertices());
+    let volumes: Vec<f64> = (0..rot.mesh.num_tets())
+        .map(|t| rot.mesh.signed_volume(t))
+        .collect();
+    let rot_clusters = romflex::cubature::cluster_tets(
+        &rot.mesh,
+        &volumes,
+        &features,
+        f,
+        &romflex::cubature::KMeansOptions {
+            count: 12,
+            seed: 0,
+            max_iters: 100,
+        },
+    )
+    .unwrap();
+    assert_eq!(
+        clusters, rot_clusters,
+        "clusters come from rotation-invariant features"
+    );
+    let weights = faer::Mat::<f64>::from_fn(prep.mesh.num_vertices(), 5, |i, j| {
+        sub.basis.as_skinning().unwrap().vertex_weights(i)[j]
+    });
+    let rot_basis: Arc<dyn Subspace> = Arc::new(romflex::subspace::SkinningBasis::new(
+        rot.mesh.vertices.clone(),
+        &weights,
+    ));
+    let run = |prep: &Prepared, spec: &romflex::scene::SceneSpec, basis: Arc<dyn Subspace>| {
+        let mut sim = prep.reduced_sim(spec, basis, &clusters).unwrap();
+        let mut frames = Vec::new();
+        for _ in 0..25 {
+            // Every iterate is equivariant, converged or not (so is the stopping test).
+            sim.step().unwrap();
+            frames.push(sim.positions());
+        }
+        frames
+    };
+    let f0 = run(&prep, &scene.spec, sub.basis.clone());
+    let f1 = run(&rot, &rot_spec, rot_basis);
+    let size = prep.mesh.diameter();
+    let mut worst = 0.0f64;
+    for (a, b) in f0.iter().zip(&f1) {
+        let err = max_abs_diff(&rotate_flat(&q, a), b) / size;
+        worst = worst.max(err);
+    }
+    eprintln!("rotation equivariance: {worst:e}");
+    assert!(worst <= 1e-9, "rotated run differs by {worst:e}");
+}
+
+fn stress_scene(forcing: &str) -> String {
+    format!(
+        r#"
+[mesh]
+box = {{ size = [1.0, 0.3, 0.3], cells = [8, 3, 3] }}
+[material]
+model = "arap"
+youngs = 1e4
+poisson = 0.0
+density = 1000.0
+[[material.region]]
+box = {{ min = [0.5, -1.0, -1.0], max = [2.0, 1.0, 1.0] }}
+youngs = 1e9
+[initial]
+angular_velocity = [0.0, 10.0, 3.0]
+[solve]
+integrator = "reduced"
+dt = 0.041666666666666664
+tol = 1e-10
+max_iters = 100
+{forcing}
+[subspace]
+kind = "skinning"
+modes = 6
+clusters = 20
+"#
+    )
+}
+
+#[test]
+fn stress_long_spin_with_stiffness_contrast() {
+    // Unforced: implicit Euler may only dissipate.
+    let (scene, prep) = load(&stress_scene("gravity = [0.0, 0.0, 0.0]"));
+    let sub = build_subspace(&prep, &scene.spec, SubspaceKind::Skinning, 6, None, None, 0).unwrap();
+    let clusters = build_clusters(&prep, &sub, 20, 0).unwrap();
+    let mut sim = prep
+        .reduced_sim(&scene.spec, sub.basis.clone(), &clusters)
+        .unwrap();
+    let e0 = sim.total_energy().unwrap();
+    assert!(e0 > 0.0);
+    let mut e = e0;
+    for step in 0..10_000 {
+        sim.step().unwrap();
+        let en = sim.total_energy().unwrap();
+        assert!(en.is_finite(), "step {step}: energy {en}");
+        assert!(
+            en <= e + 1e-9 * e0,
+            "energy grew at step {step}: {e} -> {en}"
+        );
+        e = en;
+    }
+    assert!(sim.z.iter().all(|v| v.is_finite()));
+
+    // Forced (gravity, pinned end): bounded.
+    let (scene, prep) = load(&stress_scene(
+        "gravity = [0.0, 0.0, -9.81]\n[[pin]]\naxis = \"x\"\nbelow = 0.0",
+    ));
+    let sub = build_subspace(&prep, &scene.spec, SubspaceKind::Skinning, 6, None, None, 0).unwrap();
+    let clusters = build_clusters(&prep, &sub, 20, 0).unwrap();
+    let mut sim = prep
+        .reduced_sim(&scene.spec, sub.basis.clone(), &clusters)
+        .unwrap();
+    for _ in 0..10_000 {
+        sim.step().unwrap();
+    }
+    let u = sim.displacement();
+    let worst = u.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+    assert!(
+        worst.is_finite() && worst < 3.0,
+        "pinned beam drifted: {worst}"
+    );
+}
+
+#[test]
+fn same_result_with_one_and_two_threads() {
+    let text = beam(
+        [16, 4, 4],
+        "[initial]\nangular_velocity = [0.0, 1.0, 0.0]\n[solve]\nintegrator = \"reduced\"\n[subspace]\nkind = \"skinning\"\nmodes = 8\nclusters = 150\n",
+    );
+    let run = |threads: usize| {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        pool.install(|| {
+            let (scene, prep) = load(&text);
+            let sub = build_subspace(&prep, &scene.spec, SubspaceKind::Skinning, 8, None, None, 0)
+                .unwrap();
+            let clusters = build_clusters(&prep, &sub, 150, 0).unwrap();
+            let mut sim = prep
+                .reduced_sim(&scene.spec, sub.basis.clone(), &clusters)
+                .unwrap();
+            assert!(sim.num_clusters() > 128, "two blocks of clusters");
+            for _ in 0..30 {
+                sim.step().unwrap();
+            }
+            (clusters, sim.z.clone(), sim.positions())
+        })
+    };
+    let (c1, z1, x1) = run(1);
+    let (c2, z2, x2) = run(2);
+    assert_eq!(c1, c2);
+    assert_eq!(z1, z2, "reduced state differs between 1 and 2 threads");
+    assert_eq!(x1, x2);
+}
+
+#[test]
+fn reduced_scene_errors_are_clear() {
+    let bad = [
+        (
+            "[solve]\nintegrator = \"reduced\"\n",
+            "needs a [subspace] section",
+        ),
+        (
+            "[solve]\nintegrator = \"reduced\"\n[subspace]\nkind = \"skinning\"\nmodes = 0\n",
+            "subspace.modes",
+        ),
+        (
+            "[solve]\nintegrator = \"reduced\"\nrayleigh_beta = 0.1\n[subspace]\nkind = \"skinning\"\nmodes = 2\n",
+            "rayleigh_beta",
+        ),
+        (
+            "[solve]\nintegrator = \"reduced\"\n[subspace]\nkind = \"skinning\"\nmodes = 2\nsnapshot_steps = 3\n",
+            "snapshot_steps",
+        ),
+    ];
+    for (extra, want) in bad {
+        let err = Scene::from_str(&beam([4, 2, 2], extra), Path::new("bad.toml")).unwrap_err();
+        assert!(err.to_string().contains(want), "{extra}: {err}");
+    }
+    let snh = beam(
+        [4, 2, 2],
+        "[solve]\nintegrator = \"reduced\"\n[subspace]\nkind = \"skinning\"\nmodes = 2\n",
+    )
+    .replace("\"arap\"", "\"corotational\"");
+    let err = Scene::from_str(&snh, Path::new("bad.toml")).unwrap_err();
+    assert!(err.to_string().contains("material.model"), "{err}");
+
+    // More clusters than tets.
+    let (scene, prep) = load(&beam([2, 1, 1], ""));
+    let sub = build_subspace(&prep, &scene.spec, SubspaceKind::Skinning, 2, None, None, 0).unwrap();
+    let err = build_clusters(&prep, &sub, 1000, 0).unwrap_err();
+    assert!(err.to_string().contains("subspace.clusters"), "{err}");
+
+    // A basis that moves pinned vertices.
+    let free = DenseBasis {
+        columns: faer::Mat::<f64>::identity(
+            3 * prep.mesh.num_vertices(),
+            3 * prep.mesh.num_vertices(),
+        ),
+    };
+    let err = prep
+        .reduced_sim(
+            &scene.spec,
+            Arc::new(free),
+            &Clusters::per_tet(prep.mesh.num_tets()),
+        )
+        .err()
+        .expect("pinned vertices must be fixed by the basis");
+    assert!(err.to_string().contains("pinned vertex"), "{err}");
+}
