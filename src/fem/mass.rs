@@ -19,6 +19,16 @@ pub fn lumped_vertex_masses(mesh: &TetMesh, geom: &ElementGeometry, density: &[f
     m
 }
 
+/// The consistent element mass per corner pair (a, b): ρV/20 · (1 + δ_ab), times I₃ in 3D.
+pub fn consistent_element(density: f64, volume: f64) -> [[f64; 4]; 4] {
+    let c = density * volume / 20.0;
+    let mut x = [[c; 4]; 4];
+    for (a, row) in x.iter_mut().enumerate() {
+        row[a] = 2.0 * c;
+    }
+    x
+}
+
 /// Consistent mass matrix on `pattern`'s free DOFs.
 pub fn consistent_mass(
     pattern: &Arc<Pattern>,
@@ -26,16 +36,37 @@ pub fn consistent_mass(
     density: &[f64],
 ) -> BlockMatrix {
     pattern.assemble_matrix(geom.num_tets(), |t| {
-        let c = density[t] * geom.volume[t] / 20.0;
+        let x = consistent_element(density[t], geom.volume[t]);
         let mut me = ElementMatrix::zeros();
         for a in 0..4 {
             for b in 0..4 {
-                let w = if a == b { 2.0 * c } else { c };
                 for i in 0..3 {
-                    me[(3 * a + i, 3 * b + i)] = w;
+                    me[(3 * a + i, 3 * b + i)] = x[a][b];
                 }
             }
         }
         me
     })
+}
+
+/// Gravity on the lumped masses plus optional flat 3n loads; loads must be finite, 3 per vertex.
+pub fn external_forces(
+    vertex_mass: &[f64],
+    gravity: [f64; 3],
+    loads: Option<&[f64]>,
+) -> crate::error::Result<Vec<f64>> {
+    let mut f: Vec<f64> = vertex_mass
+        .iter()
+        .flat_map(|&m| [m * gravity[0], m * gravity[1], m * gravity[2]])
+        .collect();
+    if let Some(l) = loads {
+        if l.len() != f.len() || l.iter().any(|x| !x.is_finite()) {
+            return Err(crate::error::Error::param(
+                "force",
+                "loads must be finite, 3 per vertex",
+            ));
+        }
+        f.iter_mut().zip(l).for_each(|(f, l)| *f += l);
+    }
+    Ok(f)
 }

@@ -73,12 +73,7 @@ pub fn vertex_mass_operator(
                 .expect("diagonal triplets are valid")
         }
         MassKind::Consistent => assemble_scalar(mesh, |t| {
-            let c = density[t] * geom.volume[t] / 20.0;
-            let mut x = [[c; 4]; 4];
-            for (a, row) in x.iter_mut().enumerate() {
-                row[a] = 2.0 * c;
-            }
-            x
+            mass::consistent_element(density[t], geom.volume[t])
         }),
     }
 }

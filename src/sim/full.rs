@@ -177,18 +177,7 @@ impl FullSpaceSim {
         } else {
             None
         };
-        let mut f_ext = vec![0.0; 3 * n];
-        for v in 0..n {
-            for d in 0..3 {
-                f_ext[3 * v + d] = vertex_mass[v] * config.gravity[d];
-            }
-        }
-        if let Some(l) = loads {
-            if l.len() != 3 * n || l.iter().any(|f| !f.is_finite()) {
-                return Err(Error::param("force", "loads must be finite, 3 per vertex"));
-            }
-            f_ext.iter_mut().zip(l).for_each(|(f, l)| *f += l);
-        }
+        let f_ext = mass::external_forces(&vertex_mass, config.gravity, loads)?;
         let x: Vec<f64> = mesh.vertices.iter().flatten().copied().collect();
         let rest = x.clone();
         let model = ElasticModel::new(mesh, geometry, energy, lame);

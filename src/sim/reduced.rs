@@ -168,18 +168,7 @@ impl ReducedSim {
         let mass_r = basis.project_vertex_operator(mass_op.as_ref());
         let laplacian_r = basis.project_vertex_operator(arap_laplacian(mesh, &geom, &mu).as_ref());
         let vertex_mass = mass::lumped_vertex_masses(mesh, &geom, density);
-        let mut f_ext = vec![0.0; 3 * n];
-        for v in 0..n {
-            for d in 0..3 {
-                f_ext[3 * v + d] = vertex_mass[v] * config.gravity[d];
-            }
-        }
-        if let Some(l) = loads {
-            if l.len() != 3 * n || l.iter().any(|f| !f.is_finite()) {
-                return Err(Error::param("force", "loads must be finite, 3 per vertex"));
-            }
-            f_ext.iter_mut().zip(l).for_each(|(f, l)| *f += l);
-        }
+        let f_ext = mass::external_forces(&vertex_mass, config.gravity, loads)?;
         let f_r = basis.apply_transpose(&f_ext);
         let reduced_matrices_s = t1.elapsed().as_secs_f64();
 
