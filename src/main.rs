@@ -69,6 +69,9 @@ enum Command {
         /// Cache directory: a basis computed before for the same inputs is read, not recomputed.
         #[arg(long)]
         cache: Option<PathBuf>,
+        /// Write the basis: `.h5` (HDF5, feature `hdf5`) or the native format (any other name).
+        #[arg(long)]
+        out: Option<PathBuf>,
     },
     /// Reduced integrator against the full-space reference over a sweep of modes × clusters:
     /// a table (or JSON) of precompute, ms per step and max relative error, and a PNG.
@@ -109,6 +112,7 @@ fn modes(
     json: bool,
     reorient: bool,
     cache: Option<&Path>,
+    out: Option<&Path>,
 ) -> Result<()> {
     use romflex::subspace::{ModeKind, ModeOptions, compute_modes};
     let material = material.validated("")?;
@@ -134,8 +138,11 @@ fn modes(
         None => (compute_modes(mesh, &mats, &opts)?, false),
     };
     spinner.finish_and_clear();
+    if let Some(file) = out {
+        romflex::subspace::cache::save_modes(file, &m)?;
+    }
     let p = &m.pairs;
-    let out = json!({
+    let report = json!({
         "mesh": path,
         "vertices": mesh.num_vertices(),
         "tets": mesh.num_tets(),
@@ -151,9 +158,10 @@ fn modes(
             "eigensolve": p.eigensolve_s,
             "total": t0.elapsed().as_secs_f64(),
         },
+        "out": out,
     });
     if json {
-        println!("{out}");
+        println!("{report}");
     } else {
         println!(
             "{} {kind:?} modes of {} ({} vertices, {} tets)",
@@ -165,7 +173,7 @@ fn modes(
         for (j, (v, r)) in p.values.iter().zip(&p.residuals).enumerate() {
             println!("  {j:3}  λ = {v:<24e} residual {r:.1e}");
         }
-        println!("  seconds: {}", out["seconds"]);
+        println!("  seconds: {}", report["seconds"]);
     }
     Ok(())
 }
@@ -445,6 +453,7 @@ fn main() {
             json,
             reorient,
             cache,
+            out,
         } => {
             let material = romflex::fem::Material {
                 youngs,
@@ -459,6 +468,7 @@ fn main() {
                 json,
                 reorient,
                 cache.as_deref(),
+                out.as_deref(),
             )
         }
     };

@@ -321,3 +321,53 @@ fn bench_json_has_the_sweep_and_writes_a_plot() {
     assert!(v["full_ms_per_step"].as_f64().unwrap() > 0.0);
     assert!(std::fs::metadata(dir.join("p.png")).unwrap().len() > 1000);
 }
+
+#[test]
+fn modes_out_writes_a_basis_that_reads_back_bit_exactly() {
+    let dir = tmp("modes_out");
+    let mesh = romflex::mesh::generate::box_mesh([1.0, 0.3, 0.2], [6, 3, 2]).unwrap();
+    std::fs::write(
+        dir.join("b.mesh"),
+        romflex::mesh::io::medit::write(&mesh, None),
+    )
+    .unwrap();
+    let mut files = vec!["w.rfxm"];
+    if cfg!(feature = "hdf5") {
+        files.push("w.h5");
+    }
+    let mut bases = Vec::new();
+    for f in &files {
+        let (code, out, err) = romflex(
+            &[
+                "modes", "b.mesh", "--kind", "skinning", "-m", "4", "--out", f, "--json",
+            ],
+            &dir,
+        );
+        assert_eq!(code, 0, "{err}");
+        let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+        let m = romflex::subspace::cache::load_modes(&dir.join(f), mesh.num_vertices()).unwrap();
+        let json_vals: Vec<f64> = v["eigenvalues"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_f64().unwrap())
+            .collect();
+        // (serde_json's float parsing is correct to an ulp, not bit exact.)
+        for (a, b) in m.pairs.values.iter().zip(&json_vals) {
+            assert!((a - b).abs() <= 1e-14 * a.abs().max(1.0), "{f}: {a} vs {b}");
+        }
+        bases.push(m);
+    }
+    for m in &bases[1..] {
+        assert_eq!(
+            m.pairs.vectors, bases[0].pairs.vectors,
+            "formats agree bit for bit"
+        );
+        assert_eq!(m.dofs.free_vertices, bases[0].dofs.free_vertices);
+    }
+    if !cfg!(feature = "hdf5") {
+        let (code, _, err) = romflex(&["modes", "b.mesh", "-m", "2", "--out", "x.h5"], &dir);
+        assert_eq!(code, 1);
+        assert!(err.contains("hdf5"), "{err}");
+    }
+}

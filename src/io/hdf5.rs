@@ -115,3 +115,106 @@ pub fn read_trajectory(path: &Path) -> Result<Trajectory> {
     }
     Ok(Trajectory { rest, tets, frames })
 }
+
+/// Eigenmode bases, laid out for h5py: `/vectors` (m, rows) f64 — row j is mode j over the free
+/// DOFs —, `/eigenvalues` (m), `/residuals` (m), `/free_vertices` (u32), attributes `kind`
+/// (0 displacement, 1 skinning) and `shift`.
+pub fn write_modes_h5(path: &Path, modes: &crate::subspace::Modes) -> Result<()> {
+    let e = h5err(path);
+    let p = &modes.pairs;
+    let (n, m) = (p.vectors.nrows(), p.vectors.ncols());
+    let file = hdf5::File::create(path).map_err(&e)?;
+    let rows: Vec<f64> = (0..m)
+        .flat_map(|j| (0..n).map(move |i| p.vectors[(i, j)]))
+        .collect();
+    file.new_dataset_builder()
+        .with_data(&view(&rows, n))
+        .create("vectors")
+        .map_err(&e)?;
+    for (name, data) in [("eigenvalues", &p.values), ("residuals", &p.residuals)] {
+        file.new_dataset_builder()
+            .with_data(&data[..])
+            .create(name)
+            .map_err(&e)?;
+    }
+    file.new_dataset_builder()
+        .with_data(&modes.dofs.free_vertices[..])
+        .create("free_vertices")
+        .map_err(&e)?;
+    file.new_attr::<u8>()
+        .create("kind")
+        .and_then(|a| a.write_scalar(&(modes.kind as u8)))
+        .map_err(&e)?;
+    file.new_attr::<f64>()
+        .create("shift")
+        .and_then(|a| a.write_scalar(&p.shift))
+        .map_err(&e)?;
+    Ok(())
+}
+
+/// Reads a basis written by [`write_modes_h5`] for a mesh of `num_vertices` vertices.
+pub fn read_modes_h5(path: &Path, num_vertices: usize) -> Result<crate::subspace::Modes> {
+    use crate::subspace::ModeKind;
+    let e = h5err(path);
+    let bad = |msg: &str| Error::Parse {
+        file: path.to_path_buf(),
+        at: crate::error::Location::File,
+        msg: msg.into(),
+    };
+    let file = hdf5::File::open(path).map_err(&e)?;
+    let kind = match file
+        .attr("kind")
+        .and_then(|a| a.read_scalar::<u8>())
+        .map_err(&e)?
+    {
+        0 => ModeKind::Displacement,
+        1 => ModeKind::Skinning,
+        k => return Err(bad(&format!("unknown mode kind {k}"))),
+    };
+    let shift = file
+        .attr("shift")
+        .and_then(|a| a.read_scalar::<f64>())
+        .map_err(&e)?;
+    let vec_ds = file.dataset("vectors").map_err(&e)?;
+    let shape = vec_ds.shape();
+    let rows = vec_ds.read_raw::<f64>().map_err(&e)?;
+    let read = |name: &str| file.dataset(name).and_then(|d| d.read_raw::<f64>());
+    let values = read("eigenvalues").map_err(&e)?;
+    let residuals = read("residuals").map_err(&e)?;
+    let free = file
+        .dataset("free_vertices")
+        .and_then(|d| d.read_raw::<u32>())
+        .map_err(&e)?;
+    let per = if kind == ModeKind::Skinning { 1 } else { 3 };
+    let (m, n) = match shape[..] {
+        [m, n] => (m, n),
+        _ => return Err(bad("`vectors` must be 2-D (modes, rows)")),
+    };
+    if m == 0
+        || values.len() != m
+        || residuals.len() != m
+        || n != per * free.len()
+        || free.iter().any(|&v| v as usize >= num_vertices)
+    {
+        return Err(bad("sizes do not match each other or the mesh"));
+    }
+    if rows.iter().chain(&values).any(|v| !v.is_finite()) {
+        return Err(bad("contains a non-finite value"));
+    }
+    let mut pinned = vec![true; num_vertices];
+    free.iter().for_each(|&v| pinned[v as usize] = false);
+    Ok(crate::subspace::Modes {
+        kind,
+        pairs: crate::linalg::eigen::EigenPairs {
+            values,
+            vectors: faer::Mat::from_fn(n, m, |i, j| rows[j * n + i]),
+            residuals,
+            shift,
+            factorization_s: 0.0,
+            eigensolve_s: 0.0,
+            factor_len: 0,
+        },
+        assembly_s: 0.0,
+        dofs: crate::linalg::DofMap::from_pinned(&pinned),
+    })
+}

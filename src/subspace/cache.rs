@@ -186,3 +186,36 @@ pub fn compute_modes_cached(
     write_modes(&file, &modes)?;
     Ok((modes, false))
 }
+
+/// Writes a basis to `path`: HDF5 for `.h5` (feature `hdf5`), the native format otherwise.
+pub fn save_modes(path: &Path, modes: &Modes) -> Result<()> {
+    if is_h5(path) {
+        #[cfg(feature = "hdf5")]
+        return crate::io::hdf5::write_modes_h5(path, modes);
+        #[cfg(not(feature = "hdf5"))]
+        return Err(Error::Unsupported(format!(
+            "{}: HDF5 output needs romflex built with the `hdf5` feature",
+            path.display()
+        )));
+    }
+    write_modes(path, modes)
+}
+
+/// Reads a basis written by [`save_modes`] (format chosen by the extension, as there).
+pub fn load_modes(path: &Path, num_vertices: usize) -> Result<Modes> {
+    if is_h5(path) {
+        #[cfg(feature = "hdf5")]
+        return crate::io::hdf5::read_modes_h5(path, num_vertices);
+        #[cfg(not(feature = "hdf5"))]
+        return Err(Error::Unsupported(format!(
+            "{}: HDF5 input needs romflex built with the `hdf5` feature",
+            path.display()
+        )));
+    }
+    read_modes(path, num_vertices)
+}
+
+fn is_h5(path: &Path) -> bool {
+    path.extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("h5") || e.eq_ignore_ascii_case("hdf5"))
+}
