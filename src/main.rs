@@ -104,6 +104,7 @@ enum ModeKindArg {
     Displacement,
 }
 
+#[allow(clippy::too_many_arguments)] // one per CLI flag
 fn modes(
     path: &Path,
     kind: ModeKindArg,
