@@ -4,8 +4,8 @@
 
 use crate::error::{Error, Result};
 use crate::fem::{ElementGeometry, mass};
-use crate::scene::reduced::{build_clusters, build_subspace};
-use crate::scene::{Integrator, Prepared, Scene, SubspaceKind, prepare};
+use crate::scene::reduced::{build_clusters, build_subspace, full_space_run};
+use crate::scene::{Integrator, Scene, SubspaceKind, prepare};
 use faer::Mat;
 use serde::Serialize;
 use std::time::Instant;
@@ -37,27 +37,6 @@ pub struct SweepReport {
 fn median_ms(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
     v.get(v.len() / 2).copied().unwrap_or(0.0) * 1e3
-}
-
-/// Per-frame displacement of the full-space reference (3n × steps) and its step times.
-fn reference(prep: &Prepared, scene: &Scene) -> Result<(Mat<f64>, Vec<f64>, f64)> {
-    let t = Instant::now();
-    let mut full = prep.full_space_sim(&scene.spec)?;
-    let pre = t.elapsed().as_secs_f64();
-    let steps = scene.spec.solve.steps;
-    let n3 = 3 * prep.mesh.num_vertices();
-    let mut frames = Mat::<f64>::zeros(n3, steps);
-    let mut times = Vec::with_capacity(steps);
-    for s in 0..steps {
-        let t = Instant::now();
-        full.step()?;
-        times.push(t.elapsed().as_secs_f64());
-        let u = full.displacement();
-        for i in 0..n3 {
-            frames[(i, s)] = u[i];
-        }
-    }
-    Ok((frames, times, pre))
 }
 
 /// The largest per-frame relative M-norm error of `reduced` frames against `full` frames
@@ -116,8 +95,9 @@ pub fn sweep(
             .flat_map(|&m| [m; 3])
             .collect();
     progress("full-space reference");
-    let (full, full_times, full_pre) = reference(&prep, scene)?;
     let steps = spec.solve.steps;
+    let reference = full_space_run(&prep, spec, steps)?;
+    let full = &reference.frames;
     let cache = sub.cache.as_ref().map(|c| scene.resolve(c));
     let mut runs = Vec::new();
     for &m in modes {
@@ -128,7 +108,7 @@ pub fn sweep(
             sub.kind,
             m,
             cache.as_deref(),
-            Some(&full),
+            Some(full),
             steps,
         )?;
         for &r in clusters {
@@ -156,7 +136,7 @@ pub fn sweep(
                 clusters_used: sim.num_clusters(),
                 precompute_s,
                 ms_per_step: median_ms(times),
-                max_rel_error: max_relative_error(&full, &frames, &dof_mass),
+                max_rel_error: max_relative_error(full, &frames, &dof_mass),
                 mean_iterations: iters as f64 / steps as f64,
             });
         }
@@ -167,8 +147,8 @@ pub fn sweep(
         vertices: prep.mesh.num_vertices(),
         tets: prep.mesh.num_tets(),
         runs,
-        full_ms_per_step: median_ms(full_times),
-        full_precompute_s: full_pre,
+        full_ms_per_step: median_ms(reference.step_seconds),
+        full_precompute_s: reference.setup_s,
     })
 }
 

@@ -201,20 +201,13 @@ pub fn read_modes_h5(path: &Path, num_vertices: usize) -> Result<crate::subspace
     if rows.iter().chain(&values).any(|v| !v.is_finite()) {
         return Err(bad("contains a non-finite value"));
     }
-    let mut pinned = vec![true; num_vertices];
-    free.iter().for_each(|&v| pinned[v as usize] = false);
-    Ok(crate::subspace::Modes {
+    Ok(crate::subspace::Modes::from_stored(
         kind,
-        pairs: crate::linalg::eigen::EigenPairs {
-            values,
-            vectors: faer::Mat::from_fn(n, m, |i, j| rows[j * n + i]),
-            residuals,
-            shift,
-            factorization_s: 0.0,
-            eigensolve_s: 0.0,
-            factor_len: 0,
-        },
-        assembly_s: 0.0,
-        dofs: crate::linalg::DofMap::from_pinned(&pinned),
-    })
+        values,
+        faer::Mat::from_fn(n, m, |i, j| rows[j * n + i]),
+        residuals,
+        shift,
+        &free,
+        num_vertices,
+    ))
 }

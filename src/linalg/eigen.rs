@@ -93,28 +93,7 @@ fn dense_smallest(
         .map_err(|e| Error::Solver(format!("dense eigensolve failed: {e:?}")))?;
     let y = &basis * evd.U();
     let factorization_s = t0.elapsed().as_secs_f64();
-    let anorm = norm_1(a);
-    let mut vectors = Mat::<f64>::zeros(n, count);
-    let mut values = Vec::with_capacity(count);
-    let mut residuals = Vec::with_capacity(count);
-    for j in 0..count {
-        let x: Vec<f64> = (0..n).map(|i| y[(i, j)] / sqrt_b[i]).collect();
-        let ax = symmetric_mul(a, &x);
-        let lambda = x.iter().zip(&ax).map(|(p, q)| p * q).sum::<f64>();
-        let r = ax
-            .iter()
-            .zip(&x)
-            .zip(b)
-            .map(|((p, q), w)| (p - lambda * w * q).powi(2))
-            .sum::<f64>()
-            .sqrt();
-        let xn = x.iter().map(|v| v * v).sum::<f64>().sqrt();
-        for i in 0..n {
-            vectors[(i, j)] = x[i];
-        }
-        values.push(lambda);
-        residuals.push(r / (anorm * xn));
-    }
+    let (values, vectors, residuals) = refine(a, b, &sqrt_b, y.as_ref(), count);
     Ok(EigenPairs {
         values,
         residuals,
@@ -124,6 +103,50 @@ fn dense_smallest(
         eigensolve_s: t0.elapsed().as_secs_f64() - factorization_s,
         factor_len: 0,
     })
+}
+
+/// From the first `count` columns y of the scaled problem: x = L⁻ᵀ y B-normalized, λ refined as
+/// the Rayleigh quotient xᵀAx / xᵀBx, the relative residual ‖Ax − λBx‖ / (‖A‖‖x‖); ascending.
+fn refine(
+    a: SparseColMatRef<'_, usize, f64>,
+    b: &[f64],
+    sqrt_b: &[f64],
+    y: MatRef<'_, f64>,
+    count: usize,
+) -> (Vec<f64>, Mat<f64>, Vec<f64>) {
+    let n = a.nrows();
+    let anorm = norm_1(a);
+    let mut pairs: Vec<(f64, Vec<f64>, f64)> = (0..count)
+        .into_par_iter()
+        .map(|j| {
+            let mut x: Vec<f64> = (0..n).map(|i| y[(i, j)] / sqrt_b[i]).collect();
+            let bnorm = x.iter().zip(b).map(|(v, w)| v * v * w).sum::<f64>().sqrt();
+            x.iter_mut().for_each(|v| *v /= bnorm);
+            let ax = symmetric_mul(a, &x);
+            let lambda = x.iter().zip(&ax).map(|(p, q)| p * q).sum::<f64>();
+            let r = ax
+                .iter()
+                .zip(&x)
+                .zip(b)
+                .map(|((p, q), w)| (p - lambda * w * q).powi(2))
+                .sum::<f64>()
+                .sqrt();
+            let xn = x.iter().map(|v| v * v).sum::<f64>().sqrt();
+            (lambda, x, r / (anorm * xn))
+        })
+        .collect();
+    pairs.sort_by(|p, q| p.0.total_cmp(&q.0));
+    let mut vectors = Mat::<f64>::zeros(n, count);
+    for (j, p) in pairs.iter().enumerate() {
+        for i in 0..n {
+            vectors[(i, j)] = p.1[i];
+        }
+    }
+    (
+        pairs.iter().map(|p| p.0).collect(),
+        vectors,
+        pairs.iter().map(|p| p.2).collect(),
+    )
 }
 
 /// Lᵀ (A − σB)⁻¹ L with L = diag(√b), or with a linear constraint Cᵀx = 0 the same operator
@@ -420,37 +443,10 @@ pub fn smallest_eigenpairs(
         )));
     }
 
-    // x = L⁻ᵀ y; λ refined as the Rayleigh quotient xᵀAx / xᵀBx; sort ascending.
-    let anorm = norm_1(a);
-    let mut pairs: Vec<(f64, Vec<f64>, f64)> = (0..count)
-        .into_par_iter()
-        .map(|j| {
-            let mut x: Vec<f64> = (0..n).map(|i| y[(i, j)] / sqrt_b[i]).collect();
-            let bnorm = x.iter().zip(b).map(|(v, w)| v * v * w).sum::<f64>().sqrt();
-            x.iter_mut().for_each(|v| *v /= bnorm);
-            let ax = symmetric_mul(a, &x);
-            let lambda = x.iter().zip(&ax).map(|(p, q)| p * q).sum::<f64>();
-            let r = ax
-                .iter()
-                .zip(&x)
-                .zip(b)
-                .map(|((p, q), w)| (p - lambda * w * q).powi(2))
-                .sum::<f64>()
-                .sqrt();
-            let xn = x.iter().map(|v| v * v).sum::<f64>().sqrt();
-            (lambda, x, r / (anorm * xn))
-        })
-        .collect();
-    pairs.sort_by(|p, q| p.0.total_cmp(&q.0));
-    let mut vectors = Mat::<f64>::zeros(n, count);
-    for (j, p) in pairs.iter().enumerate() {
-        for i in 0..n {
-            vectors[(i, j)] = p.1[i];
-        }
-    }
+    let (values, vectors, residuals) = refine(a, b, &sqrt_b, y.as_ref(), count);
     Ok(EigenPairs {
-        values: pairs.iter().map(|p| p.0).collect(),
-        residuals: pairs.iter().map(|p| p.2).collect(),
+        values,
+        residuals,
         vectors,
         shift,
         factorization_s,

@@ -24,19 +24,36 @@ pub struct BuiltSubspace {
     pub from_cache: bool,
 }
 
-/// Full-space displacement snapshots (3n × steps) of the scene's own run, for POD.
-pub fn full_space_snapshots(prep: &Prepared, spec: &SceneSpec, steps: usize) -> Result<Mat<f64>> {
+/// A full-space run of a scene: per-step displacements (3n × steps), step times, setup time.
+pub struct FullRun {
+    pub frames: Mat<f64>,
+    pub step_seconds: Vec<f64>,
+    pub setup_s: f64,
+}
+
+/// Runs the scene's full-space integrator for `steps` steps, keeping every displacement: the
+/// snapshots of POD and the reference of error measurements.
+pub fn full_space_run(prep: &Prepared, spec: &SceneSpec, steps: usize) -> Result<FullRun> {
+    let t = Instant::now();
     let mut sim = prep.full_space_sim(spec)?;
+    let setup_s = t.elapsed().as_secs_f64();
     let n3 = 3 * prep.mesh.num_vertices();
-    let mut snaps = Mat::<f64>::zeros(n3, steps);
+    let mut frames = Mat::<f64>::zeros(n3, steps);
+    let mut step_seconds = Vec::with_capacity(steps);
     for s in 0..steps {
+        let t = Instant::now();
         sim.step()?;
+        step_seconds.push(t.elapsed().as_secs_f64());
         let u = sim.displacement();
         for i in 0..n3 {
-            snaps[(i, s)] = u[i];
+            frames[(i, s)] = u[i];
         }
     }
-    Ok(snaps)
+    Ok(FullRun {
+        frames,
+        step_seconds,
+        setup_s,
+    })
 }
 
 /// The subspace of kind `kind` with `modes` modes for this scene (pins included). POD uses
@@ -89,7 +106,7 @@ pub fn build_subspace(
     let snaps = match snapshots {
         Some(s) => s,
         None => {
-            owned = full_space_snapshots(prep, spec, snapshot_steps)?;
+            owned = full_space_run(prep, spec, snapshot_steps)?.frames;
             &owned
         }
     };

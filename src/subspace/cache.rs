@@ -9,8 +9,6 @@
 use super::{ModeKind, ModeOptions, Modes, compute_modes};
 use crate::error::{Error, Location, Result};
 use crate::fem::MaterialField;
-use crate::linalg::DofMap;
-use crate::linalg::eigen::EigenPairs;
 use crate::mesh::TetMesh;
 use faer::Mat;
 use std::path::{Path, PathBuf};
@@ -149,23 +147,16 @@ pub fn read_modes(path: &Path, num_vertices: usize) -> Result<Modes> {
     if free.iter().any(|&v| v as usize >= num_vertices) {
         return Err(err(0, "free vertex index out of range"));
     }
-    let mut pinned = vec![true; num_vertices];
-    free.iter().for_each(|&v| pinned[v as usize] = false);
     let vectors = Mat::<f64>::from_fn(n, m, |i, j| vecs[j * n + i]);
-    Ok(Modes {
+    Ok(Modes::from_stored(
         kind,
-        pairs: EigenPairs {
-            values,
-            vectors,
-            residuals,
-            shift,
-            factorization_s: 0.0,
-            eigensolve_s: 0.0,
-            factor_len: 0,
-        },
-        assembly_s: 0.0,
-        dofs: DofMap::from_pinned(&pinned),
-    })
+        values,
+        vectors,
+        residuals,
+        shift,
+        &free,
+        num_vertices,
+    ))
 }
 
 /// [`compute_modes`] through a cache directory: returns the modes and whether they were read

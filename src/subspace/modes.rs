@@ -115,6 +115,35 @@ impl Modes {
         DenseBasis { columns: cols }
     }
 
+    /// A basis read back from storage: `free` lists the vertices the vectors' rows belong to
+    /// (indices already checked against `num_vertices`); timings are zero.
+    pub fn from_stored(
+        kind: ModeKind,
+        values: Vec<f64>,
+        vectors: Mat<f64>,
+        residuals: Vec<f64>,
+        shift: f64,
+        free: &[u32],
+        num_vertices: usize,
+    ) -> Self {
+        let mut pinned = vec![true; num_vertices];
+        free.iter().for_each(|&v| pinned[v as usize] = false);
+        Modes {
+            kind,
+            pairs: EigenPairs {
+                values,
+                vectors,
+                residuals,
+                shift,
+                factorization_s: 0.0,
+                eigensolve_s: 0.0,
+                factor_len: 0,
+            },
+            assembly_s: 0.0,
+            dofs: DofMap::from_pinned(&pinned),
+        }
+    }
+
     /// The skinning basis (weights = the scalar eigenvectors; zero at pinned vertices).
     pub fn skinning_basis(&self, mesh: &TetMesh) -> SkinningBasis {
         SkinningBasis::new(
