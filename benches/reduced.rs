@@ -22,6 +22,8 @@ fn fish() {
         eprintln!("SKIP fish: {} not present", mesh.display());
         return;
     }
+    let rigged = Path::new(env!("CARGO_MANIFEST_DIR")).join("data/bench_fish_rig.toml");
+    let rig_scene = Scene::load(&rigged).unwrap();
     // Height (y extent) 7.572 → 1.
     let text = format!(
         r#"
@@ -50,7 +52,17 @@ clusters = 100
         mesh.display(),
         1.0 / (5.003239201264552 + 2.569047)
     );
-    let mut scene = Scene::from_str(&text, Path::new("fish.toml")).unwrap();
+    let scene = Scene::from_str(&text, Path::new("fish.toml")).unwrap();
+    run_fish("fish, gravity + pinned head", scene);
+    run_fish(
+        "fish, skeleton rig + swim animation (complementary dynamics)",
+        rig_scene,
+    );
+}
+
+/// Times the precompute phases and the steps of a fish scene (16 skinning modes, 100
+/// clusters).
+fn run_fish(label: &str, mut scene: Scene) {
     if let Some(d) = std::env::var("ROMFLEX_BENCH_ANDERSON")
         .ok()
         .and_then(|s| s.parse().ok())
@@ -80,20 +92,22 @@ clusters = 100
         .reduced_sim(&scene.spec, sub.basis.clone(), &clusters)
         .unwrap();
     let matrices_s = t3.elapsed().as_secs_f64();
-    let pre = modes_s + clusters_s + matrices_s;
+    let rig_s = prep.rig.as_ref().map_or(0.0, |r| r.seconds);
+    let pre = rig_s + modes_s + clusters_s + matrices_s;
     println!(
-        "fish: {} vertices, {} tets, k = {}, {} clusters (after splitting)",
+        "{label}: {} vertices, {} tets, k = {}, {} clusters (after splitting)",
         prep.mesh.num_vertices(),
         prep.mesh.num_tets(),
         sim.dim(),
         sim.num_clusters()
     );
     println!(
-        "  precompute {pre:.3} s = modes {modes_s:.3} + clusters {clusters_s:.3} + reduced matrices {matrices_s:.3} \
-         (gradient map {:.3}, projections {:.3}, factor {:.3}); mesh load {load_s:.3} s",
+        "  precompute {pre:.3} s = rig {rig_s:.3} + modes {modes_s:.3} + clusters {clusters_s:.3} + reduced matrices {matrices_s:.3} \
+         (gradient map {:.3}, projections {:.3}, factor {:.3}); mesh load {:.3} s",
         sim.precompute.gradient_map_s,
         sim.precompute.reduced_matrices_s,
-        sim.precompute.factorization_s
+        sim.precompute.factorization_s,
+        load_s - rig_s
     );
     let mut times = Vec::new();
     let mut iters = Vec::new();
@@ -101,7 +115,7 @@ clusters = 100
     let steps: usize = std::env::var("ROMFLEX_BENCH_STEPS")
         .ok()
         .and_then(|s| s.parse().ok())
-        .unwrap_or(300);
+        .unwrap_or(scene.spec.solve.steps);
     for _ in 0..steps {
         let t = Instant::now();
         let s = sim.step().unwrap();

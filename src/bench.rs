@@ -20,12 +20,18 @@ pub struct SweepRun {
     pub precompute_s: f64,
     pub ms_per_step: f64,
     pub max_rel_error: f64,
+    /// Space-time relative error (Σ_t ‖e_t‖²_M / Σ_t ‖u_t‖²_M)^½: not dominated by the frames
+    /// where an oscillating reference passes through zero.
+    pub trajectory_rel_error: f64,
     pub mean_iterations: f64,
 }
 
 #[derive(Debug, Clone, Serialize)]
 pub struct SweepReport {
     pub kind: SubspaceKind,
+    /// With a rig the errors are those of the secondary motion alone (the rig's part is the
+    /// same prescribed motion in both runs and would only dilute them).
+    pub rigged: bool,
     pub steps: usize,
     pub vertices: usize,
     pub tets: usize,
@@ -60,6 +66,18 @@ pub fn max_relative_error(full: &Mat<f64>, reduced: &Mat<f64>, dof_mass: &[f64])
             d.sqrt() / norms[s]
         })
         .fold(0.0, f64::max)
+}
+
+/// The space-time relative M-norm error of `reduced` frames against `full` frames.
+pub fn trajectory_relative_error(full: &Mat<f64>, reduced: &Mat<f64>, dof_mass: &[f64]) -> f64 {
+    let (mut err, mut size) = (0.0, 0.0);
+    for s in 0..full.ncols() {
+        for i in 0..full.nrows() {
+            err += dof_mass[i] * (reduced[(i, s)] - full[(i, s)]).powi(2);
+            size += dof_mass[i] * full[(i, s)].powi(2);
+        }
+    }
+    if size > 0.0 { (err / size).sqrt() } else { 0.0 }
 }
 
 /// Runs the sweep. The scene's `[subspace]` gives the kind (and seed, cache); `solve` gives the
@@ -124,7 +142,7 @@ pub fn sweep(
                 let t = Instant::now();
                 iters += sim.step()?.iterations;
                 times.push(t.elapsed().as_secs_f64());
-                let u = sim.displacement();
+                let u = sim.secondary_displacement();
                 for i in 0..u.len() {
                     frames[(i, s)] = u[i];
                 }
@@ -137,12 +155,14 @@ pub fn sweep(
                 precompute_s,
                 ms_per_step: median_ms(times),
                 max_rel_error: max_relative_error(full, &frames, &dof_mass),
+                trajectory_rel_error: trajectory_relative_error(full, &frames, &dof_mass),
                 mean_iterations: iters as f64 / steps as f64,
             });
         }
     }
     Ok(SweepReport {
         kind: sub.kind,
+        rigged: prep.rig.is_some(),
         steps,
         vertices: prep.mesh.num_vertices(),
         tets: prep.mesh.num_tets(),

@@ -11,6 +11,7 @@ pub mod fem;
 pub mod linalg;
 pub mod mesh;
 pub mod plot;
+pub mod rig;
 pub mod scene;
 pub mod sim;
 pub mod subspace;

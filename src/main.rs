@@ -197,25 +197,30 @@ fn bench(path: &Path, modes: &[usize], clusters: &[usize], plot: &Path, json: bo
             "{:?} subspace, {} vertices / {} tets, {} steps; full space: {:.3} ms per step",
             report.kind, report.vertices, report.tets, report.steps, report.full_ms_per_step
         );
+        if report.rigged {
+            println!("rigged scene: errors are those of the secondary motion");
+        }
         println!(
-            "{:>6} {:>9} {:>6} {:>14} {:>12} {:>14} {:>11}",
+            "{:>6} {:>9} {:>6} {:>14} {:>12} {:>14} {:>14} {:>11}",
             "modes",
             "clusters",
             "dim",
             "precompute s",
             "ms per step",
             "max rel error",
+            "traj rel error",
             "iterations"
         );
         for r in &report.runs {
             println!(
-                "{:>6} {:>9} {:>6} {:>14.3} {:>12.4} {:>14.3e} {:>11.1}",
+                "{:>6} {:>9} {:>6} {:>14.3} {:>12.4} {:>14.3e} {:>14.3e} {:>11.1}",
                 r.modes,
                 r.clusters_used,
                 r.dim,
                 r.precompute_s,
                 r.ms_per_step,
                 r.max_rel_error,
+                r.trajectory_rel_error,
                 r.mean_iterations
             );
         }

@@ -3,6 +3,7 @@
 
 use crate::error::{Error, Result};
 use crate::output::FrameWriter;
+use crate::rig::playback::RigPlayback;
 use crate::scene::reduced::{build_clusters, build_subspace};
 use crate::scene::{Integrator, Prepared, Scene, SceneSpec, SolveKind, prepare};
 use crate::sim::{FullSpaceSim, ReducedSim};
@@ -46,10 +47,11 @@ pub struct RunReport {
     pub warnings: Vec<String>,
 }
 
-/// Either integrator behind one interface.
+/// Either integrator (or a rig played alone) behind one interface.
 pub enum Simulator {
     Full(Box<FullSpaceSim>),
     Reduced(Box<ReducedSim>),
+    Rig(Box<RigPlayback>),
 }
 
 /// Iterations and convergence of one step, whichever integrator.
@@ -84,6 +86,13 @@ impl Simulator {
                     converged: st.converged,
                 })
             }
+            Simulator::Rig(s) => {
+                s.step();
+                Ok(StepSummary {
+                    iterations: 0,
+                    converged: true,
+                })
+            }
         }
     }
 
@@ -91,6 +100,7 @@ impl Simulator {
         match self {
             Simulator::Full(s) => s.time,
             Simulator::Reduced(s) => s.time,
+            Simulator::Rig(s) => s.time,
         }
     }
 
@@ -99,6 +109,7 @@ impl Simulator {
         match self {
             Simulator::Full(s) => Cow::Borrowed(&s.x),
             Simulator::Reduced(s) => Cow::Owned(s.positions()),
+            Simulator::Rig(s) => Cow::Owned(s.positions()),
         }
     }
 
@@ -106,6 +117,7 @@ impl Simulator {
         match self {
             Simulator::Full(s) => Cow::Borrowed(&s.v),
             Simulator::Reduced(s) => Cow::Owned(s.velocities()),
+            Simulator::Rig(s) => Cow::Owned(s.velocities()),
         }
     }
 
@@ -113,6 +125,17 @@ impl Simulator {
         match self {
             Simulator::Full(s) => s.displacement(),
             Simulator::Reduced(s) => s.displacement(),
+            Simulator::Rig(s) => s.displacement_at(s.time),
+        }
+    }
+
+    /// The secondary motion (the whole displacement when there is no rig; zero for a rig played
+    /// alone).
+    pub fn secondary_displacement(&self) -> Vec<f64> {
+        match self {
+            Simulator::Full(s) => s.secondary_displacement(),
+            Simulator::Reduced(s) => s.secondary_displacement(),
+            Simulator::Rig(s) => vec![0.0; s.positions().len()],
         }
     }
 }
@@ -124,6 +147,11 @@ pub fn build_simulator(
     prep: &Prepared,
 ) -> Result<(Simulator, Option<SubspaceReport>)> {
     let spec: &SceneSpec = &scene.spec;
+    if spec.rig_only() {
+        let rig = prep.rig.as_ref().expect("prepared: the scene has a rig");
+        let sim = RigPlayback::new(&prep.mesh, rig.rig.clone(), spec.solve.dt);
+        return Ok((Simulator::Rig(Box::new(sim)), None));
+    }
     match spec.solve.integrator {
         Integrator::Full => Ok((Simulator::Full(Box::new(prep.full_space_sim(spec)?)), None)),
         Integrator::Reduced => {
@@ -225,7 +253,9 @@ pub fn run_scene(
             "{unconverged} steps stopped at the iteration cap before converging"
         ));
     }
-    if spec.solve.integrator == Integrator::Full && spec.subspace.is_some() {
+    if spec.rig_only() && spec.subspace.is_some() {
+        warnings.push("[subspace] is ignored: the rig plays without secondary motion".into());
+    } else if spec.solve.integrator == Integrator::Full && spec.subspace.is_some() {
         warnings.push("[subspace] is ignored by the full-space integrator".into());
     }
     Ok(RunReport {

@@ -3,36 +3,20 @@
 
 use super::ElementGeometry;
 use super::mass;
-use crate::linalg::assembly::ElementMatrix;
 use crate::linalg::{DofMap, Pattern};
 use crate::mesh::TetMesh;
 use crate::sim::MassKind;
 use faer::sparse::{SparseColMat, Triplet};
 use std::sync::Arc;
 
-/// Assembles Σ_t (per-tet 4×4 block) on all vertices through the block machinery (one parallel,
-/// deterministic assembly path for every operator): element blocks X ⊗ I₃, then the block
-/// traces divided by 3.
+/// Assembles Σ_t (per-tet 4×4 block) on all vertices: one parallel, deterministic scalar
+/// assembly path for every vertex-level operator.
 fn assemble_scalar(
     mesh: &TetMesh,
     element: impl Fn(usize) -> [[f64; 4]; 4] + Sync,
 ) -> SparseColMat<usize, f64> {
-    let pattern = Pattern::new(mesh, DofMap::all_free(mesh.num_vertices()));
-    let blocks = pattern.assemble_matrix(mesh.num_tets(), |t| {
-        let x = element(t);
-        let mut e = ElementMatrix::zeros();
-        for a in 0..4 {
-            for b in 0..4 {
-                for d in 0..3 {
-                    e[(3 * a + d, 3 * b + d)] = x[a][b];
-                }
-            }
-        }
-        e
-    });
-    let mut l = blocks.block_traces();
-    l.val_mut().iter_mut().for_each(|v| *v /= 3.0);
-    l
+    Pattern::new(mesh, DofMap::all_free(mesh.num_vertices()))
+        .assemble_scalar(mesh.num_tets(), element)
 }
 
 /// L_ab = Σ_t 2 V_t μ_t g_a·g_b: the Hessian of Σ_t V_t μ_t ‖∇u_t‖² (ARAP's quadratic part).

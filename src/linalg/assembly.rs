@@ -293,6 +293,42 @@ impl Pattern {
         });
     }
 
+    /// Assembles a vertex-level (scalar, free vertices × free vertices) matrix Σ_t X_t from 4×4
+    /// element matrices `elem(t)` on the same vertex graph: 9× less work and memory than the
+    /// block path for operators of the form X ⊗ I₃ (Laplacians, mass).
+    pub fn assemble_scalar(
+        &self,
+        num_tets: usize,
+        elem: impl Fn(usize) -> [[f64; 4]; 4] + Sync,
+    ) -> faer::sparse::SparseColMat<usize, f64> {
+        assert_eq!(num_tets, self.slots.len(), "one element matrix per tet");
+        let elements: Vec<[[f64; 4]; 4]> = (0..num_tets).into_par_iter().map(&elem).collect();
+        let nf = self.dofs.num_free();
+        let mut values = vec![0.0; self.neighbours.len()];
+        let mut chunks: Vec<&mut [f64]> = Vec::with_capacity(nf);
+        let mut rest = values.as_mut_slice();
+        for j in 0..nf {
+            let (head, tail) = rest.split_at_mut(self.vptr[j + 1] - self.vptr[j]);
+            chunks.push(head);
+            rest = tail;
+        }
+        chunks.into_par_iter().enumerate().for_each(|(j, out)| {
+            let base = self.vptr[j];
+            for &(t, b) in &self.incidences[self.inc_ptr[j]..self.inc_ptr[j + 1]] {
+                let (t, b) = (t as usize, b as usize);
+                for a in 0..4 {
+                    let slot = self.slots[t][4 * a + b];
+                    if slot != u32::MAX {
+                        out[slot as usize - base] += elements[t][a][b];
+                    }
+                }
+            }
+        });
+        let row_idx: Vec<usize> = self.neighbours.iter().map(|&i| i as usize).collect();
+        let sym = SymbolicSparseColMat::new_checked(nf, nf, self.vptr.clone(), None, row_idx);
+        faer::sparse::SparseColMat::new(sym, values)
+    }
+
     /// Assembles Σ_t v_t into a free-DOF vector from element vectors `elem(t)`.
     pub fn assemble_vector(&self, elements: &[ElementVector]) -> Vec<f64> {
         assert_eq!(

@@ -180,6 +180,27 @@ pub fn range_inverse(
     Some((sym, k - keep.len()))
 }
 
+/// An orthonormal basis of the range of C (columns whose singular value exceeds `rel_tol` × the
+/// largest), by a thin SVD. A constraint Cᵀx = 0 with dependent columns (a rig whose bones'
+/// weights are dependent on a coarse mesh, or whose leak weight vanishes where a bone acts)
+/// is the same constraint as Qᵀx = 0, and Q keeps every Schur complement positive definite.
+pub fn orthonormal_range(c: &faer::Mat<f64>, rel_tol: f64) -> Option<faer::Mat<f64>> {
+    if c.ncols() == 0 {
+        return Some(c.clone());
+    }
+    let svd = c.thin_svd().ok()?;
+    let sv = svd.S();
+    let top = (0..sv.dim()).map(|i| sv[i]).fold(0.0f64, f64::max);
+    if !(top.is_finite() && top > 0.0) {
+        return None;
+    }
+    let keep: Vec<usize> = (0..sv.dim()).filter(|&i| sv[i] > rel_tol * top).collect();
+    let u = svd.U();
+    Some(faer::Mat::from_fn(c.nrows(), keep.len(), |i, j| {
+        u[(i, keep[j])]
+    }))
+}
+
 /// A B on one thread: small dense products whose result must not depend on the thread count.
 pub fn mul_seq(a: faer::MatRef<'_, f64>, b: faer::MatRef<'_, f64>) -> faer::Mat<f64> {
     let mut out = faer::Mat::<f64>::zeros(a.nrows(), b.ncols());

@@ -1,11 +1,14 @@
 //! Turns a scene description into the concrete inputs of a simulator: mesh, per-tet
 //! materials, pinned vertices, loads and initial velocities.
 
-use super::{Scene, SelectSpec, spec::Axis};
+use super::{RigSpec, Scene, SelectSpec, spec::Axis};
 use crate::error::{Error, Location, Result};
 use crate::fem::{Material, MaterialField};
 use crate::mesh::io::{LoadedMesh, load_mesh};
 use crate::mesh::{TetMesh, ValidationOptions, ValidationReport, generate, validate};
+use crate::rig::animation::pivot_rotation;
+use crate::rig::{Animation, Rig, Track, diffusion, fast_cody};
+use faer::Mat;
 use std::path::Path;
 
 pub struct Prepared {
@@ -18,6 +21,16 @@ pub struct Prepared {
     /// Flat 3n initial velocity.
     pub velocity: Vec<f64>,
     pub validation: ValidationReport,
+    pub rig: Option<PreparedRig>,
+}
+
+/// The scene's rig on the mesh, and the momentum-leak weights D of its secondary motion (one
+/// per vertex; built only when there is secondary motion).
+pub struct PreparedRig {
+    pub rig: Rig,
+    pub leak: Vec<f64>,
+    /// Seconds spent reading the rig, carrying its weights to the mesh and building D.
+    pub seconds: f64,
 }
 
 impl Prepared {
@@ -32,6 +45,9 @@ impl Prepared {
             Some(&self.loads),
             spec.sim_config(),
         )?;
+        if let Some(r) = &self.rig {
+            sim.set_rig(&self.mesh, &r.rig, &r.leak)?;
+        }
         sim.set_velocity(&self.velocity)?;
         Ok(sim)
     }
@@ -176,6 +192,10 @@ fn prepare_inner(scene: &Scene) -> Result<Prepared> {
             }
         }
     }
+    let rig = match &spec.rig {
+        Some(r) => Some(prepare_rig(scene, &mesh, r)?),
+        None => None,
+    };
     Ok(Prepared {
         mesh,
         labels,
@@ -184,6 +204,78 @@ fn prepare_inner(scene: &Scene) -> Result<Prepared> {
         loads,
         velocity,
         validation,
+        rig,
+    })
+}
+
+/// The rig on the (scaled) mesh: fast_cody weights carried from its surface, or scene bones
+/// whose regions fix one-hot weights, harmonic in between (a partition of unity).
+fn prepare_rig(scene: &Scene, mesh: &TetMesh, spec: &RigSpec) -> Result<PreparedRig> {
+    let t0 = std::time::Instant::now();
+    let diffusion = diffusion::Diffusion::new(mesh)?;
+    let frame_dt = spec.frame_dt.unwrap_or(scene.spec.solve.dt);
+    let rig = if let (Some(rig_file), Some(anim_file)) = (&spec.fast_cody, &spec.animation) {
+        let scale = scene.spec.mesh.scale;
+        let surface = fast_cody::read_rig(&scene.resolve(rig_file))?;
+        let animation = fast_cody::read_animation(
+            &scene.resolve(anim_file),
+            &surface,
+            frame_dt,
+            scale,
+            spec.looping,
+        )?;
+        let weights = fast_cody::transfer_weights(mesh, &diffusion, &surface, scale)?;
+        Rig::new(mesh, weights, animation)?
+    } else {
+        let n = mesh.num_vertices();
+        let b = spec.bone.len();
+        let mut fixed = vec![false; n];
+        let mut values = Mat::<f64>::zeros(n, b);
+        let mut tracks = Vec::with_capacity(b);
+        for (k, bone) in spec.bone.iter().enumerate() {
+            let mut hits = 0;
+            for (v, p) in mesh.vertices.iter().enumerate() {
+                let inside =
+                    (0..3).all(|d| p[d] >= bone.region.min[d] && p[d] <= bone.region.max[d]);
+                if inside {
+                    if fixed[v] {
+                        return Err(Error::Scene {
+                            file: scene.file.clone(),
+                            msg: format!("rig.bone[{k}].region overlaps another bone's region"),
+                        });
+                    }
+                    fixed[v] = true;
+                    values[(v, k)] = 1.0;
+                    hits += 1;
+                }
+            }
+            if hits == 0 {
+                return Err(Error::Scene {
+                    file: scene.file.clone(),
+                    msg: format!("rig.bone[{k}].region contains no vertex"),
+                });
+            }
+            tracks.push(Track {
+                times: bone.key.iter().map(|k| k.time).collect(),
+                poses: bone
+                    .key
+                    .iter()
+                    .map(|k| pivot_rotation(k.rotation, k.translation, bone.pivot))
+                    .collect(),
+            });
+        }
+        let weights = diffusion.diffuse(&fixed, &values, None)?;
+        Rig::new(mesh, weights, Animation::new(tracks, spec.looping)?)?
+    };
+    let leak = if !spec.secondary || !spec.leak {
+        vec![1.0; mesh.num_vertices()]
+    } else {
+        diffusion.momentum_leak(spec.leak_length * mesh.diameter())?
+    };
+    Ok(PreparedRig {
+        rig,
+        leak,
+        seconds: t0.elapsed().as_secs_f64(),
     })
 }
 

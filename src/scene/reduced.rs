@@ -8,7 +8,7 @@ use crate::error::{Error, Result};
 use crate::fem::{ElementGeometry, mass};
 use crate::sim::ReducedSim;
 use crate::subspace::cache::compute_modes_cached;
-use crate::subspace::{ModeKind, ModeOptions, Subspace, compute_modes, pod::pod};
+use crate::subspace::{ModeKind, ModeOptions, RigOrthogonality, Subspace, compute_modes, pod::pod};
 use faer::Mat;
 use std::path::Path;
 use std::sync::Arc;
@@ -24,7 +24,8 @@ pub struct BuiltSubspace {
     pub from_cache: bool,
 }
 
-/// A full-space run of a scene: per-step displacements (3n × steps), step times, setup time.
+/// A full-space run of a scene: per-step displacements (3n × steps; with a rig, the secondary
+/// motion, the rig's part being prescribed), step times, setup time.
 pub struct FullRun {
     pub frames: Mat<f64>,
     pub step_seconds: Vec<f64>,
@@ -44,7 +45,7 @@ pub fn full_space_run(prep: &Prepared, spec: &SceneSpec, steps: usize) -> Result
         let t = Instant::now();
         sim.step()?;
         step_seconds.push(t.elapsed().as_secs_f64());
-        let u = sim.displacement();
+        let u = sim.secondary_displacement();
         for i in 0..n3 {
             frames[(i, s)] = u[i];
         }
@@ -80,7 +81,10 @@ pub fn build_subspace(
             kind: mk,
             count: modes,
             pinned,
-            rig: None,
+            rig: prep.rig.as_ref().map(|r| RigOrthogonality {
+                handle_weights: r.rig.weights.clone(),
+                leak_weight: r.leak.clone(),
+            }),
         };
         let (m, from_cache) = match cache {
             Some(dir) => {
@@ -164,6 +168,7 @@ impl Prepared {
             clusters,
             Some(&self.loads),
             Some(&self.pinned),
+            self.rig.as_ref().map(|r| &r.rig),
             spec.sim_config(),
         )?;
         if self.velocity.iter().any(|&v| v != 0.0) {

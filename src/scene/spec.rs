@@ -23,6 +23,69 @@ pub struct SceneSpec {
     pub output: OutputSpec,
     /// The subspace of the reduced integrator (read only when `solve.integrator = "reduced"`).
     pub subspace: Option<SubspaceSpec>,
+    /// An animated rig: the body follows it, with secondary motion (complementary dynamics).
+    pub rig: Option<RigSpec>,
+}
+
+/// A rig from a fast_cody / rigrats JSON pair, or bones given here. Its animation drives the
+/// body; the simulation adds the secondary motion the rig cannot make (J ᵀ M D u^c = 0).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RigSpec {
+    /// Rig JSON: surface vertices `V`, weights `W`, rest bone transforms `p0` (file units;
+    /// `mesh.scale` applies to it too).
+    pub fast_cody: Option<PathBuf>,
+    /// Animation JSON: `P`, per frame and bone the world transform [R | t].
+    pub animation: Option<PathBuf>,
+    /// Seconds per animation frame (default `solve.dt`: one frame per step, as fast_cody).
+    pub frame_dt: Option<f64>,
+    /// Repeat the animation (the last frame blends back into the first; a cycle whose root
+    /// travels, like a swim, then jumps back at the wrap).
+    #[serde(default, rename = "loop")]
+    pub looping: bool,
+    /// Bones defined in the scene (instead of `fast_cody`).
+    #[serde(default)]
+    pub bone: Vec<BoneSpec>,
+    /// Momentum-leak weight D = 1 − (diffused boundary indicator); false: D = I.
+    #[serde(default = "yes")]
+    pub leak: bool,
+    /// Diffusion length of D, as a fraction of the mesh diameter.
+    #[serde(default = "default_leak_length")]
+    pub leak_length: f64,
+    /// false: play the rig alone (no secondary motion, nothing else is built).
+    #[serde(default = "yes")]
+    pub secondary: bool,
+}
+
+fn yes() -> bool {
+    true
+}
+
+fn default_leak_length() -> f64 {
+    0.05
+}
+
+/// A bone: the vertices inside `region` follow it alone; weights elsewhere are harmonic.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BoneSpec {
+    pub region: AabbSpec,
+    /// The point the keys' rotations turn about.
+    #[serde(default)]
+    pub pivot: [f64; 3],
+    pub key: Vec<KeySpec>,
+}
+
+/// The bone's transform at `time`: rotation (axis × angle, radians) about the pivot, then
+/// translation.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct KeySpec {
+    pub time: f64,
+    #[serde(default)]
+    pub rotation: [f64; 3],
+    #[serde(default)]
+    pub translation: [f64; 3],
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -370,7 +433,7 @@ impl SceneSpec {
                 "a static solve needs at least one [[pin]]",
             ));
         }
-        if self.solve.integrator == Integrator::Reduced {
+        if self.solve.integrator == Integrator::Reduced && !self.rig_only() {
             let Some(sub) = &self.subspace else {
                 return Err(Error::param(
                     "subspace",
@@ -411,6 +474,9 @@ impl SceneSpec {
                 return Err(Error::param("subspace.snapshot_steps", "must be ≥ 1"));
             }
         }
+        if let Some(rig) = &self.rig {
+            self.validate_rig(rig)?;
+        }
         if self.output.every == 0 {
             return Err(Error::param("output.every", "must be ≥ 1"));
         }
@@ -418,6 +484,78 @@ impl SceneSpec {
             return Err(Error::param(
                 "output.formats",
                 "`h5` needs romflex built with the `hdf5` feature",
+            ));
+        }
+        Ok(())
+    }
+
+    /// The scene plays a rig without secondary motion: no integrator runs.
+    pub fn rig_only(&self) -> bool {
+        self.rig.as_ref().is_some_and(|r| !r.secondary)
+    }
+
+    fn validate_rig(&self, rig: &RigSpec) -> Result<()> {
+        match (&rig.fast_cody, &rig.animation, rig.bone.is_empty()) {
+            (Some(_), Some(_), true) => {}
+            (None, None, false) => {}
+            (Some(_), None, _) | (None, Some(_), _) => {
+                return Err(Error::param(
+                    "rig",
+                    "`fast_cody` and `animation` go together",
+                ));
+            }
+            _ => {
+                return Err(Error::param(
+                    "rig",
+                    "give either `fast_cody` + `animation` or [[rig.bone]] entries",
+                ));
+            }
+        }
+        if let Some(f) = rig.frame_dt {
+            require_positive("rig.frame_dt", f)?;
+        }
+        require_positive("rig.leak_length", rig.leak_length)?;
+        for (i, b) in rig.bone.iter().enumerate() {
+            let ctx = format!("rig.bone[{i}]");
+            for d in 0..3 {
+                require_finite(&format!("{ctx}.region"), b.region.min[d])?;
+                require_finite(&format!("{ctx}.region"), b.region.max[d])?;
+                require_finite(&format!("{ctx}.pivot"), b.pivot[d])?;
+            }
+            if b.key.is_empty() {
+                return Err(Error::param(&ctx, "needs at least one [[rig.bone.key]]"));
+            }
+            for (j, k) in b.key.iter().enumerate() {
+                let kc = format!("{ctx}.key[{j}]");
+                require_finite(&format!("{kc}.time"), k.time)?;
+                for d in 0..3 {
+                    require_finite(&format!("{kc}.rotation"), k.rotation[d])?;
+                    require_finite(&format!("{kc}.translation"), k.translation[d])?;
+                }
+                if j > 0 && k.time <= b.key[j - 1].time {
+                    return Err(Error::param(&kc, "key times must increase"));
+                }
+            }
+        }
+        if !self.pin.is_empty() {
+            return Err(Error::param(
+                "pin",
+                "a rigged body is driven by its rig: pins are not supported with [rig]",
+            ));
+        }
+        if self.solve.kind == SolveKind::Static {
+            return Err(Error::param("solve.kind", "a rig needs a dynamic solve"));
+        }
+        if rig.secondary
+            && self.solve.integrator == Integrator::Reduced
+            && self
+                .subspace
+                .as_ref()
+                .is_some_and(|s| s.kind != SubspaceKind::Skinning)
+        {
+            return Err(Error::param(
+                "subspace.kind",
+                "a rig's secondary motion lives in rig-orthogonal skinning eigenmodes (kind = \"skinning\")",
             ));
         }
         Ok(())

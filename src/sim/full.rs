@@ -6,12 +6,23 @@
 //! without the inertia and damping terms. Newton with PSD-projected element Hessians, backtracking
 //! (Armijo) line search, and convergence on the Newton decrement. Pinned vertices are eliminated;
 //! the sparse Cholesky's symbolic analysis is done once and reused by every iteration and step.
+//!
+//! **Complementary dynamics** (with a rig, [`FullSpaceSim::set_rig`]): x = X + J p(t) + u^c with
+//! the rig part prescribed and the secondary motion constrained by Cᵀu^c = 0, C = D M J (the
+//! rig's momentum, leak-weighted, is not the secondary motion's to change). Each Newton step
+//! solves the KKT system by the range-space method: d₀ = −H⁻¹g, Y = H⁻¹C (12 solves per bone
+//! with the same factor), d = d₀ − Y (CᵀY)⁻¹ Cᵀd₀, which is the minimizer of the Newton model
+//! on the constraint set, so the line search and the decrement work unchanged.
 
 use crate::error::{Error, Result};
 use crate::fem::{ElasticModel, ElementGeometry, EnergyModel, Lame, mass, stiffness_matrix};
 use crate::linalg::assembly::ElementMatrix;
+use crate::linalg::small::orthonormal_range;
 use crate::linalg::{BlockMatrix, DofMap, Pattern, SparseCholesky};
 use crate::mesh::TetMesh;
+use crate::rig::{Animation, Rig, pose_to_coordinates};
+use crate::subspace::{SkinningBasis, Subspace};
+use faer::Mat;
 use rayon::prelude::*;
 use std::sync::Arc;
 
@@ -118,7 +129,17 @@ pub struct FullSpaceSim {
     hessian: BlockMatrix,
     element_buffer: Vec<ElementMatrix>,
     rest: Vec<f64>,
+    rig: Option<FullRig>,
     pub time: f64,
+}
+
+/// The rig of a complementary-dynamics run: J, the constraint C = D M J (as an orthonormal
+/// basis of its range), the animation that drives it and the current rig coordinates.
+struct FullRig {
+    jacobian: SkinningBasis,
+    constraint: Mat<f64>,
+    animation: Animation,
+    p: Vec<f64>,
 }
 
 impl FullSpaceSim {
@@ -199,8 +220,77 @@ impl FullSpaceSim {
             hessian,
             element_buffer: Vec::new(),
             rest,
+            rig: None,
             time: 0.0,
         })
+    }
+
+    /// Turns the run into complementary dynamics on `rig` with momentum-leak weights `leak` (D,
+    /// one per vertex; all ones for D = I). The body starts at the rig's pose at t = 0, at rest.
+    pub fn set_rig(&mut self, mesh: &TetMesh, rig: &Rig, leak: &[f64]) -> Result<()> {
+        let n = self.x.len() / 3;
+        let jacobian = rig.jacobian(mesh);
+        if jacobian.num_vertices() != n || leak.len() != n {
+            return Err(Error::param("rig", "the rig does not match the mesh"));
+        }
+        if self.pattern.dofs.num_free() != n {
+            return Err(Error::param(
+                "pin",
+                "pins and a rig together are not supported (the rig drives the body)",
+            ));
+        }
+        if leak.iter().any(|d| !(d.is_finite() && *d >= 0.0)) {
+            return Err(Error::param(
+                "rig.leak",
+                "D must be finite and non-negative",
+            ));
+        }
+        let p = rig_coordinates(&rig.animation, 0.0, jacobian.dim())?;
+        let b12 = jacobian.dim();
+        let mut dmj = Mat::<f64>::zeros(3 * n, b12);
+        let mut unit = vec![0.0; b12];
+        for j in 0..b12 {
+            unit.fill(0.0);
+            unit[j] = 1.0;
+            let mj = self.mass_times(&jacobian.apply(&unit));
+            for i in 0..3 * n {
+                dmj[(i, j)] = leak[i / 3] * mj[i];
+            }
+        }
+        let constraint = orthonormal_range(&dmj, crate::subspace::modes::CONSTRAINT_RANK_TOL)
+            .ok_or_else(|| {
+                Error::param(
+                    "rig",
+                    "the rig constraint vanishes (D is zero wherever the rig acts)",
+                )
+            })?;
+        let ur = jacobian.apply(&p);
+        for i in 0..self.x.len() {
+            self.x[i] = self.rest[i] + ur[i];
+        }
+        self.v.fill(0.0);
+        self.rig = Some(FullRig {
+            jacobian,
+            constraint,
+            animation: rig.animation.clone(),
+            p,
+        });
+        Ok(())
+    }
+
+    /// The secondary motion u^c = x − X − J p (the whole displacement without a rig).
+    pub fn secondary_displacement(&self) -> Vec<f64> {
+        let mut u = self.displacement();
+        if let Some(rig) = &self.rig {
+            let ur = rig.jacobian.apply(&rig.p);
+            u.iter_mut().zip(&ur).for_each(|(a, b)| *a -= b);
+        }
+        u
+    }
+
+    /// An orthonormal basis of the range of the constraint matrix D M J, when rigged.
+    pub fn rig_constraint(&self) -> Option<&Mat<f64>> {
+        self.rig.as_ref().map(|r| &r.constraint)
     }
 
     pub fn dofs(&self) -> &DofMap {
@@ -264,7 +354,19 @@ impl FullSpaceSim {
         let vn = dofs.restrict(&self.v);
         let x_tilde: Vec<f64> = xn.iter().zip(&vn).map(|(x, v)| x + h * v).collect();
         let mut y = x_tilde.clone();
+        let mut p_next = None;
+        if let Some(rig) = &self.rig {
+            // Start on the constraint set: the previous secondary motion on the new rig pose.
+            let pn = rig_coordinates(&rig.animation, self.time + h, rig.p.len())?;
+            let dp: Vec<f64> = pn.iter().zip(&rig.p).map(|(a, b)| a - b).collect();
+            let du = rig.jacobian.apply(&dp);
+            y = xn.iter().zip(&du).map(|(x, d)| x + d).collect();
+            p_next = Some(pn);
+        }
         let stats = self.minimize(&mut y, Some((&x_tilde, &xn)))?;
+        if let (Some(rig), Some(pn)) = (&mut self.rig, p_next) {
+            rig.p = pn;
+        }
         let dofs = &self.pattern.dofs;
         let v_new: Vec<f64> = y.iter().zip(&xn).map(|(a, b)| (a - b) / h).collect();
         dofs.scatter_into(&y, &mut self.x);
@@ -384,6 +486,9 @@ impl FullSpaceSim {
                 .as_mut()
                 .expect("factored above")
                 .solve_in_place(&mut dir)?;
+            if self.rig.is_some() {
+                self.project_on_constraint(&mut dir)?;
+            }
             stats.linear_solve_s += t.elapsed().as_secs_f64();
             // Roundoff floor of the gradient: the summed terms' magnitudes plus the rounding of
             // the positions themselves propagated through the Hessian (|H|·|y|). A decrement
@@ -437,6 +542,45 @@ impl FullSpaceSim {
             *y = trial;
         }
         Ok(stats)
+    }
+
+    /// d ← d − Y (CᵀY)⁻¹ Cᵀd with Y = H⁻¹C (the current factor): the Newton step restricted to
+    /// Cᵀd = 0.
+    fn project_on_constraint(&mut self, dir: &mut [f64]) -> Result<()> {
+        use faer::linalg::solvers::Solve;
+        let (rig, chol) = (
+            self.rig.as_ref().expect("called with a rig"),
+            self.chol.as_mut().expect("factored"),
+        );
+        let c = &rig.constraint;
+        let (rows, cols) = (c.nrows(), c.ncols());
+        let mut y = c.clone();
+        let mut col = vec![0.0; rows];
+        for j in 0..cols {
+            col.iter_mut()
+                .zip(y.col(j).iter())
+                .for_each(|(a, b)| *a = *b);
+            chol.solve_in_place(&mut col)?;
+            y.col_mut(j).iter_mut().zip(&col).for_each(|(a, b)| *a = *b);
+        }
+        let s = crate::linalg::small::mul_seq(c.transpose(), y.as_ref());
+        let ctd = Mat::<f64>::from_fn(cols, 1, |j, _| {
+            c.col(j).iter().zip(dir.iter()).map(|(a, b)| a * b).sum()
+        });
+        let lambda = s
+            .llt(faer::Side::Lower)
+            .map_err(|_| {
+                Error::Solver(
+                    "the rig constraint is rank deficient (bones whose weights are dependent on                      this mesh)"
+                        .into(),
+                )
+            })?
+            .solve(&ctd);
+        let corr = crate::linalg::small::mul_seq(y.as_ref(), lambda.as_ref());
+        dir.iter_mut()
+            .zip(corr.col(0).iter())
+            .for_each(|(d, c)| *d -= c);
+        Ok(())
     }
 
     /// Assembles the Hessian of Φ at `full` into `self.hessian`.
@@ -500,6 +644,18 @@ impl FullSpaceSim {
     pub fn pattern(&self) -> &Arc<Pattern> {
         &self.pattern
     }
+}
+
+/// The rig's coordinates at time t, checked finite.
+fn rig_coordinates(animation: &Animation, t: f64, len: usize) -> Result<Vec<f64>> {
+    let p = pose_to_coordinates(&animation.pose_at(t));
+    if p.len() != len || p.iter().any(|v| !v.is_finite()) {
+        return Err(Error::param(
+            "rig animation",
+            format!("the pose at t = {t} is not finite or has the wrong number of bones"),
+        ));
+    }
+    Ok(p)
 }
 
 /// Roundoff in the gradient is taken as this many ulps of the summed magnitudes; a decrement

@@ -19,6 +19,16 @@
 //! the polar rotation of F̄_c (the V μ-weighted mean), so each iteration decreases the objective.
 //! The energy itself is also reduced: E_c(z) = ½zᵀL_r z + 2 Σ_c W_c (tr F̄_c − Σσ(F̄_c)) with
 //! W_c = Σ_{t∈c} V_tμ_t and σ the signed singular values.
+//!
+//! **Rigs (complementary dynamics).** With a rig the displacement is u = J p + B z: the rig part
+//! J p is prescribed (p(t) from the animation), B z is the secondary motion. The objective above
+//! is the same in the full u, so the rig enters through three precomputed couplings: the
+//! inertial BᵀMJ (k × 12b), the ARAP BᵀLJ (k × 12b) and the rig's gradient map S_J (9r × 12b,
+//! Kronecker-structured like a skinning basis, since J is one). Per step they add
+//! −BᵀMJ[h⁻²(p_{n+1} − p_n − h ṗ_n) + αh⁻¹(p_{n+1} − p_n)] − BᵀLJ p_{n+1} to the right-hand side
+//! and the constant S_J p_{n+1} to every cluster's gradient — O(k·b + r·b) work, so a rigged
+//! step costs what an unrigged one does. For a rig-orthogonal basis (JᵀMDB = 0) with D = I the
+//! inertial coupling vanishes.
 
 use super::SimConfig;
 use super::anderson::Anderson;
@@ -34,7 +44,8 @@ use crate::linalg::small::{mul_seq, polar_rotation_near, range_inverse, signed_s
 /// solve ill-conditioned: their coordinates absorb roundoff that then shows in the motion.
 const RANGE_TOL: f64 = 1e-8;
 use crate::mesh::TetMesh;
-use crate::subspace::Subspace;
+use crate::rig::{Animation, Rig, pose_to_coordinates};
+use crate::subspace::{SkinningBasis, Subspace};
 use faer::sparse::SparseColMat;
 use faer::{Accum, Mat, Par};
 use nalgebra::Matrix3;
@@ -82,8 +93,27 @@ pub struct ReducedSim {
     pub z: Vec<f64>,
     pub zdot: Vec<f64>,
     rotations: Vec<Matrix3<f64>>,
+    rig: Option<RigCoupling>,
     pub time: f64,
     pub precompute: ReducedPrecompute,
+}
+
+/// The rig's couplings and state (see the module notes).
+struct RigCoupling {
+    jacobian: SkinningBasis,
+    /// BᵀMJ and BᵀLJ (k × 12b); JᵀMJ and JᵀLJ (12b × 12b) for energies.
+    mass_coupling: Mat<f64>,
+    stiffness_coupling: Mat<f64>,
+    rig_mass: Mat<f64>,
+    rig_laplacian: Mat<f64>,
+    map: GradientMap,
+    /// Drives p: p_{n+1} = the coordinates of the pose at t_{n+1}.
+    animation: Animation,
+    /// S_J p_{n+1}: every cluster's gradient offset during the step (9r).
+    offsets: Vec<f64>,
+    p: Vec<f64>,
+    p_dot: Vec<f64>,
+    p_next: Vec<f64>,
 }
 
 /// How the global step maps y = (2W) vec(R − I) to z = z_b + A⁻¹ Sᵀ y (see the module notes).
@@ -108,7 +138,8 @@ struct BlockScratch {
 impl ReducedSim {
     /// `lame` gives μ per tet (λ is not used by ARAP); `loads` is a flat 3n force added to
     /// gravity; `pinned` vertices must be fixed by the basis itself (B vanishes there), which is
-    /// checked.
+    /// checked. With a `rig` the basis is the secondary motion on top of the rig's animation,
+    /// which starts at its pose at t = 0 with the body at rest.
     #[allow(clippy::too_many_arguments)]
     pub fn new(
         mesh: &TetMesh,
@@ -118,6 +149,7 @@ impl ReducedSim {
         clusters: &Clusters,
         loads: Option<&[f64]>,
         pinned: Option<&[bool]>,
+        rig: Option<&Rig>,
         config: SimConfig,
     ) -> Result<Self> {
         config.validate()?;
@@ -161,12 +193,43 @@ impl ReducedSim {
         let avg = clusters.averaging_operator(&stiffness_volume)?;
         let r = avg.num_clusters();
         let map = GradientMap::new(mesh, &geom, basis.as_ref(), &avg);
+        let rig_jacobian: Option<SkinningBasis> = rig.map(|r| r.jacobian(mesh));
+        let rig_map = rig_jacobian
+            .as_ref()
+            .map(|j| GradientMap::new(mesh, &geom, j, &avg));
         let gradient_map_s = t0.elapsed().as_secs_f64();
 
         let t1 = Instant::now();
         let mass_op = vertex_mass_operator(mesh, &geom, density, config.mass);
         let mass_r = basis.project_vertex_operator(mass_op.as_ref());
-        let laplacian_r = basis.project_vertex_operator(arap_laplacian(mesh, &geom, &mu).as_ref());
+        let laplacian = arap_laplacian(mesh, &geom, &mu);
+        let laplacian_r = basis.project_vertex_operator(laplacian.as_ref());
+        let rig = match (rig, rig_jacobian, rig_map) {
+            (Some(rig), Some(jacobian), Some(map)) => {
+                if jacobian.num_vertices() != n {
+                    return Err(Error::param(
+                        "rig",
+                        "the rig Jacobian does not match the mesh",
+                    ));
+                }
+                let p0 = rig.coordinates_at(0.0);
+                check_rig_coordinates(&p0, jacobian.dim())?;
+                Some(RigCoupling {
+                    mass_coupling: basis.project_cross(mass_op.as_ref(), &jacobian),
+                    stiffness_coupling: basis.project_cross(laplacian.as_ref(), &jacobian),
+                    rig_mass: jacobian.project_vertex_operator(mass_op.as_ref()),
+                    rig_laplacian: jacobian.project_vertex_operator(laplacian.as_ref()),
+                    map,
+                    offsets: vec![0.0; 9 * r],
+                    p_dot: vec![0.0; p0.len()],
+                    p_next: p0.clone(),
+                    p: p0,
+                    animation: rig.animation.clone(),
+                    jacobian,
+                })
+            }
+            _ => None,
+        };
         let vertex_mass = mass::lumped_vertex_masses(mesh, &geom, density);
         let f_ext = mass::external_forces(&vertex_mass, config.gravity, loads)?;
         let f_r = basis.apply_transpose(&f_ext);
@@ -234,6 +297,7 @@ impl ReducedSim {
             z: vec![0.0; k],
             zdot: vec![0.0; k],
             rotations: vec![Matrix3::identity(); r],
+            rig,
             time: 0.0,
             precompute: ReducedPrecompute {
                 dropped_directions: dropped,
@@ -307,6 +371,23 @@ impl ReducedSim {
         let mut rhs = vec![0.0; k];
         gemv_mat(&self.mass_r, &target, &mut rhs);
         rhs.iter_mut().zip(&self.f_r).for_each(|(b, f)| *b += f);
+        if let Some(rig) = &mut self.rig {
+            rig.p_next = pose_to_coordinates(&rig.animation.pose_at(self.time + h));
+            check_rig_coordinates(&rig.p_next, rig.p.len())?;
+            // Rig inertia and ARAP coupling, and the rig's share of every cluster gradient.
+            let drive: Vec<f64> = (0..rig.p.len())
+                .map(|i| {
+                    let dp = rig.p_next[i] - rig.p[i];
+                    c1 * (dp - h * rig.p_dot[i]) + c2 * dp
+                })
+                .collect();
+            let mut tmp = vec![0.0; k];
+            gemv_mat(&rig.mass_coupling, &drive, &mut tmp);
+            rhs.iter_mut().zip(&tmp).for_each(|(b, t)| *b -= t);
+            gemv_mat(&rig.stiffness_coupling, &rig.p_next, &mut tmp);
+            rhs.iter_mut().zip(&tmp).for_each(|(b, t)| *b -= t);
+            rig.map.apply(&rig.p_next, &mut rig.offsets);
+        }
         let mut z_b = vec![0.0; k];
         self.apply_inverse(&rhs, &mut z_b);
 
@@ -321,9 +402,12 @@ impl ReducedSim {
             block_partial(&self.map, &self.global, b, sc);
         }
 
-        // x₀: the global step with the previous step's rotations (warm start). Then iterate
-        // g = G(x) = global(local(x)) with Anderson extrapolation, safeguarded: an extrapolated
-        // iterate whose fixed-point residual grew is replaced by the last plain iterate.
+        // x₀: the global step with the previous step's rotations (warm start; starting from the
+        // inertial prediction z_n + h ż_n instead saves an iteration on smooth motion but
+        // stagnates on fast spins, where its linearized rotation distorts the clusters). Then
+        // iterate g = G(x) = global(local(x)) with Anderson extrapolation, safeguarded: an
+        // extrapolated iterate whose fixed-point residual grew is replaced by the last plain
+        // iterate.
         let mut x = vec![0.0; k];
         self.global_step(&z_b, &mut x);
         let mut stats = ReducedStepStats {
@@ -376,6 +460,12 @@ impl ReducedSim {
             self.zdot[i] = (z[i] - self.z[i]) / h;
         }
         self.z = z;
+        if let Some(rig) = &mut self.rig {
+            for i in 0..rig.p.len() {
+                rig.p_dot[i] = (rig.p_next[i] - rig.p[i]) / h;
+            }
+            rig.p.copy_from_slice(&rig.p_next);
+        }
         self.time += h;
         Ok(stats)
     }
@@ -435,9 +525,16 @@ impl ReducedSim {
     /// the block's partial of the global right-hand side.
     fn local_step(&mut self, z: &[f64]) -> Result<()> {
         let (map, global, weights) = (&self.map, &self.global, &self.cluster_weight);
+        let offsets = self.rig.as_ref().map(|r| r.offsets.as_slice());
         let work = |(b, (sc, rots)): (usize, (&mut BlockScratch, &mut [Matrix3<f64>]))| {
             map.apply_block(b, z, &mut sc.grads);
-            let lo = map.ranges[b].0;
+            let (lo, hi) = map.ranges[b];
+            if let Some(off) = offsets {
+                sc.grads
+                    .iter_mut()
+                    .zip(&off[9 * lo..9 * hi])
+                    .for_each(|(g, o)| *g += o);
+            }
             for (c, rot) in rots.iter_mut().enumerate() {
                 let g = &sc.grads[9 * c..9 * c + 9];
                 let f = Matrix3::from_column_slice(g) + Matrix3::identity();
@@ -476,12 +573,21 @@ impl ReducedSim {
         }
     }
 
-    /// Full-resolution positions x = X + B z into `out` (flat 3n), computed only on request.
+    /// Full-resolution positions x = X (+ J p) + B z into `out` (flat 3n), computed only on
+    /// request.
     pub fn positions_into(&self, out: &mut [f64]) {
         self.basis.apply_into(&self.z, out);
-        out.par_iter_mut()
-            .zip(&self.rest)
-            .for_each(|(x, x0)| *x += x0);
+        if let Some(rig) = &self.rig {
+            let ur = rig.jacobian.apply(&rig.p);
+            out.par_iter_mut()
+                .zip(&self.rest)
+                .zip(&ur)
+                .for_each(|((x, x0), u)| *x += x0 + u);
+        } else {
+            out.par_iter_mut()
+                .zip(&self.rest)
+                .for_each(|(x, x0)| *x += x0);
+        }
     }
 
     pub fn positions(&self) -> Vec<f64> {
@@ -490,13 +596,26 @@ impl ReducedSim {
         x
     }
 
-    /// Full-resolution velocities B ż.
+    /// Full-resolution velocities (J ṗ +) B ż.
     pub fn velocities(&self) -> Vec<f64> {
-        self.basis.apply(&self.zdot)
+        let mut v = self.basis.apply(&self.zdot);
+        if let Some(rig) = &self.rig {
+            add_into(&mut v, &rig.jacobian.apply(&rig.p_dot));
+        }
+        v
     }
 
-    /// Displacement B z.
+    /// Displacement (J p +) B z: the whole motion, rig included.
     pub fn displacement(&self) -> Vec<f64> {
+        let mut u = self.basis.apply(&self.z);
+        if let Some(rig) = &self.rig {
+            add_into(&mut u, &rig.jacobian.apply(&rig.p));
+        }
+        u
+    }
+
+    /// The secondary (complementary) motion B z alone.
+    pub fn secondary_displacement(&self) -> Vec<f64> {
         self.basis.apply(&self.z)
     }
 
@@ -506,7 +625,15 @@ impl ReducedSim {
         self.map.apply(&self.z, &mut grads);
         let mut lz = vec![0.0; self.z.len()];
         gemv_mat(&self.laplacian_r, &self.z, &mut lz);
-        let quad = 0.5 * dot(&self.z, &lz);
+        let mut quad = 0.5 * dot(&self.z, &lz);
+        if let Some(rig) = &self.rig {
+            // ½ uᵀLu with u = Jp + Bz, and the rig's share of the cluster gradients.
+            let mut rig_grads = vec![0.0; 9 * self.clusters];
+            rig.map.apply(&rig.p, &mut rig_grads);
+            add_into(&mut grads, &rig_grads);
+            quad += dot(&self.z, &mul_vec(&rig.stiffness_coupling, &rig.p))
+                + 0.5 * dot(&rig.p, &mul_vec(&rig.rig_laplacian, &rig.p));
+        }
         let mut rot_part = 0.0;
         for c in 0..self.clusters {
             let f = Matrix3::from_column_slice(&grads[9 * c..9 * c + 9]) + Matrix3::identity();
@@ -521,9 +648,12 @@ impl ReducedSim {
     /// Kinetic + elastic − work of the constant external force (conserved by exact dynamics
     /// without damping; implicit Euler may only dissipate it).
     pub fn total_energy(&self) -> Result<f64> {
-        let mut mv = vec![0.0; self.z.len()];
-        gemv_mat(&self.mass_r, &self.zdot, &mut mv);
-        Ok(0.5 * dot(&self.zdot, &mv) + self.elastic_energy()? - dot(&self.f_r, &self.z))
+        let mut kinetic = 0.5 * dot(&self.zdot, &mul_vec(&self.mass_r, &self.zdot));
+        if let Some(rig) = &self.rig {
+            kinetic += dot(&self.zdot, &mul_vec(&rig.mass_coupling, &rig.p_dot))
+                + 0.5 * dot(&rig.p_dot, &mul_vec(&rig.rig_mass, &rig.p_dot));
+        }
+        Ok(kinetic + self.elastic_energy()? - dot(&self.f_r, &self.z))
     }
 
     /// ‖v‖²_{M_r} style reduced mass (for error norms on reduced quantities).
@@ -541,6 +671,32 @@ fn gemv_mat(a: &Mat<f64>, x: &[f64], y: &mut [f64]) {
         1.0,
         Par::Seq,
     );
+}
+
+fn mul_vec(a: &Mat<f64>, x: &[f64]) -> Vec<f64> {
+    let mut y = vec![0.0; a.nrows()];
+    gemv_mat(a, x, &mut y);
+    y
+}
+
+fn add_into(a: &mut [f64], b: &[f64]) {
+    a.iter_mut().zip(b).for_each(|(x, y)| *x += y);
+}
+
+fn check_rig_coordinates(p: &[f64], len: usize) -> Result<()> {
+    if p.len() != len {
+        return Err(Error::param(
+            "rig",
+            format!("{} rig coordinates given, the rig has {len}", p.len()),
+        ));
+    }
+    if let Some(i) = p.iter().position(|v| !v.is_finite()) {
+        return Err(Error::param(
+            "rig",
+            format!("rig coordinate {i} is not finite (a NaN bone transform?)"),
+        ));
+    }
+    Ok(())
 }
 
 fn dot(a: &[f64], b: &[f64]) -> f64 {

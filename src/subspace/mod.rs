@@ -75,6 +75,14 @@ pub trait Subspace: Send + Sync {
         project_rows(l, 3, self.dim(), |i, out| self.vertex_rows(i, out))
     }
 
+    /// Bᵀ (L ⊗ I₃) Q for another subspace Q on the same vertices (e.g. a rig Jacobian): the
+    /// coupling of two subspaces through a symmetric vertex-level operator L.
+    fn project_cross(&self, l: SparseColMatRef<'_, usize, f64>, other: &dyn Subspace) -> Mat<f64> {
+        let fa = |i: usize, out: &mut [f64]| self.vertex_rows(i, out);
+        let fb = |i: usize, out: &mut [f64]| other.vertex_rows(i, out);
+        project_row_pair(l, 3, (self.dim(), &fa), (other.dim(), &fb))
+    }
+
     /// The skinning structure, when the basis has it: integrators then work with the 4 × 3
     /// per-mode blocks of the deformation-gradient map instead of its dense 9 × 12m rows.
     fn as_skinning(&self) -> Option<&SkinningBasis> {
@@ -112,42 +120,60 @@ fn sum_in_order(partials: Vec<Vec<f64>>, k: usize) -> Vec<f64> {
 }
 
 /// Σ_a R_aᵀ Σ_b L_ab R_b, where vertex a owns `per_vertex` rows R_a of length `width`, written by
-/// `fill`. Vertices are taken in fixed chunks; each chunk stacks its rows and their L-images and
-/// adds one GEMM, and the chunk results are summed in order (deterministic on any thread count).
+/// `fill`, symmetrized (L is symmetric, so any asymmetry is roundoff).
 fn project_rows(
     l: SparseColMatRef<'_, usize, f64>,
     per_vertex: usize,
     width: usize,
     fill: impl Fn(usize, &mut [f64]) + Sync,
 ) -> Mat<f64> {
+    let out = project_row_pair(l, per_vertex, (width, &fill), (width, &fill));
+    Mat::from_fn(width, width, |i, j| 0.5 * (out[(i, j)] + out[(j, i)]))
+}
+
+/// Writes the rows a vertex owns into a buffer.
+type RowFill<'a> = dyn Fn(usize, &mut [f64]) + Sync + 'a;
+
+/// Σ_a R_aᵀ Σ_b L_ab Q_b for two row families (R of width `a.0` filled by `a.1`, Q likewise).
+/// Vertices are taken in fixed chunks; each chunk stacks its R rows and the L-images of the Q
+/// rows and adds one GEMM, and the chunk results are summed in order (deterministic on any
+/// thread count).
+fn project_row_pair(
+    l: SparseColMatRef<'_, usize, f64>,
+    per_vertex: usize,
+    a: (usize, &RowFill),
+    b: (usize, &RowFill),
+) -> Mat<f64> {
     let n = l.ncols();
+    let ((wa, fill_a), (wb, fill_b)) = (a, b);
     let partials: Vec<Mat<f64>> = (0..n.div_ceil(CHUNK))
         .into_par_iter()
         .map(|c| {
             let range = c * CHUNK..((c + 1) * CHUNK).min(n);
             let rows_n = per_vertex * range.len();
-            let mut own = Mat::<f64>::zeros(rows_n, width);
-            let mut image = Mat::<f64>::zeros(rows_n, width);
-            let mut buf = vec![0.0; per_vertex * width];
-            for (local, a) in range.clone().enumerate() {
-                fill(a, &mut buf);
+            let mut own = Mat::<f64>::zeros(rows_n, wa);
+            let mut image = Mat::<f64>::zeros(rows_n, wb);
+            let mut buf_a = vec![0.0; per_vertex * wa];
+            let mut buf_b = vec![0.0; per_vertex * wb];
+            for (local, v) in range.clone().enumerate() {
+                fill_a(v, &mut buf_a);
                 for r in 0..per_vertex {
-                    for j in 0..width {
-                        own[(per_vertex * local + r, j)] = buf[r * width + j];
+                    for j in 0..wa {
+                        own[(per_vertex * local + r, j)] = buf_a[r * wa + j];
                     }
                 }
-                let rows = l.row_idx_of_col(a);
-                let vals = l.val_of_col(a);
-                for (b, &lab) in rows.zip(vals) {
-                    fill(b, &mut buf);
+                let rows = l.row_idx_of_col(v);
+                let vals = l.val_of_col(v);
+                for (u, &luv) in rows.zip(vals) {
+                    fill_b(u, &mut buf_b);
                     for r in 0..per_vertex {
-                        for j in 0..width {
-                            image[(per_vertex * local + r, j)] += lab * buf[r * width + j];
+                        for j in 0..wb {
+                            image[(per_vertex * local + r, j)] += luv * buf_b[r * wb + j];
                         }
                     }
                 }
             }
-            let mut part = Mat::<f64>::zeros(width, width);
+            let mut part = Mat::<f64>::zeros(wa, wb);
             faer::linalg::matmul::matmul(
                 part.as_mut(),
                 Accum::Replace,
@@ -159,12 +185,11 @@ fn project_rows(
             part
         })
         .collect();
-    let mut out = Mat::<f64>::zeros(width, width);
+    let mut out = Mat::<f64>::zeros(wa, wb);
     for p in partials {
         out += p;
     }
-    // Symmetrize: L is symmetric, so any asymmetry is roundoff.
-    Mat::from_fn(width, width, |i, j| 0.5 * (out[(i, j)] + out[(j, i)]))
+    out
 }
 
 /// An explicit basis: columns are 3n displacement fields (displacement modes, POD).

@@ -5,7 +5,12 @@ use super::{DenseBasis, SkinningBasis};
 use crate::error::{Error, Result};
 use crate::fem::{ElementGeometry, MaterialField, mass, stiffness_matrix};
 use crate::linalg::eigen::{EigenPairs, polynomial_trial, smallest_eigenpairs};
+use crate::linalg::small::orthonormal_range;
 use crate::linalg::{DofMap, Pattern};
+
+/// Singular values of the rig constraint below this fraction of the largest count as
+/// dependent.
+pub const CONSTRAINT_RANK_TOL: f64 = 1e-10;
 use crate::mesh::TetMesh;
 use faer::Mat;
 use serde::{Deserialize, Serialize};
@@ -79,17 +84,15 @@ impl RigOrthogonality {
                 }
             }
         }
-        // Columns scaled to unit norm: the Schur complement's conditioning then reflects the
-        // geometry, not the units.
-        for j in 0..c.ncols() {
-            let nrm = c.col(j).norm_l2();
-            if nrm > 0.0 {
-                for i in 0..n {
-                    c[(i, j)] /= nrm;
-                }
-            }
-        }
-        Ok(c)
+        // Orthonormal columns: dependent ones (bones dependent on this mesh, or a leak weight
+        // that vanishes where a bone acts) are dropped, and the Schur complement's conditioning
+        // reflects the geometry, not the units.
+        orthonormal_range(&c, CONSTRAINT_RANK_TOL).ok_or_else(|| {
+            Error::param(
+                "rig",
+                "the rig constraint vanishes (D is zero wherever the rig acts)",
+            )
+        })
     }
 }
 

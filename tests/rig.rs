@@ -1,0 +1,521 @@
+//! Rigs and complementary dynamics: the rig played alone is exact, the secondary motion stays
+//! rig-orthogonal, a rigid rig motion makes none, motion decays after the rig stops, and the
+//! reduced integrator matches full-space complementary dynamics (exactly with the whole
+//! complementary space, with falling error as modes and clusters grow).
+
+mod common;
+use faer::Mat;
+use faer::linalg::solvers::DenseSolveCore;
+use romflex::cubature::Clusters;
+use romflex::rig::transform_point;
+use romflex::scene::{Prepared, Scene, prepare};
+use romflex::subspace::{DenseBasis, Subspace};
+use std::path::Path;
+use std::sync::Arc;
+
+fn load(text: &str) -> (Scene, Prepared) {
+    let scene = Scene::from_str(text, Path::new("test.toml")).unwrap();
+    let prep = prepare(&scene).unwrap();
+    (scene, prep)
+}
+
+/// A bar with two bones: the left end still, the right end swung about `pivot` (y-axis
+/// rotation keys) until t = 0.4, then held.
+fn bar(cells: [usize; 3], rig_extra: &str, extra: &str) -> String {
+    // Solve settings `extra` does not override.
+    let defaults: String = ["steps = 40", "max_iters = 200", "tol = 1e-12"]
+        .iter()
+        .filter(|d| !extra.contains(d.split(' ').next().unwrap()))
+        .map(|d| format!("{d}\n"))
+        .collect();
+    format!(
+        r#"
+[mesh]
+box = {{ size = [1.0, 0.25, 0.25], cells = {cells:?} }}
+[material]
+model = "arap"
+youngs = 2e4
+poisson = 0.0
+density = 1000.0
+[rig]
+{rig_extra}
+[[rig.bone]]
+region = {{ min = [0.0, 0.0, 0.0], max = [0.2, 0.25, 0.25] }}
+key = [{{ time = 0.0 }}]
+[[rig.bone]]
+region = {{ min = [0.8, 0.0, 0.0], max = [1.0, 0.25, 0.25] }}
+pivot = [0.1, 0.125, 0.125]
+key = [
+  {{ time = 0.0 }},
+  {{ time = 0.2, rotation = [0.0, -0.6, 0.0] }},
+  {{ time = 0.4 }},
+]
+[solve]
+dt = 0.01
+gravity = [0.0, 0.0, 0.0]
+{defaults}
+{extra}
+"#
+    )
+}
+
+/// Columns spanning {u : Cᵀu = 0}: the whole complementary space.
+fn complement(c: &Mat<f64>) -> DenseBasis {
+    let n = c.nrows();
+    let ctc = c.transpose() * c;
+    let inv = ctc.llt(faer::Side::Lower).unwrap().inverse();
+    let proj = Mat::<f64>::identity(n, n) - c * &inv * c.transpose();
+    let evd = proj.self_adjoint_eigen(faer::Side::Lower).unwrap();
+    let s = evd.S();
+    let keep: Vec<usize> = (0..n).filter(|&i| s[i] > 0.5).collect();
+    let u = evd.U();
+    DenseBasis {
+        columns: Mat::from_fn(n, keep.len(), |i, j| u[(i, keep[j])]),
+    }
+}
+
+fn norm(v: &[f64]) -> f64 {
+    v.iter().map(|x| x * x).sum::<f64>().sqrt()
+}
+
+#[test]
+fn whole_complementary_space_reproduces_full_space_complementary_dynamics() {
+    let (scene, prep) = load(&bar([8, 3, 3], "leak = true", ""));
+    let mut full = prep.full_space_sim(&scene.spec).unwrap();
+    let basis = complement(full.rig_constraint().unwrap());
+    let clusters = Clusters::per_tet(prep.mesh.num_tets());
+    let mut red = prep
+        .reduced_sim(&scene.spec, Arc::new(basis), &clusters)
+        .unwrap();
+    let mut worst = 0.0f64;
+    let mut scale = 0.0f64;
+    for _ in 0..40 {
+        full.step().unwrap();
+        red.step().unwrap();
+        let (a, b) = (full.secondary_displacement(), red.secondary_displacement());
+        let d: Vec<f64> = a.iter().zip(&b).map(|(x, y)| x - y).collect();
+        worst = worst.max(norm(&d));
+        scale = scale.max(norm(&a));
+        let xf = &full.x;
+        let xr = red.positions();
+        let dx = xf
+            .iter()
+            .zip(&xr)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0, f64::max);
+        assert!(dx < 1e-6, "positions differ by {dx}");
+    }
+    println!("secondary motion up to {scale:.3e}, worst difference {worst:.3e}");
+    assert!(
+        scale > 1e-4,
+        "the rig must excite secondary motion ({scale})"
+    );
+    assert!(worst <= 1e-8 * scale, "{worst} vs {scale}");
+}
+
+#[test]
+fn rig_played_alone_is_exactly_the_rig() {
+    let text = bar([8, 2, 2], "secondary = false", "");
+    let scene = Scene::from_str(&text, Path::new("test.toml")).unwrap();
+    let prep = prepare(&scene).unwrap();
+    let rig = &prep.rig.as_ref().unwrap().rig;
+    // Harmonic weights from one-hot regions: a partition of unity in [0, 1].
+    for i in 0..prep.mesh.num_vertices() {
+        let (a, b) = (rig.weights[(i, 0)], rig.weights[(i, 1)]);
+        assert!((a + b - 1.0).abs() < 1e-10 && (-1e-12..=1.0 + 1e-12).contains(&a));
+    }
+    let (sim, sub) = romflex::run::build_simulator(&scene, &prep).unwrap();
+    assert!(sub.is_none(), "a rig played alone builds no subspace");
+    let mut sim = sim;
+    for step in 1..=40 {
+        sim.step(romflex::scene::SolveKind::Dynamic).unwrap();
+        let t = step as f64 * 0.01;
+        let pose = rig.animation.pose_at(t);
+        let x = sim.positions();
+        for (i, p) in prep.mesh.vertices.iter().enumerate() {
+            // LBS by hand: Σ_k ω_ik T_k(X_i).
+            let mut want = [0.0; 3];
+            for (k, tk) in pose.iter().enumerate() {
+                let q = transform_point(tk, *p);
+                (0..3).for_each(|d| want[d] += rig.weights[(i, k)] * q[d]);
+            }
+            for d in 0..3 {
+                assert!(
+                    (x[3 * i + d] - want[d]).abs() < 1e-12,
+                    "vertex {i} at step {step}"
+                );
+            }
+        }
+    }
+}
+
+/// ‖Cᵀu‖ / (‖C‖‖u‖) with C = D M J, dense.
+fn orthogonality_defect(prep: &Prepared, u: &[f64]) -> f64 {
+    let r = prep.rig.as_ref().unwrap();
+    let j = r.rig.jacobian(&prep.mesh).to_dense();
+    let geom = romflex::fem::ElementGeometry::new(&prep.mesh).unwrap();
+    let m = romflex::fem::mass::lumped_vertex_masses(&prep.mesh, &geom, &prep.materials.density());
+    let c = Mat::<f64>::from_fn(j.nrows(), j.ncols(), |i, k| {
+        r.leak[i / 3] * m[i / 3] * j[(i, k)]
+    });
+    let uc = faer::ColRef::from_slice(u);
+    let ctu = c.transpose() * uc;
+    ctu.norm_l2() / (c.norm_l2() * norm(u))
+}
+
+#[test]
+fn secondary_motion_stays_rig_orthogonal_at_every_frame() {
+    for leak in ["leak = true", "leak = false"] {
+        let text = bar(
+            [10, 3, 3],
+            leak,
+            "integrator = \"reduced\"\n[subspace]\nkind = \"skinning\"\nmodes = 8\nclusters = 30",
+        );
+        let (scene, prep) = load(&text);
+        let built = romflex::scene::reduced::build_subspace(
+            &prep,
+            &scene.spec,
+            romflex::scene::SubspaceKind::Skinning,
+            8,
+            None,
+            None,
+            0,
+        )
+        .unwrap();
+        let clusters = romflex::scene::reduced::build_clusters(&prep, &built, 30, 0).unwrap();
+        let mut red = prep
+            .reduced_sim(&scene.spec, built.basis, &clusters)
+            .unwrap();
+        let mut full = prep.full_space_sim(&scene.spec).unwrap();
+        let mut worst = (0.0f64, 0.0f64);
+        for _ in 0..40 {
+            red.step().unwrap();
+            full.step().unwrap();
+            let (ur, uf) = (red.secondary_displacement(), full.secondary_displacement());
+            assert!(norm(&ur) > 0.0 && norm(&uf) > 0.0);
+            worst.0 = worst.0.max(orthogonality_defect(&prep, &ur));
+            worst.1 = worst.1.max(orthogonality_defect(&prep, &uf));
+        }
+        println!("{leak}: reduced {:.2e}, full {:.2e}", worst.0, worst.1);
+        assert!(worst.0 <= 1e-10 && worst.1 <= 1e-10, "{leak}: {worst:?}");
+    }
+}
+
+#[test]
+fn rigid_rig_motion_makes_no_secondary_motion() {
+    // Both bones turn and move together: the rig motion is rigid, ARAP has no strain, and with
+    // D = I no rig momentum reaches the secondary motion.
+    let text = r#"
+[mesh]
+box = { size = [1.0, 0.25, 0.25], cells = [8, 2, 2] }
+[material]
+model = "arap"
+youngs = 2e4
+poisson = 0.0
+density = 1000.0
+[rig]
+leak = false
+[[rig.bone]]
+region = { min = [0.0, 0.0, 0.0], max = [0.2, 0.25, 0.25] }
+pivot = [0.5, 0.1, 0.1]
+key = [{ time = 0.0 }, { time = 0.3, rotation = [0.3, -1.2, 0.5], translation = [0.2, 0.0, -0.4] }]
+[[rig.bone]]
+region = { min = [0.8, 0.0, 0.0], max = [1.0, 0.25, 0.25] }
+pivot = [0.5, 0.1, 0.1]
+key = [{ time = 0.0 }, { time = 0.3, rotation = [0.3, -1.2, 0.5], translation = [0.2, 0.0, -0.4] }]
+[solve]
+dt = 0.01
+steps = 40
+gravity = [0.0, 0.0, 0.0]
+max_iters = 100
+tol = 1e-12
+integrator = "reduced"
+[subspace]
+kind = "skinning"
+modes = 6
+clusters = 20
+"#;
+    let (scene, prep) = load(text);
+    let (sim, _) = romflex::run::build_simulator(&scene, &prep).unwrap();
+    let mut red = sim;
+    let mut full = prep.full_space_sim(&scene.spec).unwrap();
+    let mut rig_scale = 0.0f64;
+    let mut worst = (0.0f64, 0.0f64);
+    for _ in 0..40 {
+        red.step(romflex::scene::SolveKind::Dynamic).unwrap();
+        full.step().unwrap();
+        rig_scale = rig_scale.max(norm(&full.displacement()));
+        worst.0 = worst.0.max(norm(&red.secondary_displacement()));
+        worst.1 = worst.1.max(norm(&full.secondary_displacement()));
+    }
+    println!(
+        "rig motion {rig_scale:.3e}, secondary: reduced {:.2e}, full {:.2e}",
+        worst.0, worst.1
+    );
+    assert!(rig_scale > 0.1);
+    assert!(
+        worst.0 <= 1e-9 * rig_scale && worst.1 <= 1e-9 * rig_scale,
+        "{worst:?}"
+    );
+}
+
+#[test]
+fn secondary_motion_decays_after_the_rig_stops() {
+    // The rig swings until t = 0.4 and then holds still; mass damping lets the jiggle die out.
+    let text = bar(
+        [10, 3, 3],
+        "leak = true",
+        "integrator = \"reduced\"\nrayleigh_alpha = 2.0\nsteps = 300\n[subspace]\nkind = \"skinning\"\nmodes = 8\nclusters = 30",
+    );
+    let (scene, prep) = load(&text);
+    let (mut sim, _) = romflex::run::build_simulator(&scene, &prep).unwrap();
+    let mut speed = Vec::new();
+    for _ in 0..300 {
+        sim.step(romflex::scene::SolveKind::Dynamic).unwrap();
+        speed.push(norm(&sim.velocities()));
+    }
+    let peak = |a: usize, b: usize| speed[a..b].iter().copied().fold(0.0f64, f64::max);
+    let (moving, after, late) = (peak(0, 40), peak(45, 100), peak(250, 300));
+    println!("peak speed: rig moving {moving:.3e}, just after {after:.3e}, late {late:.3e}");
+    assert!(
+        after > 1e-3 * moving,
+        "the rig's stop must leave secondary motion"
+    );
+    assert!(
+        late < 0.05 * after,
+        "secondary motion must decay: {after} → {late}"
+    );
+}
+
+#[test]
+fn reduced_error_falls_as_modes_and_clusters_grow() {
+    let text = bar(
+        [12, 3, 3],
+        "leak = false",
+        "integrator = \"reduced\"\nsteps = 30\nmax_iters = 60\ntol = 1e-10\n[subspace]\nkind = \"skinning\"\nmodes = 4\nclusters = 20",
+    );
+    let scene = Scene::from_str(&text, Path::new("test.toml")).unwrap();
+    let by_modes = romflex::bench::sweep(&scene, &[2, 8, 32], &[400], |_| {}).unwrap();
+    let by_clusters = romflex::bench::sweep(&scene, &[16], &[4, 24, 400], |_| {}).unwrap();
+    for report in [&by_modes, &by_clusters] {
+        assert!(report.rigged);
+        let errs: Vec<f64> = report.runs.iter().map(|r| r.trajectory_rel_error).collect();
+        println!("errors {errs:?}");
+        assert!(errs.windows(2).all(|w| w[1] < w[0]), "{errs:?}");
+    }
+}
+
+/// A temporary directory with a box scene whose rig is a fast_cody JSON pair.
+struct FastCodyFiles {
+    dir: std::path::PathBuf,
+}
+
+impl FastCodyFiles {
+    fn new(name: &str, rig: &str, anim: &str) -> Self {
+        let dir = std::env::temp_dir().join(format!("romflex-rig-{name}-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        std::fs::write(dir.join("rig.json"), rig).unwrap();
+        std::fs::write(dir.join("anim.json"), anim).unwrap();
+        std::fs::write(
+            dir.join("scene.toml"),
+            r#"
+[mesh]
+box = { size = [1.0, 0.25, 0.25], cells = [8, 2, 2] }
+[material]
+model = "arap"
+youngs = 2e4
+poisson = 0.0
+density = 1000.0
+[rig]
+fast_cody = "rig.json"
+animation = "anim.json"
+leak = false
+[solve]
+steps = 3
+gravity = [0.0, 0.0, 0.0]
+"#,
+        )
+        .unwrap();
+        FastCodyFiles { dir }
+    }
+
+    fn prepare(&self) -> romflex::Result<Prepared> {
+        let scene = Scene::load(&self.dir.join("scene.toml"))?;
+        prepare(&scene)
+    }
+}
+
+impl Drop for FastCodyFiles {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.dir);
+    }
+}
+
+const ID: &str = "[[1,0,0,0],[0,1,0,0],[0,0,1,0]]";
+const RIG_OK: &str = r#"{"rig_type": "surface", "pI": [-1, -1],
+  "V": [[0,0,0],[0,0.25,0.25],[1,0,0],[1,0.25,0.25]],
+  "W": [[1,0],[1,0],[0,1],[0,1]],
+  "p0": [[[1,0,0,0],[0,1,0,0],[0,0,1,0]], [[1,0,0,0],[0,1,0,0],[0,0,1,0]]],
+  "lengths": [1, 1]}"#;
+
+#[test]
+fn fast_cody_rig_drives_the_mesh() {
+    let anim = format!(r#"{{"P": [[{ID},{ID}], [{ID},[[1,0,0,0],[0,1,0,0.1],[0,0,1,0]]]]}}"#);
+    let files = FastCodyFiles::new("ok", RIG_OK, &anim);
+    let prep = files.prepare().unwrap();
+    let rig = &prep.rig.as_ref().unwrap().rig;
+    // The corners carry the file's weights exactly; the interior is diffused in [0, 1].
+    assert_eq!(rig.weights[(0, 0)], 1.0);
+    assert_eq!(rig.weights[(0, 1)], 0.0);
+    let pose = rig.animation.pose_at(0.01);
+    assert!((pose[1][1][3] - 0.1).abs() < 1e-15 && pose[0][1][3] == 0.0);
+    // Between frames: halfway.
+    assert!((rig.animation.pose_at(0.005)[1][1][3] - 0.05).abs() < 1e-15);
+}
+
+#[test]
+fn bad_rig_input_is_a_clear_error() {
+    let anim2 = format!(r#"{{"P": [[{ID},{ID}]]}}"#);
+    let cases: Vec<(&str, String, String, &str)> = vec![
+        (
+            "weights",
+            RIG_OK.replace(
+                r#""W": [[1,0],[1,0],[0,1],[0,1]]"#,
+                r#""W": [[1,0],[1,0],[0,1]]"#,
+            ),
+            anim2.clone(),
+            "one weight row per rig vertex",
+        ),
+        (
+            "nan",
+            RIG_OK.to_string(),
+            format!(r#"{{"P": [[{ID},[[NaN,0,0,0],[0,1,0,0],[0,0,1,0]]]]}}"#),
+            "anim.json: line 1",
+        ),
+        (
+            "bones",
+            RIG_OK.to_string(),
+            format!(r#"{{"P": [[{ID},{ID}], [{ID}]]}}"#),
+            "frame 1 has 1 bones, the rig 2",
+        ),
+        (
+            "frames",
+            RIG_OK.to_string(),
+            r#"{"P": []}"#.into(),
+            "`P` has no frame",
+        ),
+        (
+            "singular",
+            RIG_OK.to_string(),
+            format!(r#"{{"P": [[{ID},[[0,0,0,0],[0,1,0,0],[0,0,1,0]]]]}}"#),
+            "singular",
+        ),
+        (
+            "json",
+            "{\"V\": [[0,0,".into(),
+            anim2.clone(),
+            "rig.json: line 1",
+        ),
+    ];
+    for (name, rig, anim, want) in cases {
+        let files = FastCodyFiles::new(name, &rig, &anim);
+        let err = files
+            .prepare()
+            .err()
+            .unwrap_or_else(|| panic!("{name}: accepted"))
+            .to_string();
+        assert!(err.contains(want), "{name}: {err}");
+    }
+    // Weights that do not match the mesh, and scene-level mistakes.
+    let (_, prep) = load(&bar([8, 2, 2], "", ""));
+    let r = &prep.rig.as_ref().unwrap().rig;
+    let short = Mat::<f64>::zeros(3, 2);
+    let err = romflex::rig::Rig::new(&prep.mesh, short, r.animation.clone()).unwrap_err();
+    assert!(err.to_string().contains("3 rows of weights"), "{err}");
+    let pinned = format!(
+        "{}[[pin]]\naxis = \"x\"\nbelow = 0.0\n",
+        bar([8, 2, 2], "", "")
+    );
+    let bad_dt = bar([8, 2, 2], "frame_dt = -1.0", "");
+    for (text, want) in [(pinned, "pins are not supported"), (bad_dt, "rig.frame_dt")] {
+        let err = Scene::from_str(&text, Path::new("t.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains(want), "{err}");
+    }
+    let nan_key = bar([8, 2, 2], "", "")
+        .replace("rotation = [0.0, -0.6, 0.0]", "rotation = [nan, -0.6, 0.0]");
+    let err = Scene::from_str(&nan_key, Path::new("t.toml"))
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("rig.bone[1].key[1].rotation"), "{err}");
+    let lonely = bar([8, 2, 2], "fast_cody = \"rig.json\"", "");
+    let err = Scene::from_str(&lonely, Path::new("t.toml"))
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("go together"), "{err}");
+    let displacement = bar(
+        [8, 2, 2],
+        "",
+        "integrator = \"reduced\"\n[subspace]\nkind = \"displacement\"\nmodes = 4",
+    );
+    let err = Scene::from_str(&displacement, Path::new("t.toml"))
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("rig-orthogonal skinning"), "{err}");
+}
+
+#[test]
+fn cd_fish_rig_and_swim_animation() {
+    let (Some(_), Some(_)) = (
+        common::shared_data("cd_fish/skeleton_rig.json"),
+        common::shared_data("cd_fish/swim.json"),
+    ) else {
+        return;
+    };
+    let scene =
+        Scene::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("data/bench_fish_rig.toml"))
+            .unwrap();
+    let prep = prepare(&scene).unwrap();
+    let rig = &prep.rig.as_ref().unwrap().rig;
+    assert_eq!((rig.weights.nrows(), rig.weights.ncols()), (10000, 2));
+    // Weights in [0, 1] (fast_cody's normalization); swim frame 0 is the rest pose.
+    assert!(
+        rig.weights
+            .col_iter()
+            .all(|c| c.iter().all(|w| (0.0..=1.0).contains(w)))
+    );
+    let p0 = romflex::rig::pose_to_coordinates(&rig.animation.pose_at(0.0));
+    assert!(
+        p0.iter().all(|v| v.abs() < 1e-6),
+        "frame 0 is the rest pose"
+    );
+    let (mut sim, sub) = romflex::run::build_simulator(&scene, &prep).unwrap();
+    assert_eq!(sub.unwrap().dim, 192);
+    for _ in 0..20 {
+        let st = sim.step(romflex::scene::SolveKind::Dynamic).unwrap();
+        assert!(st.iterations >= 1);
+    }
+    let u = sim.secondary_displacement();
+    assert!(u.iter().all(|v| v.is_finite()) && norm(&u) > 0.0);
+    let defect = orthogonality_defect(&prep, &u);
+    assert!(defect <= 1e-10, "{defect}");
+}
+
+#[test]
+fn nearest_vertices_match_brute_force() {
+    let mut rng = common::Rng(7);
+    let points: Vec<[f64; 3]> = (0..500)
+        .map(|_| [rng.sym(), rng.sym(), rng.sym()])
+        .collect();
+    let mut queries: Vec<[f64; 3]> = (0..300)
+        .map(|_| [rng.sym(), rng.sym(), rng.sym()])
+        .collect();
+    queries.extend(points.iter().take(50).copied()); // exact hits
+    let got = romflex::rig::fast_cody::nearest_vertices(&points, &queries);
+    for (q, &g) in queries.iter().zip(&got) {
+        let d = |p: &[f64; 3]| (0..3).map(|k| (p[k] - q[k]).powi(2)).sum::<f64>();
+        let best = points.iter().map(d).fold(f64::INFINITY, f64::min);
+        assert_eq!(d(&points[g]), best);
+    }
+}
