@@ -42,12 +42,15 @@ enum Command {
         #[arg(long)]
         out: Option<PathBuf>,
     },
-    /// Run the demo beam and write VTU frames and a tip-deflection plot to ./romflex-demo/.
+    /// Run the demo beam and write VTU frames and a tip-deflection plot to ./romflex-demo/;
+    /// with --rig, the rigged bar (complementary dynamics) and a jiggle plot.
     Demo {
         #[arg(long, default_value = "romflex-demo")]
         out: PathBuf,
         #[arg(long)]
         json: bool,
+        #[arg(long)]
+        rig: bool,
     },
     /// Compute the smallest eigenmodes (displacement or skinning) of a mesh.
     Modes {
@@ -69,6 +72,9 @@ enum Command {
         /// Cache directory: a basis computed before for the same inputs is read, not recomputed.
         #[arg(long)]
         cache: Option<PathBuf>,
+        /// How cache entries are stored (h5 needs the `hdf5` feature).
+        #[arg(long, value_enum, default_value = "native")]
+        cache_format: CacheFormatArg,
         /// Write the basis: `.h5` (HDF5, feature `hdf5`) or the native format (any other name).
         #[arg(long)]
         out: Option<PathBuf>,
@@ -104,6 +110,21 @@ enum ModeKindArg {
     Displacement,
 }
 
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum CacheFormatArg {
+    Native,
+    H5,
+}
+
+impl From<CacheFormatArg> for romflex::subspace::cache::CacheFormat {
+    fn from(f: CacheFormatArg) -> Self {
+        match f {
+            CacheFormatArg::Native => Self::Native,
+            CacheFormatArg::H5 => Self::H5,
+        }
+    }
+}
+
 #[allow(clippy::too_many_arguments)] // one per CLI flag
 fn modes(
     path: &Path,
@@ -113,6 +134,7 @@ fn modes(
     json: bool,
     reorient: bool,
     cache: Option<&Path>,
+    cache_format: CacheFormatArg,
     out: Option<&Path>,
 ) -> Result<()> {
     use romflex::subspace::{ModeKind, ModeOptions, compute_modes};
@@ -135,7 +157,13 @@ fn modes(
         rig: None,
     };
     let (m, cached) = match cache {
-        Some(dir) => romflex::subspace::cache::compute_modes_cached(mesh, &mats, &opts, dir)?,
+        Some(dir) => romflex::subspace::cache::compute_modes_cached(
+            mesh,
+            &mats,
+            &opts,
+            dir,
+            cache_format.into(),
+        )?,
         None => (compute_modes(mesh, &mats, &opts)?, false),
     };
     spinner.finish_and_clear();
@@ -323,6 +351,77 @@ fn simulate(path: &Path, json: bool, out: Option<PathBuf>) -> Result<()> {
 }
 
 const DEMO_SCENE: &str = include_str!("../data/demo_beam.toml");
+const RIG_DEMO_SCENE: &str = include_str!("../data/demo_rig.toml");
+
+/// The rigged bar: the vertical motion of the top middle of the bar, as the rig moves it and
+/// with the secondary motion added, plotted to `rig_jiggle.png`.
+fn rig_demo(out: &Path, json: bool) -> Result<()> {
+    let mut scene = Scene::from_str(RIG_DEMO_SCENE, Path::new("data/demo_rig.toml"))?;
+    scene.spec.output.dir = out.to_path_buf();
+    let mut probe = 0usize;
+    let (mut rig_z, mut total_z) = (Vec::new(), Vec::new());
+    let report = run_scene(
+        &scene,
+        |view| {
+            if view.step == 0 {
+                let rest = view.sim.positions();
+                let d = |v: usize| {
+                    (rest[3 * v] - 0.5).powi(2)
+                        + (rest[3 * v + 1] - 0.1).powi(2)
+                        + (rest[3 * v + 2] - 0.2).powi(2)
+                };
+                probe = (0..rest.len() / 3)
+                    .min_by(|&a, &b| d(a).total_cmp(&d(b)))
+                    .unwrap_or(0);
+            }
+            let (u, uc) = (view.sim.displacement(), view.sim.secondary_displacement());
+            total_z.push((view.time, u[3 * probe + 2]));
+            rig_z.push((view.time, u[3 * probe + 2] - uc[3 * probe + 2]));
+        },
+        &progress_bar(json),
+    )?;
+    let png = out.join("rig_jiggle.png");
+    romflex::plot::line_plot(
+        &png,
+        "romflex rig demo: middle of the bar, rig alone and with secondary motion",
+        "time (s)",
+        "vertical displacement (m)",
+        &[
+            romflex::plot::Series {
+                name: "rig (linear blend skinning)",
+                points: &rig_z,
+            },
+            romflex::plot::Series {
+                name: "rig + secondary motion",
+                points: &total_z,
+            },
+        ],
+    )?;
+    let after_stop = total_z
+        .iter()
+        .zip(&rig_z)
+        .filter(|(a, _)| a.0 > 1.0)
+        .map(|(a, b)| (a.1 - b.1).abs())
+        .fold(0.0, f64::max);
+    if json {
+        let mut v = serde_json::to_value(&report).expect("report serializes");
+        v["plot"] = json!(png);
+        v["max_secondary_after_stop"] = json!(after_stop);
+        println!("{v}");
+    } else {
+        println!(
+            "rig demo: {} steps of a {}-tet bar in {:.2} s (median step {:.3} ms); jiggle after the rig stops up to {:.4} m",
+            report.steps,
+            report.tets,
+            report.seconds.total,
+            1e3 * report.seconds.per_step_median,
+            after_stop
+        );
+        println!("frames:  {}/frames.pvd (open in ParaView)", out.display());
+        println!("plot:    {}", png.display());
+    }
+    Ok(())
+}
 
 fn demo(out: &Path, json: bool) -> Result<()> {
     let mut scene = Scene::from_str(DEMO_SCENE, Path::new("data/demo_beam.toml"))?;
@@ -436,7 +535,13 @@ fn main() {
             reorient,
         } => inspect(&mesh, json, reorient),
         Command::Simulate { scene, json, out } => simulate(&scene, json, out),
-        Command::Demo { out, json } => demo(&out, json),
+        Command::Demo { out, json, rig } => {
+            if rig {
+                rig_demo(&out, json)
+            } else {
+                demo(&out, json)
+            }
+        }
         Command::Bench {
             scene,
             modes,
@@ -459,6 +564,7 @@ fn main() {
             json,
             reorient,
             cache,
+            cache_format,
             out,
         } => {
             let material = romflex::fem::Material {
@@ -474,6 +580,7 @@ fn main() {
                 json,
                 reorient,
                 cache.as_deref(),
+                cache_format,
                 out.as_deref(),
             )
         }

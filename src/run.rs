@@ -44,7 +44,18 @@ pub struct RunReport {
     pub iterations: usize,
     pub unconverged_steps: usize,
     pub subspace: Option<SubspaceReport>,
+    pub rig: Option<RigReport>,
     pub warnings: Vec<String>,
+}
+
+/// The scene's rig: bones, whether secondary motion was simulated, and its preparation time
+/// (weights carried to the mesh, momentum-leak weight).
+#[derive(Debug, Clone, Serialize)]
+pub struct RigReport {
+    pub bones: usize,
+    pub secondary: bool,
+    pub momentum_leak: bool,
+    pub prepare_s: f64,
 }
 
 /// Either integrator (or a rig played alone) behind one interface.
@@ -273,6 +284,16 @@ pub fn run_scene(
         iterations,
         unconverged_steps: unconverged,
         subspace,
+        rig: prep
+            .rig
+            .as_ref()
+            .zip(spec.rig.as_ref())
+            .map(|(r, s)| RigReport {
+                bones: r.rig.num_bones(),
+                secondary: s.secondary,
+                momentum_leak: s.secondary && s.leak,
+                prepare_s: r.seconds,
+            }),
         warnings,
     })
 }

@@ -371,3 +371,39 @@ fn modes_out_writes_a_basis_that_reads_back_bit_exactly() {
         assert!(err.contains("hdf5"), "{err}");
     }
 }
+
+#[test]
+fn rig_demo_and_rigged_scenes_write_the_whole_animation() {
+    let dir = tmp("rig");
+    // The shipped rig demo: frames, OBJ surfaces and the jiggle plot; secondary motion after
+    // the rig has stopped.
+    let (code, out, err) = romflex(&["demo", "--rig", "--out", "demo", "--json"], &dir);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(v["rig"]["bones"], 2);
+    assert_eq!(v["rig"]["secondary"], true);
+    assert!(v["max_secondary_after_stop"].as_f64().unwrap() > 1e-3);
+    assert!(dir.join("demo/frames.pvd").exists() && dir.join("demo/surface_00050.obj").exists());
+    assert!(
+        std::fs::metadata(dir.join("demo/rig_jiggle.png"))
+            .unwrap()
+            .len()
+            > 1000
+    );
+
+    // The same rig played alone: an OBJ sequence of the surface that is the rig's motion.
+    let scene =
+        std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("data/demo_rig.toml"))
+            .unwrap()
+            .replace("leak = true", "secondary = false")
+            .replace("steps = 250", "steps = 20")
+            .replace("romflex-rig-demo", "alone");
+    std::fs::write(dir.join("alone.toml"), scene).unwrap();
+    let (code, out, err) = romflex(&["simulate", "alone.toml", "--json"], &dir);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(v["rig"]["secondary"], false);
+    assert!(v["subspace"].is_null(), "nothing but the rig is built");
+    let obj = std::fs::read_to_string(dir.join("alone/surface_00004.obj")).unwrap();
+    assert!(obj.lines().any(|l| l.starts_with("f ")));
+}

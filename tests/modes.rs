@@ -6,6 +6,7 @@ use common::Rng;
 use faer::Mat;
 use romflex::fem::{Material, MaterialField};
 use romflex::mesh::{TetMesh, generate};
+use romflex::subspace::cache::{CacheFormat, compute_modes_cached};
 use romflex::subspace::{ModeKind, ModeOptions, Subspace, compute_modes};
 
 const MAT: Material = Material {
@@ -540,8 +541,18 @@ fn rig_orthogonal_skinning_modes_satisfy_the_constraint_and_match_dense() {
 
 #[test]
 fn cached_modes_are_read_not_recomputed_and_bit_identical() {
-    use romflex::subspace::cache::{cache_key, compute_modes_cached, read_modes};
-    let dir = std::env::temp_dir().join(format!("romflex-cache-{}", std::process::id()));
+    cached_modes_round_trip(CacheFormat::Native);
+}
+
+#[cfg(feature = "hdf5")]
+#[test]
+fn hdf5_cached_modes_are_read_not_recomputed_and_bit_identical() {
+    cached_modes_round_trip(CacheFormat::H5);
+}
+
+fn cached_modes_round_trip(format: CacheFormat) {
+    use romflex::subspace::cache::{cache_file, cache_key, load_modes};
+    let dir = std::env::temp_dir().join(format!("romflex-cache-{format:?}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     let mesh = jittered([5, 3, 2]);
     let mats = uniform(&mesh);
@@ -554,8 +565,8 @@ fn cached_modes_are_read_not_recomputed_and_bit_identical() {
             pinned,
             rig: None,
         };
-        let (a, hit_a) = compute_modes_cached(&mesh, &mats, &opts, &dir).unwrap();
-        let (b, hit_b) = compute_modes_cached(&mesh, &mats, &opts, &dir).unwrap();
+        let (a, hit_a) = compute_modes_cached(&mesh, &mats, &opts, &dir, format).unwrap();
+        let (b, hit_b) = compute_modes_cached(&mesh, &mats, &opts, &dir, format).unwrap();
         assert!(!hit_a && hit_b, "second call must come from the cache");
         assert_eq!(b.pairs.eigensolve_s, 0.0, "a cache hit does no eigensolve");
         assert!(
@@ -581,19 +592,25 @@ fn cached_modes_are_read_not_recomputed_and_bit_identical() {
             cache_key(&mesh, &mats, &opts),
             cache_key(&mesh, &other, &opts)
         );
-        let (_, hit_c) = compute_modes_cached(&mesh, &other, &opts, &dir).unwrap();
+        let (_, hit_c) = compute_modes_cached(&mesh, &other, &opts, &dir, format).unwrap();
         assert!(!hit_c);
         // A damaged entry is an error when read directly and is recomputed through the cache.
-        let file = dir.join(format!("modes-{}.rfxm", cache_key(&mesh, &mats, &opts)));
+        let file = cache_file(&dir, &cache_key(&mesh, &mats, &opts), format);
         let bytes = std::fs::read(&file).unwrap();
         std::fs::write(&file, &bytes[..bytes.len() / 2]).unwrap();
-        let e = read_modes(&file, mesh.num_vertices())
+        let e = load_modes(&file, mesh.num_vertices())
             .err()
             .unwrap()
             .to_string();
-        assert!(e.contains("byte") && e.contains("ended early"), "{e}");
-        let (_, hit_d) = compute_modes_cached(&mesh, &mats, &opts, &dir).unwrap();
+        if format == CacheFormat::Native {
+            assert!(e.contains("byte") && e.contains("ended early"), "{e}");
+        }
+        let (_, hit_d) = compute_modes_cached(&mesh, &mats, &opts, &dir, format).unwrap();
         assert!(!hit_d);
-        assert!(compute_modes_cached(&mesh, &mats, &opts, &dir).unwrap().1);
+        assert!(
+            compute_modes_cached(&mesh, &mats, &opts, &dir, format)
+                .unwrap()
+                .1
+        );
     }
 }

@@ -89,7 +89,12 @@ pub fn build_subspace(
         let (m, from_cache) = match cache {
             Some(dir) => {
                 std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
-                compute_modes_cached(&prep.mesh, &prep.materials, &opts, dir)?
+                let format = spec
+                    .subspace
+                    .as_ref()
+                    .map(|s| s.cache_format)
+                    .unwrap_or_default();
+                compute_modes_cached(&prep.mesh, &prep.materials, &opts, dir, format)?
             }
             None => (compute_modes(&prep.mesh, &prep.materials, &opts)?, false),
         };

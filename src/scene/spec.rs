@@ -109,6 +109,9 @@ pub struct SubspaceSpec {
     pub seed: u64,
     /// Directory of the eigenmode cache (skinning, displacement).
     pub cache: Option<PathBuf>,
+    /// How cache entries are stored: "native" or "h5" (feature `hdf5`).
+    #[serde(default)]
+    pub cache_format: crate::subspace::cache::CacheFormat,
     /// POD: steps of the full-space run on this scene whose displacements are the snapshots
     /// (default: `solve.steps`).
     pub snapshot_steps: Option<usize>,
@@ -468,6 +471,14 @@ impl SceneSpec {
                 return Err(Error::param(
                     "subspace.snapshot_steps",
                     "applies to kind = \"pod\" only",
+                ));
+            }
+            if sub.cache_format == crate::subspace::cache::CacheFormat::H5
+                && !cfg!(feature = "hdf5")
+            {
+                return Err(Error::param(
+                    "subspace.cache_format",
+                    "`h5` needs romflex built with the `hdf5` feature",
                 ));
             }
             if sub.snapshot_steps == Some(0) {

@@ -402,9 +402,9 @@ impl ReducedSim {
             block_partial(&self.map, &self.global, b, sc);
         }
 
-        // x₀: the global step with the previous step's rotations (warm start; starting from the
-        // inertial prediction z_n + h ż_n instead saves an iteration on smooth motion but
-        // stagnates on fast spins, where its linearized rotation distorts the clusters). Then
+        // x₀: the global step with the previous step's rotations (warm start; the inertial
+        // prediction z_n + h ż_n saves 1–3 iterations on smooth motion, but on fast spins, where
+        // neither start converges within the cap, it led to steps that gained energy). Then
         // iterate g = G(x) = global(local(x)) with Anderson extrapolation, safeguarded: an
         // extrapolated iterate whose fixed-point residual grew is replaced by the last plain
         // iterate.

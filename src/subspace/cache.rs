@@ -1,5 +1,6 @@
 //! Caching of eigenmode bases: a basis is stored under a key hashed from everything that
-//! determines it (mesh, materials, kind, count, pins, rig) and read back instead of recomputed.
+//! determines it (mesh, materials, kind, count, pins, rig) and read back instead of recomputed,
+//! in the native format or (feature `hdf5`) as HDF5.
 //!
 //! Native format (little-endian): `RFXMODES` magic, u32 version, u8 kind, u64 n (rows),
 //! u64 m (modes), u64 free-vertex count, f64 shift, m eigenvalues, m residuals, the free vertex
@@ -166,16 +167,37 @@ pub fn compute_modes_cached(
     materials: &MaterialField,
     opts: &ModeOptions,
     dir: &Path,
+    format: CacheFormat,
 ) -> Result<(Modes, bool)> {
-    let file: PathBuf = dir.join(format!("modes-{}.rfxm", cache_key(mesh, materials, opts)));
+    let file = cache_file(dir, &cache_key(mesh, materials, opts), format);
     if file.exists()
-        && let Ok(m) = read_modes(&file, mesh.num_vertices())
+        && let Ok(m) = load_modes(&file, mesh.num_vertices())
     {
         return Ok((m, true));
     }
     let modes = compute_modes(mesh, materials, opts)?;
-    write_modes(&file, &modes)?;
+    std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+    save_modes(&file, &modes)?;
     Ok((modes, false))
+}
+
+/// How cache entries are stored: the native format, or HDF5 (feature `hdf5`; readable by
+/// h5py, the layout of [`save_modes`]).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum CacheFormat {
+    #[default]
+    Native,
+    H5,
+}
+
+/// The cache entry for `key` in `dir`.
+pub fn cache_file(dir: &Path, key: &str, format: CacheFormat) -> PathBuf {
+    let ext = match format {
+        CacheFormat::Native => "rfxm",
+        CacheFormat::H5 => "h5",
+    };
+    dir.join(format!("modes-{key}.{ext}"))
 }
 
 /// Writes a basis to `path`: HDF5 for `.h5` (feature `hdf5`), the native format otherwise.
