@@ -89,8 +89,13 @@ fn whole_complementary_space_reproduces_full_space_complementary_dynamics() {
         .unwrap();
     let mut worst = 0.0f64;
     let mut scale = 0.0f64;
+    let mut newton_max = 0;
     for _ in 0..40 {
-        full.step().unwrap();
+        let st = full.step().unwrap();
+        // Newton on the constraint set converges quadratically (the constraint force is taken
+        // out of the gradient before the KKT solve, so no cancellation floor).
+        assert!(st.converged, "{st:?}");
+        newton_max = newton_max.max(st.newton_iters);
         red.step().unwrap();
         let (a, b) = (full.secondary_displacement(), red.secondary_displacement());
         let d: Vec<f64> = a.iter().zip(&b).map(|(x, y)| x - y).collect();
@@ -105,7 +110,10 @@ fn whole_complementary_space_reproduces_full_space_complementary_dynamics() {
             .fold(0.0, f64::max);
         assert!(dx < 1e-6, "positions differ by {dx}");
     }
-    println!("secondary motion up to {scale:.3e}, worst difference {worst:.3e}");
+    println!(
+        "secondary motion up to {scale:.3e}, worst difference {worst:.3e}, Newton ≤ {newton_max}"
+    );
+    assert!(newton_max <= 8, "{newton_max} Newton iterations");
     assert!(
         scale > 1e-4,
         "the rig must excite secondary motion ({scale})"
@@ -437,7 +445,12 @@ fn bad_rig_input_is_a_clear_error() {
         bar([8, 2, 2], "", "")
     );
     let bad_dt = bar([8, 2, 2], "frame_dt = -1.0", "");
-    for (text, want) in [(pinned, "pins are not supported"), (bad_dt, "rig.frame_dt")] {
+    let consistent = bar([8, 2, 2], "", "mass = \"consistent\"");
+    for (text, want) in [
+        (pinned, "pins are not supported"),
+        (bad_dt, "rig.frame_dt"),
+        (consistent, "solve.mass"),
+    ] {
         let err = Scene::from_str(&text, Path::new("t.toml"))
             .unwrap_err()
             .to_string();

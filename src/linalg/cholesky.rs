@@ -88,6 +88,18 @@ impl SparseCholesky {
         Ok(())
     }
 
+    /// Solves A X = B in place for every column of B at once (one pass over the factor per
+    /// block of right-hand sides instead of one per column).
+    pub fn solve_columns_in_place(&self, b: MatMut<'_, f64>) -> Result<()> {
+        let llt = self.factor_ref()?;
+        let par = faer::get_global_parallelism();
+        let mut mem =
+            MemBuffer::try_new(self.symbolic.solve_in_place_scratch::<f64>(b.ncols(), par))
+                .map_err(|_| Error::Solver("out of memory for the Cholesky solve".into()))?;
+        llt.solve_in_place_with_conj(Conj::No, b, par, MemStack::new(&mut mem));
+        Ok(())
+    }
+
     /// The factor, for solves that bring their own workspace (e.g. from parallel operators).
     pub fn factor_ref(&self) -> Result<LltRef<'_, usize, f64>> {
         if !self.factored {

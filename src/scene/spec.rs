@@ -557,6 +557,13 @@ impl SceneSpec {
         if self.solve.kind == SolveKind::Static {
             return Err(Error::param("solve.kind", "a rig needs a dynamic solve"));
         }
+        if rig.secondary && self.solve.mass != MassKind::Lumped {
+            return Err(Error::param(
+                "solve.mass",
+                "complementary dynamics uses the lumped mass (the rig-orthogonal modes are \
+                 orthogonal in it)",
+            ));
+        }
         if rig.secondary
             && self.solve.integrator == Integrator::Reduced
             && self

@@ -467,6 +467,13 @@ impl FullSpaceSim {
                 )));
             }
             let mut dir: Vec<f64> = g.iter().map(|v| -v).collect();
+            if let Some(rig) = &self.rig {
+                // At a constrained optimum g = Cλ ≠ 0, so −H⁻¹g stays O(1) while the projected
+                // step → 0, and the projection below would cancel catastrophically (a decrement
+                // floor far above roundoff). Removing g's range(C) part first changes only λ,
+                // not the step.
+                remove_range(&rig.constraint, &mut dir);
+            }
             // The exact Hessian converges quadratically; when it is not positive definite the
             // PSD-projected one (always SPD with inertia or pins) is used for the rest of the solve.
             let t = std::time::Instant::now();
@@ -553,16 +560,9 @@ impl FullSpaceSim {
             self.chol.as_mut().expect("factored"),
         );
         let c = &rig.constraint;
-        let (rows, cols) = (c.nrows(), c.ncols());
+        let cols = c.ncols();
         let mut y = c.clone();
-        let mut col = vec![0.0; rows];
-        for j in 0..cols {
-            col.iter_mut()
-                .zip(y.col(j).iter())
-                .for_each(|(a, b)| *a = *b);
-            chol.solve_in_place(&mut col)?;
-            y.col_mut(j).iter_mut().zip(&col).for_each(|(a, b)| *a = *b);
-        }
+        chol.solve_columns_in_place(y.as_mut())?;
         let s = crate::linalg::small::mul_seq(c.transpose(), y.as_ref());
         let ctd = Mat::<f64>::from_fn(cols, 1, |j, _| {
             c.col(j).iter().zip(dir.iter()).map(|(a, b)| a * b).sum()
@@ -571,7 +571,7 @@ impl FullSpaceSim {
             .llt(faer::Side::Lower)
             .map_err(|_| {
                 Error::Solver(
-                    "the rig constraint is rank deficient (bones whose weights are dependent on                      this mesh)"
+                    "the rig constraint is rank deficient (bones whose weights are dependent on this mesh)"
                         .into(),
                 )
             })?
@@ -644,6 +644,13 @@ impl FullSpaceSim {
     pub fn pattern(&self) -> &Arc<Pattern> {
         &self.pattern
     }
+}
+
+/// v ← v − C Cᵀ v for C with orthonormal columns (the Euclidean projection onto null(Cᵀ)).
+fn remove_range(c: &Mat<f64>, v: &mut [f64]) {
+    let ctv = c.transpose() * faer::ColRef::from_slice(v);
+    let cc = c * &ctv;
+    v.iter_mut().zip(cc.iter()).for_each(|(a, b)| *a -= b);
 }
 
 /// The rig's coordinates at time t, checked finite.
