@@ -23,6 +23,10 @@ pub struct SweepRun {
     /// Space-time relative error (Σ_t ‖e_t‖²_M / Σ_t ‖u_t‖²_M)^½: not dominated by the frames
     /// where an oscillating reference passes through zero.
     pub trajectory_rel_error: f64,
+    /// The space-time error of the reference's best approximation in the subspace (its
+    /// M-orthogonal projection, frame by frame): the floor the subspace sets, whatever the
+    /// clusters and the integrator do.
+    pub projection_rel_error: f64,
     pub mean_iterations: f64,
 }
 
@@ -80,6 +84,43 @@ pub fn trajectory_relative_error(full: &Mat<f64>, reduced: &Mat<f64>, dof_mass: 
     if size > 0.0 { (err / size).sqrt() } else { 0.0 }
 }
 
+/// The space-time relative M-norm error of the M-orthogonal projection of `full`'s frames onto
+/// `basis` (by Pythagoras: ‖u‖²_M − cᵀM_r c with M_r c = BᵀMu).
+pub fn projection_relative_error(
+    basis: &dyn crate::subspace::Subspace,
+    full: &Mat<f64>,
+    dof_mass: &[f64],
+) -> Result<f64> {
+    let vertex_mass: Vec<f64> = dof_mass.iter().step_by(3).copied().collect();
+    let n = vertex_mass.len();
+    let trip: Vec<faer::sparse::Triplet<usize, usize, f64>> = vertex_mass
+        .iter()
+        .enumerate()
+        .map(|(i, &m)| faer::sparse::Triplet::new(i, i, m))
+        .collect();
+    let m_op = faer::sparse::SparseColMat::<usize, f64>::try_new_from_triplets(n, n, &trip)
+        .map_err(|e| Error::Solver(format!("mass operator: {e:?}")))?;
+    let mass_r = basis.project_vertex_operator(m_op.as_ref());
+    let (m_plus, _) = crate::linalg::small::range_inverse(mass_r.as_ref(), mass_r.as_ref(), 1e-8)
+        .ok_or_else(|| Error::Solver("the reduced mass vanishes".into()))?;
+    let (mut err, mut size) = (0.0, 0.0);
+    for s in 0..full.ncols() {
+        let mu: Vec<f64> = (0..full.nrows())
+            .map(|i| dof_mass[i] * full[(i, s)])
+            .collect();
+        let u2: f64 = (0..full.nrows()).map(|i| full[(i, s)] * mu[i]).sum();
+        let btmu = faer::Col::<f64>::from_fn(basis.dim(), {
+            let v = basis.apply_transpose(&mu);
+            move |i| v[i]
+        });
+        let c = &m_plus * &btmu;
+        let captured: f64 = c.iter().zip(btmu.iter()).map(|(a, b)| a * b).sum();
+        err += (u2 - captured).max(0.0);
+        size += u2;
+    }
+    Ok(if size > 0.0 { (err / size).sqrt() } else { 0.0 })
+}
+
 /// Runs the sweep. The scene's `[subspace]` gives the kind (and seed, cache); `solve` gives the
 /// steps, dt, tolerance and iteration cap used by both integrators.
 pub fn sweep(
@@ -129,6 +170,7 @@ pub fn sweep(
             Some(full),
             steps,
         )?;
+        let projection = projection_relative_error(built.basis.as_ref(), full, &dof_mass)?;
         for &r in clusters {
             progress(&format!("{m} modes, {r} clusters"));
             let t = Instant::now();
@@ -156,6 +198,7 @@ pub fn sweep(
                 ms_per_step: median_ms(times),
                 max_rel_error: max_relative_error(full, &frames, &dof_mass),
                 trajectory_rel_error: trajectory_relative_error(full, &frames, &dof_mass),
+                projection_rel_error: projection,
                 mean_iterations: iters as f64 / steps as f64,
             });
         }

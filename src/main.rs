@@ -229,7 +229,7 @@ fn bench(path: &Path, modes: &[usize], clusters: &[usize], plot: &Path, json: bo
             println!("rigged scene: errors are those of the secondary motion");
         }
         println!(
-            "{:>6} {:>9} {:>6} {:>14} {:>12} {:>14} {:>14} {:>11}",
+            "{:>6} {:>9} {:>6} {:>14} {:>12} {:>14} {:>14} {:>14} {:>11}",
             "modes",
             "clusters",
             "dim",
@@ -237,11 +237,12 @@ fn bench(path: &Path, modes: &[usize], clusters: &[usize], plot: &Path, json: bo
             "ms per step",
             "max rel error",
             "traj rel error",
+            "proj rel error",
             "iterations"
         );
         for r in &report.runs {
             println!(
-                "{:>6} {:>9} {:>6} {:>14.3} {:>12.4} {:>14.3e} {:>14.3e} {:>11.1}",
+                "{:>6} {:>9} {:>6} {:>14.3} {:>12.4} {:>14.3e} {:>14.3e} {:>14.3e} {:>11.1}",
                 r.modes,
                 r.clusters_used,
                 r.dim,
@@ -249,6 +250,7 @@ fn bench(path: &Path, modes: &[usize], clusters: &[usize], plot: &Path, json: bo
                 r.ms_per_step,
                 r.max_rel_error,
                 r.trajectory_rel_error,
+                r.projection_rel_error,
                 r.mean_iterations
             );
         }

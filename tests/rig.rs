@@ -309,6 +309,14 @@ fn reduced_error_falls_as_modes_and_clusters_grow() {
         assert!(report.rigged);
         let errs: Vec<f64> = report.runs.iter().map(|r| r.trajectory_rel_error).collect();
         println!("errors {errs:?}");
+        for r in &report.runs {
+            // No trajectory in the subspace beats the frame-by-frame best approximation.
+            assert!(
+                r.projection_rel_error > 0.0
+                    && r.trajectory_rel_error >= r.projection_rel_error * (1.0 - 1e-9),
+                "{r:?}"
+            );
+        }
         assert!(errs.windows(2).all(|w| w[1] < w[0]), "{errs:?}");
     }
 }
