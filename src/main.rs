@@ -405,24 +405,44 @@ fn rig_demo(out: &Path, json: bool) -> Result<()> {
         .filter(|(a, _)| a.0 > 1.0)
         .map(|(a, b)| (a.1 - b.1).abs())
         .fold(0.0, f64::max);
+    let summary = format!(
+        "rig demo: {} steps of a {}-tet bar in {:.2} s (median step {:.3} ms); jiggle after the rig stops up to {after_stop:.4} m",
+        report.steps,
+        report.tets,
+        report.seconds.total,
+        1e3 * report.seconds.per_step_median,
+    );
+    print_demo(
+        &report,
+        json,
+        out,
+        &png,
+        ("max_secondary_after_stop", after_stop),
+        &summary,
+    );
+    Ok(())
+}
+
+/// A demo's report: JSON with the plot and one extra number, or a summary line and where the
+/// frames and the plot are.
+fn print_demo(
+    report: &romflex::run::RunReport,
+    json: bool,
+    out: &Path,
+    png: &Path,
+    extra: (&str, f64),
+    summary: &str,
+) {
     if json {
-        let mut v = serde_json::to_value(&report).expect("report serializes");
+        let mut v = serde_json::to_value(report).expect("report serializes");
         v["plot"] = json!(png);
-        v["max_secondary_after_stop"] = json!(after_stop);
+        v[extra.0] = json!(extra.1);
         println!("{v}");
     } else {
-        println!(
-            "rig demo: {} steps of a {}-tet bar in {:.2} s (median step {:.3} ms); jiggle after the rig stops up to {:.4} m",
-            report.steps,
-            report.tets,
-            report.seconds.total,
-            1e3 * report.seconds.per_step_median,
-            after_stop
-        );
+        println!("{summary}");
         println!("frames:  {}/frames.pvd (open in ParaView)", out.display());
         println!("plot:    {}", png.display());
     }
-    Ok(())
 }
 
 fn demo(out: &Path, json: bool) -> Result<()> {
@@ -466,23 +486,21 @@ fn demo(out: &Path, json: bool) -> Result<()> {
         .collect();
     write_file(&out.join("tip_deflection.csv"), csv.as_bytes())?;
     let lowest = tip.iter().map(|p| p.1).fold(f64::INFINITY, f64::min);
-    if json {
-        let mut v = serde_json::to_value(&report).expect("report serializes");
-        v["plot"] = json!(png);
-        v["max_tip_deflection"] = json!(-lowest);
-        println!("{v}");
-    } else {
-        println!(
-            "demo: {} steps of a {}-tet beam in {:.2} s (median step {:.1} ms); lowest tip z = {:.4} m",
-            report.steps,
-            report.tets,
-            report.seconds.total,
-            1e3 * report.seconds.per_step_median,
-            lowest
-        );
-        println!("frames:  {}/frames.pvd (open in ParaView)", out.display());
-        println!("plot:    {}", png.display());
-    }
+    let summary = format!(
+        "demo: {} steps of a {}-tet beam in {:.2} s (median step {:.1} ms); lowest tip z = {lowest:.4} m",
+        report.steps,
+        report.tets,
+        report.seconds.total,
+        1e3 * report.seconds.per_step_median,
+    );
+    print_demo(
+        &report,
+        json,
+        out,
+        &png,
+        ("max_tip_deflection", -lowest),
+        &summary,
+    );
     Ok(())
 }
 
