@@ -3,9 +3,11 @@
 //! reference frame by frame: e_t = ‖u_red − u_full‖_M / ‖u_full‖_M, reported as its maximum.
 
 use crate::error::{Error, Result};
+use crate::fem::operators::vertex_mass_operator;
 use crate::fem::{ElementGeometry, mass};
 use crate::scene::reduced::{build_clusters, build_subspace, full_space_run};
 use crate::scene::{Integrator, Scene, SubspaceKind, prepare};
+use crate::sim::MassKind;
 use faer::Mat;
 use serde::Serialize;
 use std::time::Instant;
@@ -85,22 +87,15 @@ pub fn trajectory_relative_error(full: &Mat<f64>, reduced: &Mat<f64>, dof_mass: 
 }
 
 /// The space-time relative M-norm error of the M-orthogonal projection of `full`'s frames onto
-/// `basis` (by Pythagoras: ‖u‖²_M − cᵀM_r c with M_r c = BᵀMu).
+/// `basis` (by Pythagoras: ‖u‖²_M − cᵀM_r c with M_r c = BᵀMu). `mass_op` is the lumped vertex
+/// mass operator whose per-DOF diagonal is `dof_mass`.
 pub fn projection_relative_error(
     basis: &dyn crate::subspace::Subspace,
+    mass_op: faer::sparse::SparseColMatRef<'_, usize, f64>,
     full: &Mat<f64>,
     dof_mass: &[f64],
 ) -> Result<f64> {
-    let vertex_mass: Vec<f64> = dof_mass.iter().step_by(3).copied().collect();
-    let n = vertex_mass.len();
-    let trip: Vec<faer::sparse::Triplet<usize, usize, f64>> = vertex_mass
-        .iter()
-        .enumerate()
-        .map(|(i, &m)| faer::sparse::Triplet::new(i, i, m))
-        .collect();
-    let m_op = faer::sparse::SparseColMat::<usize, f64>::try_new_from_triplets(n, n, &trip)
-        .map_err(|e| Error::Solver(format!("mass operator: {e:?}")))?;
-    let mass_r = basis.project_vertex_operator(m_op.as_ref());
+    let mass_r = basis.project_vertex_operator(mass_op);
     let (m_plus, _) = crate::linalg::small::range_inverse(mass_r.as_ref(), mass_r.as_ref(), 1e-8)
         .ok_or_else(|| Error::Solver("the reduced mass vanishes".into()))?;
     let (mut err, mut size) = (0.0, 0.0);
@@ -148,6 +143,12 @@ pub fn sweep(
     }
     let prep = prepare(scene)?;
     let geom = ElementGeometry::new(&prep.mesh)?;
+    let mass_op = vertex_mass_operator(
+        &prep.mesh,
+        &geom,
+        &prep.materials.density(),
+        MassKind::Lumped,
+    );
     let dof_mass: Vec<f64> =
         mass::lumped_vertex_masses(&prep.mesh, &geom, &prep.materials.density())
             .iter()
@@ -170,7 +171,8 @@ pub fn sweep(
             Some(full),
             steps,
         )?;
-        let projection = projection_relative_error(built.basis.as_ref(), full, &dof_mass)?;
+        let projection =
+            projection_relative_error(built.basis.as_ref(), mass_op.as_ref(), full, &dof_mass)?;
         for &r in clusters {
             progress(&format!("{m} modes, {r} clusters"));
             let t = Instant::now();

@@ -4,18 +4,13 @@
 //! thread-count independent, and stable under stress.
 
 mod common;
+use common::load;
 use romflex::cubature::Clusters;
 use romflex::scene::reduced::{build_clusters, build_subspace};
-use romflex::scene::{Prepared, Scene, SubspaceKind, prepare};
+use romflex::scene::{Prepared, Scene, SubspaceKind};
 use romflex::subspace::{DenseBasis, Subspace};
 use std::path::Path;
 use std::sync::Arc;
-
-fn load(text: &str) -> (Scene, Prepared) {
-    let scene = Scene::from_str(text, Path::new("test.toml")).unwrap();
-    let prep = prepare(&scene).unwrap();
-    (scene, prep)
-}
 
 fn beam(cells: [usize; 3], extra: &str) -> String {
     format!(

@@ -4,6 +4,7 @@
 //! complementary space, with falling error as modes and clusters grow).
 
 mod common;
+use common::load;
 use faer::Mat;
 use faer::linalg::solvers::DenseSolveCore;
 use romflex::cubature::Clusters;
@@ -12,12 +13,6 @@ use romflex::scene::{Prepared, Scene, prepare};
 use romflex::subspace::{DenseBasis, Subspace};
 use std::path::Path;
 use std::sync::Arc;
-
-fn load(text: &str) -> (Scene, Prepared) {
-    let scene = Scene::from_str(text, Path::new("test.toml")).unwrap();
-    let prep = prepare(&scene).unwrap();
-    (scene, prep)
-}
 
 /// A bar with two bones: the left end still, the right end swung about `pivot` (y-axis
 /// rotation keys) until t = 0.4, then held.

@@ -77,12 +77,17 @@ impl Animation {
             .collect()
     }
 
-    /// The time of the last key over all tracks.
-    pub fn end_time(&self) -> f64 {
-        self.tracks
-            .iter()
-            .map(|t| *t.times.last().expect("validated: non-empty"))
-            .fold(f64::NEG_INFINITY, f64::max)
+    /// Rig coordinates p(t) (12 per bone, the layout of [`super::pose_to_coordinates`]),
+    /// checked finite: what both integrators drive their rig with.
+    pub fn coordinates_at(&self, t: f64) -> Result<Vec<f64>> {
+        let p = super::pose_to_coordinates(&self.pose_at(t));
+        if let Some(i) = p.iter().position(|v| !v.is_finite()) {
+            return Err(Error::param(
+                "rig animation",
+                format!("rig coordinate {i} at t = {t} is not finite"),
+            ));
+        }
+        Ok(p)
     }
 }
 

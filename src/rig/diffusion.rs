@@ -17,7 +17,6 @@ use std::sync::Arc;
 pub struct Diffusion {
     laplacian: SparseColMat<usize, f64>,
     mass: Vec<f64>,
-    boundary: Vec<bool>,
 }
 
 impl Diffusion {
@@ -26,33 +25,107 @@ impl Diffusion {
         Ok(Diffusion {
             laplacian: arap_laplacian(mesh, &geom, &vec![0.5; mesh.num_tets()]),
             mass: mass::lumped_vertex_masses(mesh, &geom, &vec![1.0; mesh.num_tets()]),
-            boundary: boundary_vertices(mesh),
         })
-    }
-
-    /// Vertices on the boundary surface.
-    pub fn boundary(&self) -> &[bool] {
-        &self.boundary
     }
 
     /// Columns of `values` (n × c; only the rows of `fixed` vertices are read) extended to every
     /// vertex by one heat step of length `tau` (None: harmonic). Each connected piece of the
     /// mesh needs a fixed vertex.
     pub fn diffuse(&self, fixed: &[bool], values: &Mat<f64>, tau: Option<f64>) -> Result<Mat<f64>> {
-        diffuse_with(&self.laplacian, &self.mass, fixed, values, tau)
+        let (lap, lumped) = (&self.laplacian, &self.mass);
+        let n = lumped.len();
+        if fixed.len() != n || values.nrows() != n {
+            return Err(Error::param(
+                "diffusion",
+                "one value row and flag per vertex",
+            ));
+        }
+        if !fixed.iter().any(|&f| f) {
+            return Err(Error::param("diffusion", "no vertex is fixed"));
+        }
+        if let Some(t) = tau
+            && !(t.is_finite() && t > 0.0)
+        {
+            return Err(Error::param(
+                "diffusion",
+                format!("time must be positive, got {t}"),
+            ));
+        }
+        let (scale_l, scale_m) = match tau {
+            Some(t) => (t, 1.0),
+            None => (1.0, 0.0),
+        };
+        // Free-vertex numbering.
+        let mut index = vec![usize::MAX; n];
+        let mut free = Vec::new();
+        for v in 0..n {
+            if !fixed[v] {
+                index[v] = free.len();
+                free.push(v);
+            }
+        }
+        let mut out = values.clone();
+        if free.is_empty() {
+            return Ok(out);
+        }
+        let c = values.ncols();
+        let mut trip = Vec::new();
+        let mut rhs = Mat::<f64>::zeros(free.len(), c);
+        let lr = lap.as_ref();
+        for col in 0..n {
+            for (row, &val) in lr.row_idx_of_col(col).zip(lr.val_of_col(col)) {
+                let q = scale_l * val
+                    + if row == col {
+                        scale_m * lumped[col]
+                    } else {
+                        0.0
+                    };
+                match (index[row] != usize::MAX, index[col] != usize::MAX) {
+                    (true, true) => trip.push(Triplet::new(index[row], index[col], q)),
+                    // Known values move to the right-hand side.
+                    (true, false) => {
+                        for j in 0..c {
+                            rhs[(index[row], j)] -= q * values[(col, j)];
+                        }
+                    }
+                    _ => {}
+                }
+            }
+        }
+        let q = SparseColMat::<usize, f64>::try_new_from_triplets(free.len(), free.len(), &trip)
+            .map_err(|e| Error::Solver(format!("diffusion matrix: {e:?}")))?;
+        let mut chol = SparseCholesky::analyse(q.as_ref())?;
+        chol.factor(q.as_ref()).map_err(|_| {
+            Error::param(
+                "diffusion",
+                "a connected piece of the mesh has no fixed vertex (the problem is singular)",
+            )
+        })?;
+        let mut col = vec![0.0; free.len()];
+        for j in 0..c {
+            for (i, v) in col.iter_mut().enumerate() {
+                *v = rhs[(i, j)];
+            }
+            chol.solve_in_place(&mut col)?;
+            for (i, &v) in free.iter().enumerate() {
+                out[(v, j)] = col[i];
+            }
+        }
+        Ok(out)
     }
 
     /// The momentum-leak weight D of complementary dynamics: 1 − (the boundary indicator
     /// diffused over a length `length`), rescaled to [0, 1], so D = 0 on the surface — where the
-    /// rig's momentum may leak into the secondary motion — and → 1 deep inside.
-    pub fn momentum_leak(&self, length: f64) -> Result<Vec<f64>> {
+    /// rig's momentum may leak into the secondary motion — and → 1 deep inside. `mesh` is the
+    /// mesh the operators were built on.
+    pub fn momentum_leak(&self, mesh: &TetMesh, length: f64) -> Result<Vec<f64>> {
         if !(length.is_finite() && length > 0.0) {
             return Err(Error::param(
                 "rig.leak_length",
                 format!("must be positive, got {length}"),
             ));
         }
-        let on = &self.boundary;
+        let on = &boundary_vertices(mesh);
         if on.iter().all(|&b| b) {
             return Err(Error::param(
                 "rig.leak",
@@ -68,94 +141,6 @@ impl Diffusion {
         normalize_columns(&mut phi);
         Ok((0..phi.nrows()).map(|i| phi[(i, 0)]).collect())
     }
-}
-
-fn diffuse_with(
-    lap: &SparseColMat<usize, f64>,
-    lumped: &[f64],
-    fixed: &[bool],
-    values: &Mat<f64>,
-    tau: Option<f64>,
-) -> Result<Mat<f64>> {
-    let n = lumped.len();
-    if fixed.len() != n || values.nrows() != n {
-        return Err(Error::param(
-            "diffusion",
-            "one value row and flag per vertex",
-        ));
-    }
-    if !fixed.iter().any(|&f| f) {
-        return Err(Error::param("diffusion", "no vertex is fixed"));
-    }
-    if let Some(t) = tau
-        && !(t.is_finite() && t > 0.0)
-    {
-        return Err(Error::param(
-            "diffusion",
-            format!("time must be positive, got {t}"),
-        ));
-    }
-    let (scale_l, scale_m) = match tau {
-        Some(t) => (t, 1.0),
-        None => (1.0, 0.0),
-    };
-    // Free-vertex numbering.
-    let mut index = vec![usize::MAX; n];
-    let mut free = Vec::new();
-    for v in 0..n {
-        if !fixed[v] {
-            index[v] = free.len();
-            free.push(v);
-        }
-    }
-    let mut out = values.clone();
-    if free.is_empty() {
-        return Ok(out);
-    }
-    let c = values.ncols();
-    let mut trip = Vec::new();
-    let mut rhs = Mat::<f64>::zeros(free.len(), c);
-    let lr = lap.as_ref();
-    for col in 0..n {
-        for (row, &val) in lr.row_idx_of_col(col).zip(lr.val_of_col(col)) {
-            let q = scale_l * val
-                + if row == col {
-                    scale_m * lumped[col]
-                } else {
-                    0.0
-                };
-            match (index[row] != usize::MAX, index[col] != usize::MAX) {
-                (true, true) => trip.push(Triplet::new(index[row], index[col], q)),
-                // Known values move to the right-hand side.
-                (true, false) => {
-                    for j in 0..c {
-                        rhs[(index[row], j)] -= q * values[(col, j)];
-                    }
-                }
-                _ => {}
-            }
-        }
-    }
-    let q = SparseColMat::<usize, f64>::try_new_from_triplets(free.len(), free.len(), &trip)
-        .map_err(|e| Error::Solver(format!("diffusion matrix: {e:?}")))?;
-    let mut chol = SparseCholesky::analyse(q.as_ref())?;
-    chol.factor(q.as_ref()).map_err(|_| {
-        Error::param(
-            "diffusion",
-            "a connected piece of the mesh has no fixed vertex (the problem is singular)",
-        )
-    })?;
-    let mut col = vec![0.0; free.len()];
-    for j in 0..c {
-        for (i, v) in col.iter_mut().enumerate() {
-            *v = rhs[(i, j)];
-        }
-        chol.solve_in_place(&mut col)?;
-        for (i, &v) in free.iter().enumerate() {
-            out[(v, j)] = col[i];
-        }
-    }
-    Ok(out)
 }
 
 /// Rescales every column to [0, 1] (fast_cody's normalization of diffused weights); constant

@@ -84,11 +84,6 @@ impl Rig {
     pub fn jacobian(&self, mesh: &TetMesh) -> SkinningBasis {
         SkinningBasis::new(mesh.vertices.clone(), &self.weights)
     }
-
-    /// Rig coordinates p(t) (12b, the skinning layout of [`pose_to_coordinates`]).
-    pub fn coordinates_at(&self, t: f64) -> Vec<f64> {
-        pose_to_coordinates(&self.animation.pose_at(t))
-    }
 }
 
 /// Per-bone transforms → skinning coordinates of T_k − [I | 0]: p[12k + 3c + r] = (T_k − [I|0])[r][c]

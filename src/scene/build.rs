@@ -270,7 +270,7 @@ fn prepare_rig(scene: &Scene, mesh: &TetMesh, spec: &RigSpec) -> Result<Prepared
     let leak = if !spec.secondary || !spec.leak {
         vec![1.0; mesh.num_vertices()]
     } else {
-        diffusion.momentum_leak(spec.leak_length * mesh.diameter())?
+        diffusion.momentum_leak(mesh, spec.leak_length * mesh.diameter())?
     };
     Ok(PreparedRig {
         rig,

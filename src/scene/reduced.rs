@@ -4,7 +4,7 @@
 
 use super::{Prepared, SceneSpec, SubspaceKind};
 use crate::cubature::{Clusters, KMeansOptions, basis_features, cluster_tets};
-use crate::error::{Error, Result};
+use crate::error::Result;
 use crate::fem::{ElementGeometry, mass};
 use crate::sim::ReducedSim;
 use crate::subspace::cache::compute_modes_cached;
@@ -88,7 +88,6 @@ pub fn build_subspace(
         };
         let (m, from_cache) = match cache {
             Some(dir) => {
-                std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
                 let format = spec
                     .subspace
                     .as_ref()

@@ -20,7 +20,7 @@ use crate::linalg::assembly::ElementMatrix;
 use crate::linalg::small::orthonormal_range;
 use crate::linalg::{BlockMatrix, DofMap, Pattern, SparseCholesky};
 use crate::mesh::TetMesh;
-use crate::rig::{Animation, Rig, pose_to_coordinates};
+use crate::rig::{Animation, Rig};
 use crate::subspace::{SkinningBasis, Subspace};
 use faer::Mat;
 use rayon::prelude::*;
@@ -245,7 +245,7 @@ impl FullSpaceSim {
                 "D must be finite and non-negative",
             ));
         }
-        let p = rig_coordinates(&rig.animation, 0.0, jacobian.dim())?;
+        let p = rig.animation.coordinates_at(0.0)?;
         let b12 = jacobian.dim();
         let mut dmj = Mat::<f64>::zeros(3 * n, b12);
         let mut unit = vec![0.0; b12];
@@ -353,16 +353,16 @@ impl FullSpaceSim {
         let xn = dofs.restrict(&self.x);
         let vn = dofs.restrict(&self.v);
         let x_tilde: Vec<f64> = xn.iter().zip(&vn).map(|(x, v)| x + h * v).collect();
-        let mut y = x_tilde.clone();
-        let mut p_next = None;
-        if let Some(rig) = &self.rig {
+        let (mut y, p_next) = match &self.rig {
             // Start on the constraint set: the previous secondary motion on the new rig pose.
-            let pn = rig_coordinates(&rig.animation, self.time + h, rig.p.len())?;
-            let dp: Vec<f64> = pn.iter().zip(&rig.p).map(|(a, b)| a - b).collect();
-            let du = rig.jacobian.apply(&dp);
-            y = xn.iter().zip(&du).map(|(x, d)| x + d).collect();
-            p_next = Some(pn);
-        }
+            Some(rig) => {
+                let pn = rig.animation.coordinates_at(self.time + h)?;
+                let dp: Vec<f64> = pn.iter().zip(&rig.p).map(|(a, b)| a - b).collect();
+                let du = rig.jacobian.apply(&dp);
+                (xn.iter().zip(&du).map(|(x, d)| x + d).collect(), Some(pn))
+            }
+            None => (x_tilde.clone(), None),
+        };
         let stats = self.minimize(&mut y, Some((&x_tilde, &xn)))?;
         if let (Some(rig), Some(pn)) = (&mut self.rig, p_next) {
             rig.p = pn;
@@ -651,18 +651,6 @@ fn remove_range(c: &Mat<f64>, v: &mut [f64]) {
     let ctv = c.transpose() * faer::ColRef::from_slice(v);
     let cc = c * &ctv;
     v.iter_mut().zip(cc.iter()).for_each(|(a, b)| *a -= b);
-}
-
-/// The rig's coordinates at time t, checked finite.
-fn rig_coordinates(animation: &Animation, t: f64, len: usize) -> Result<Vec<f64>> {
-    let p = pose_to_coordinates(&animation.pose_at(t));
-    if p.len() != len || p.iter().any(|v| !v.is_finite()) {
-        return Err(Error::param(
-            "rig animation",
-            format!("the pose at t = {t} is not finite or has the wrong number of bones"),
-        ));
-    }
-    Ok(p)
 }
 
 /// Roundoff in the gradient is taken as this many ulps of the summed magnitudes; a decrement

@@ -44,7 +44,7 @@ use crate::linalg::small::{mul_seq, polar_rotation_near, range_inverse, signed_s
 /// solve ill-conditioned: their coordinates absorb roundoff that then shows in the motion.
 const RANGE_TOL: f64 = 1e-8;
 use crate::mesh::TetMesh;
-use crate::rig::{Animation, Rig, pose_to_coordinates};
+use crate::rig::{Animation, Rig};
 use crate::subspace::{SkinningBasis, Subspace};
 use faer::sparse::SparseColMat;
 use faer::{Accum, Mat, Par};
@@ -113,7 +113,6 @@ struct RigCoupling {
     offsets: Vec<f64>,
     p: Vec<f64>,
     p_dot: Vec<f64>,
-    p_next: Vec<f64>,
 }
 
 /// How the global step maps y = (2W) vec(R − I) to z = z_b + A⁻¹ Sᵀ y (see the module notes).
@@ -206,14 +205,7 @@ impl ReducedSim {
         let laplacian_r = basis.project_vertex_operator(laplacian.as_ref());
         let rig = match (rig, rig_jacobian, rig_map) {
             (Some(rig), Some(jacobian), Some(map)) => {
-                if jacobian.num_vertices() != n {
-                    return Err(Error::param(
-                        "rig",
-                        "the rig Jacobian does not match the mesh",
-                    ));
-                }
-                let p0 = rig.coordinates_at(0.0);
-                check_rig_coordinates(&p0, jacobian.dim())?;
+                let p0 = rig.animation.coordinates_at(0.0)?;
                 Some(RigCoupling {
                     mass_coupling: basis.project_cross(mass_op.as_ref(), &jacobian),
                     stiffness_coupling: basis.project_cross(laplacian.as_ref(), &jacobian),
@@ -222,7 +214,6 @@ impl ReducedSim {
                     map,
                     offsets: vec![0.0; 9 * r],
                     p_dot: vec![0.0; p0.len()],
-                    p_next: p0.clone(),
                     p: p0,
                     animation: rig.animation.clone(),
                     jacobian,
@@ -371,22 +362,23 @@ impl ReducedSim {
         let mut rhs = vec![0.0; k];
         gemv_mat(&self.mass_r, &target, &mut rhs);
         rhs.iter_mut().zip(&self.f_r).for_each(|(b, f)| *b += f);
+        let mut p_next = None;
         if let Some(rig) = &mut self.rig {
-            rig.p_next = pose_to_coordinates(&rig.animation.pose_at(self.time + h));
-            check_rig_coordinates(&rig.p_next, rig.p.len())?;
+            let pn = rig.animation.coordinates_at(self.time + h)?;
             // Rig inertia and ARAP coupling, and the rig's share of every cluster gradient.
             let drive: Vec<f64> = (0..rig.p.len())
                 .map(|i| {
-                    let dp = rig.p_next[i] - rig.p[i];
+                    let dp = pn[i] - rig.p[i];
                     c1 * (dp - h * rig.p_dot[i]) + c2 * dp
                 })
                 .collect();
             let mut tmp = vec![0.0; k];
             gemv_mat(&rig.mass_coupling, &drive, &mut tmp);
             rhs.iter_mut().zip(&tmp).for_each(|(b, t)| *b -= t);
-            gemv_mat(&rig.stiffness_coupling, &rig.p_next, &mut tmp);
+            gemv_mat(&rig.stiffness_coupling, &pn, &mut tmp);
             rhs.iter_mut().zip(&tmp).for_each(|(b, t)| *b -= t);
-            rig.map.apply(&rig.p_next, &mut rig.offsets);
+            rig.map.apply(&pn, &mut rig.offsets);
+            p_next = Some(pn);
         }
         let mut z_b = vec![0.0; k];
         self.apply_inverse(&rhs, &mut z_b);
@@ -460,11 +452,11 @@ impl ReducedSim {
             self.zdot[i] = (z[i] - self.z[i]) / h;
         }
         self.z = z;
-        if let Some(rig) = &mut self.rig {
+        if let (Some(rig), Some(pn)) = (&mut self.rig, p_next) {
             for i in 0..rig.p.len() {
-                rig.p_dot[i] = (rig.p_next[i] - rig.p[i]) / h;
+                rig.p_dot[i] = (pn[i] - rig.p[i]) / h;
             }
-            rig.p.copy_from_slice(&rig.p_next);
+            rig.p = pn;
         }
         self.time += h;
         Ok(stats)
@@ -681,22 +673,6 @@ fn mul_vec(a: &Mat<f64>, x: &[f64]) -> Vec<f64> {
 
 fn add_into(a: &mut [f64], b: &[f64]) {
     a.iter_mut().zip(b).for_each(|(x, y)| *x += y);
-}
-
-fn check_rig_coordinates(p: &[f64], len: usize) -> Result<()> {
-    if p.len() != len {
-        return Err(Error::param(
-            "rig",
-            format!("{} rig coordinates given, the rig has {len}", p.len()),
-        ));
-    }
-    if let Some(i) = p.iter().position(|v| !v.is_finite()) {
-        return Err(Error::param(
-            "rig",
-            format!("rig coordinate {i} is not finite (a NaN bone transform?)"),
-        ));
-    }
-    Ok(())
 }
 
 fn dot(a: &[f64], b: &[f64]) -> f64 {

@@ -1,7 +1,14 @@
 #![allow(dead_code)]
 //! Helpers shared by the integration tests.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
+
+/// Parses scene text (named `test.toml` in messages) and prepares it.
+pub fn load(text: &str) -> (romflex::scene::Scene, romflex::scene::Prepared) {
+    let scene = romflex::scene::Scene::from_str(text, Path::new("test.toml")).unwrap();
+    let prep = romflex::scene::prepare(&scene).unwrap();
+    (scene, prep)
+}
 
 /// `../shared/data/<rel>` if present; tests that need it print a skip note otherwise.
 pub fn shared_data(rel: &str) -> Option<PathBuf> {
