@@ -14,6 +14,7 @@ use std::time::Instant;
 
 #[derive(Debug, Clone, Serialize)]
 pub struct SweepRun {
+    pub kind: SubspaceKind,
     pub modes: usize,
     pub clusters: usize,
     /// Reduced dimension k and clusters after splitting into connected pieces.
@@ -34,7 +35,7 @@ pub struct SweepRun {
 
 #[derive(Debug, Clone, Serialize)]
 pub struct SweepReport {
-    pub kind: SubspaceKind,
+    pub kinds: Vec<SubspaceKind>,
     /// With a rig the errors are those of the secondary motion alone (the rig's part is the
     /// same prescribed motion in both runs and would only dilute them).
     pub rigged: bool,
@@ -116,10 +117,21 @@ pub fn projection_relative_error(
     Ok(if size > 0.0 { (err / size).sqrt() } else { 0.0 })
 }
 
-/// Runs the sweep. The scene's `[subspace]` gives the kind (and seed, cache); `solve` gives the
-/// steps, dt, tolerance and iteration cap used by both integrators.
+/// How many modes of `kind` give a subspace of dimension `dim` (skinning modes carry 12 each).
+pub fn modes_for_dimension(kind: SubspaceKind, dim: usize) -> usize {
+    match kind {
+        SubspaceKind::Skinning => dim.div_ceil(12).max(1),
+        _ => dim,
+    }
+}
+
+/// Runs the sweep. The scene's `[subspace]` gives the seed, cache and model, and the kind
+/// unless `kinds` lists several to compare; then each entry of `modes` is a *dimension* and
+/// every kind gets the modes that reach it ([`modes_for_dimension`]; a neural field has its
+/// own k). `solve` gives the steps, dt, tolerance and iteration cap of both integrators.
 pub fn sweep(
     scene: &Scene,
+    kinds: &[SubspaceKind],
     modes: &[usize],
     clusters: &[usize],
     mut progress: impl FnMut(&str),
@@ -141,6 +153,24 @@ pub fn sweep(
             "give at least one mode and cluster count",
         ));
     }
+    let kinds: Vec<SubspaceKind> = if kinds.is_empty() {
+        vec![sub.kind]
+    } else {
+        kinds.to_vec()
+    };
+    let compare = kinds.len() > 1;
+    if spec.rig.is_some() && kinds.iter().any(|&k| k != SubspaceKind::Skinning) {
+        return Err(Error::param(
+            "kinds",
+            "a rigged scene's secondary motion needs skinning eigenmodes",
+        ));
+    }
+    if kinds.contains(&SubspaceKind::Neural) && sub.model.is_none() {
+        return Err(Error::param(
+            "kinds",
+            "comparing a neural subspace needs `model` in the scene's [subspace]",
+        ));
+    }
     let prep = prepare(scene)?;
     let geom = ElementGeometry::new(&prep.mesh)?;
     let mass_op = vertex_mass_operator(
@@ -160,17 +190,17 @@ pub fn sweep(
     let full = &reference.frames;
     let cache = sub.cache.as_ref().map(|c| scene.resolve(c));
     let mut runs = Vec::new();
-    for &m in modes {
-        progress(&format!("{m} modes"));
-        let built = build_subspace(
-            &prep,
-            spec,
-            sub.kind,
-            m,
-            cache.as_deref(),
-            Some(full),
-            steps,
-        )?;
+    for (&kind, &dim) in kinds
+        .iter()
+        .flat_map(|k| modes.iter().map(move |m| (k, m)))
+    {
+        let m = match (compare, kind) {
+            (_, SubspaceKind::Neural) => 0,
+            (true, k) => modes_for_dimension(k, dim),
+            (false, _) => dim,
+        };
+        progress(&format!("{kind:?}, {m} modes"));
+        let built = build_subspace(&prep, spec, kind, m, cache.as_deref(), Some(full), steps)?;
         let projection =
             projection_relative_error(built.basis.as_ref(), mass_op.as_ref(), full, &dof_mass)?;
         for &r in clusters {
@@ -192,6 +222,7 @@ pub fn sweep(
                 }
             }
             runs.push(SweepRun {
+                kind,
                 modes: m,
                 clusters: r,
                 dim: sim.dim(),
@@ -206,7 +237,7 @@ pub fn sweep(
         }
     }
     Ok(SweepReport {
-        kind: sub.kind,
+        kinds,
         rigged: prep.rig.is_some(),
         steps,
         vertices: prep.mesh.num_vertices(),
@@ -219,16 +250,24 @@ pub fn sweep(
 
 /// Error against time per step, one line per mode count (the Pareto front is the lower left).
 pub fn pareto_plot(report: &SweepReport, path: &std::path::Path) -> Result<()> {
-    let mut modes: Vec<usize> = report.runs.iter().map(|r| r.modes).collect();
-    modes.dedup();
-    let names: Vec<String> = modes.iter().map(|m| format!("{m} modes")).collect();
-    let points: Vec<Vec<(f64, f64)>> = modes
+    let mut lines: Vec<(SubspaceKind, usize)> =
+        report.runs.iter().map(|r| (r.kind, r.modes)).collect();
+    lines.dedup();
+    let several = report.kinds.len() > 1;
+    let names: Vec<String> = lines
         .iter()
-        .map(|&m| {
+        .map(|(k, m)| match several {
+            true => format!("{k:?} {m}"),
+            false => format!("{m} modes"),
+        })
+        .collect();
+    let points: Vec<Vec<(f64, f64)>> = lines
+        .iter()
+        .map(|&(k, m)| {
             let mut p: Vec<(f64, f64)> = report
                 .runs
                 .iter()
-                .filter(|r| r.modes == m && r.max_rel_error > 0.0)
+                .filter(|r| r.kind == k && r.modes == m && r.max_rel_error > 0.0)
                 .map(|r| (r.ms_per_step, r.max_rel_error.log10()))
                 .collect();
             p.sort_by(|a, b| a.0.total_cmp(&b.0));

@@ -54,6 +54,9 @@ pub enum Error {
 
     #[error("unsupported: {0}")]
     Unsupported(String),
+
+    #[error(transparent)]
+    Neural(#[from] romflex_training::Error),
 }
 
 pub type Result<T, E = Error> = std::result::Result<T, E>;

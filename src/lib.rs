@@ -10,6 +10,7 @@ pub mod error;
 pub mod fem;
 pub mod linalg;
 pub mod mesh;
+pub mod neural;
 pub mod plot;
 pub mod rig;
 pub mod scene;

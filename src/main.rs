@@ -89,11 +89,24 @@ enum Command {
         /// Comma-separated cluster counts.
         #[arg(long, value_delimiter = ',', default_value = "25,50,100,200")]
         clusters: Vec<usize>,
+        /// Compare subspace kinds (e.g. neural,pod,skinning): `--modes` are then dimensions.
+        #[arg(long, value_delimiter = ',', value_enum)]
+        kinds: Vec<KindArg>,
         /// Where to write the error-against-time plot.
         #[arg(long, default_value = "bench_pareto.png")]
         plot: PathBuf,
         #[arg(long)]
         json: bool,
+    },
+    /// Train a neural (LiCROM) subspace from a config TOML: snapshots from training scenes or
+    /// a dataset, then the field, its loss curve and a report. Needs the `train` feature.
+    Train {
+        config: PathBuf,
+        #[arg(long)]
+        json: bool,
+        /// Continue from the checkpoint in `output.checkpoints`.
+        #[arg(long)]
+        resume: bool,
     },
     /// Convert a mesh to .mesh (MEDIT), .msh (Gmsh 2.2), .node/.ele (TetGen), .vtu, or .obj (boundary).
     Convert {
@@ -102,6 +115,26 @@ enum Command {
         #[arg(long)]
         reorient: bool,
     },
+}
+
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum KindArg {
+    Skinning,
+    Displacement,
+    Pod,
+    Neural,
+}
+
+impl From<KindArg> for romflex::scene::SubspaceKind {
+    fn from(k: KindArg) -> Self {
+        use romflex::scene::SubspaceKind as S;
+        match k {
+            KindArg::Skinning => S::Skinning,
+            KindArg::Displacement => S::Displacement,
+            KindArg::Pod => S::Pod,
+            KindArg::Neural => S::Neural,
+        }
+    }
 }
 
 #[derive(Clone, Copy, clap::ValueEnum)]
@@ -207,10 +240,18 @@ fn modes(
     Ok(())
 }
 
-fn bench(path: &Path, modes: &[usize], clusters: &[usize], plot: &Path, json: bool) -> Result<()> {
+fn bench(
+    path: &Path,
+    kinds: &[KindArg],
+    modes: &[usize],
+    clusters: &[usize],
+    plot: &Path,
+    json: bool,
+) -> Result<()> {
     let scene = Scene::load(path)?;
     let spinner = progress_bar(json);
-    let report = romflex::bench::sweep(&scene, modes, clusters, |m| {
+    let kinds: Vec<_> = kinds.iter().map(|&k| k.into()).collect();
+    let report = romflex::bench::sweep(&scene, &kinds, modes, clusters, |m| {
         spinner.set_message(m.to_string());
         spinner.tick();
     })?;
@@ -223,13 +264,14 @@ fn bench(path: &Path, modes: &[usize], clusters: &[usize], plot: &Path, json: bo
     } else {
         println!(
             "{:?} subspace, {} vertices / {} tets, {} steps; full space: {:.3} ms per step",
-            report.kind, report.vertices, report.tets, report.steps, report.full_ms_per_step
+            report.kinds, report.vertices, report.tets, report.steps, report.full_ms_per_step
         );
         if report.rigged {
             println!("rigged scene: errors are those of the secondary motion");
         }
         println!(
-            "{:>6} {:>9} {:>6} {:>14} {:>12} {:>14} {:>14} {:>14} {:>11}",
+            "{:>13} {:>6} {:>9} {:>6} {:>14} {:>12} {:>14} {:>14} {:>14} {:>11}",
+            "kind",
             "modes",
             "clusters",
             "dim",
@@ -242,7 +284,8 @@ fn bench(path: &Path, modes: &[usize], clusters: &[usize], plot: &Path, json: bo
         );
         for r in &report.runs {
             println!(
-                "{:>6} {:>9} {:>6} {:>14.3} {:>12.4} {:>14.3e} {:>14.3e} {:>14.3e} {:>11.1}",
+                "{:>13} {:>6} {:>9} {:>6} {:>14.3} {:>12.4} {:>14.3e} {:>14.3e} {:>14.3e} {:>11.1}",
+                format!("{:?}", r.kind),
                 r.modes,
                 r.clusters_used,
                 r.dim,
@@ -257,6 +300,57 @@ fn bench(path: &Path, modes: &[usize], clusters: &[usize], plot: &Path, json: bo
         println!("plot: {}", plot.display());
     }
     Ok(())
+}
+
+#[cfg(feature = "train")]
+fn train(config: &Path, json: bool, resume: bool) -> Result<()> {
+    let job = romflex::neural::train::TrainJob::load(config)?;
+    let epochs = job.config.schedule.epochs as u64;
+    let bar = progress_bar(json);
+    let report = job.run(
+        resume,
+        |m| {
+            bar.set_message(m.to_string());
+            bar.tick();
+        },
+        |p| {
+            bar.set_length(epochs);
+            bar.set_position(p.epoch as u64 + 1);
+            bar.set_message(format!("loss {:.3e}", p.last.loss));
+        },
+    )?;
+    bar.finish_and_clear();
+    if json {
+        println!(
+            "{}",
+            serde_json::to_value(&report).expect("report serializes")
+        );
+    } else {
+        println!(
+            "{} sequences, {} frames over {} points; snapshots {:.1} s",
+            report.sequences, report.frames, report.points, report.snapshot_s
+        );
+        println!(
+            "{} epochs in {:.1} s ({:.3e} point-frames/s): loss {:.3e} -> {:.3e}",
+            report.epochs_run,
+            report.training_s,
+            report.samples_per_second,
+            report.first_loss,
+            report.final_loss
+        );
+        println!("model: {}", report.model.display());
+        if let Some(p) = &report.loss_plot {
+            println!("loss curve: {}", p.display());
+        }
+    }
+    Ok(())
+}
+
+#[cfg(not(feature = "train"))]
+fn train(_config: &Path, _json: bool, _resume: bool) -> Result<()> {
+    Err(Error::Unsupported(
+        "training needs burn: rebuild with `cargo build --release --features train`".into(),
+    ))
 }
 
 fn progress_bar(json: bool) -> indicatif::ProgressBar {
@@ -565,10 +659,16 @@ fn main() {
         Command::Bench {
             scene,
             modes,
+            kinds,
             clusters,
             plot,
             json,
-        } => bench(&scene, &modes, &clusters, &plot, json),
+        } => bench(&scene, &kinds, &modes, &clusters, &plot, json),
+        Command::Train {
+            config,
+            json,
+            resume,
+        } => train(&config, json, resume),
         Command::Convert {
             input,
             output,

@@ -108,8 +108,8 @@ max_iters = 200
 fn error_falls_as_modes_and_clusters_grow() {
     let text = sweep_scene("[subspace]\nkind = \"skinning\"\nmodes = 4\n");
     let scene = Scene::from_str(&text, Path::new("sweep.toml")).unwrap();
-    let by_modes = romflex::bench::sweep(&scene, &[1, 3, 6], &[48], |_| {}).unwrap();
-    let by_clusters = romflex::bench::sweep(&scene, &[6], &[3, 12, 48], |_| {}).unwrap();
+    let by_modes = romflex::bench::sweep(&scene, &[], &[1, 3, 6], &[48], |_| {}).unwrap();
+    let by_clusters = romflex::bench::sweep(&scene, &[], &[6], &[3, 12, 48], |_| {}).unwrap();
     for (what, report) in [("modes", &by_modes), ("clusters", &by_clusters)] {
         let errs: Vec<f64> = report.runs.iter().map(|r| r.max_rel_error).collect();
         eprintln!("{what}: {errs:?}");
@@ -132,7 +132,7 @@ fn displacement_and_pod_subspaces_run_and_converge_to_the_reference() {
         let text = sweep_scene(&format!("[subspace]\nkind = \"{kind}\"\nmodes = 4\n"))
             .replace("youngs = 5e6", &format!("youngs = {youngs}"));
         let scene = Scene::from_str(&text, Path::new("sweep.toml")).unwrap();
-        let report = romflex::bench::sweep(&scene, &[4, 12], &[clusters], |_| {}).unwrap();
+        let report = romflex::bench::sweep(&scene, &[], &[4, 12], &[clusters], |_| {}).unwrap();
         let errs: Vec<f64> = report.runs.iter().map(|r| r.max_rel_error).collect();
         eprintln!("{kind}: {errs:?}");
         assert!(errs[1] < errs[0], "{kind}: {errs:?}");

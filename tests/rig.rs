@@ -298,8 +298,8 @@ fn reduced_error_falls_as_modes_and_clusters_grow() {
         "integrator = \"reduced\"\nsteps = 30\nmax_iters = 60\ntol = 1e-10\n[subspace]\nkind = \"skinning\"\nmodes = 4\nclusters = 20",
     );
     let scene = Scene::from_str(&text, Path::new("test.toml")).unwrap();
-    let by_modes = romflex::bench::sweep(&scene, &[2, 8, 32], &[400], |_| {}).unwrap();
-    let by_clusters = romflex::bench::sweep(&scene, &[16], &[4, 24, 400], |_| {}).unwrap();
+    let by_modes = romflex::bench::sweep(&scene, &[], &[2, 8, 32], &[400], |_| {}).unwrap();
+    let by_clusters = romflex::bench::sweep(&scene, &[], &[16], &[4, 24, 400], |_| {}).unwrap();
     for report in [&by_modes, &by_clusters] {
         assert!(report.rigged);
         let errs: Vec<f64> = report.runs.iter().map(|r| r.trajectory_rel_error).collect();

@@ -211,3 +211,115 @@ pub fn read_modes_h5(path: &Path, num_vertices: usize) -> Result<crate::subspace
         num_vertices,
     ))
 }
+
+/// Writes a snapshot dataset in CROM's layout: `<dir>/sim_seq_<name>/h5_f_<frame:010>.h5`, each
+/// with `/x` and `/q` (3 × N: reference positions and displacements, i.e. N × 3 transposed)
+/// and `/time` (1 × 1).
+pub fn write_crom_dataset(dir: &Path, set: &crate::neural::SnapshotSet) -> Result<()> {
+    set.validate(&dir.display().to_string())?;
+    for s in &set.sequences {
+        let seq = dir.join(format!("sim_seq_{}", s.name));
+        std::fs::create_dir_all(&seq).map_err(|e| Error::io(&seq, e))?;
+        let n = s.points.len();
+        let x: Vec<f64> = (0..3)
+            .flat_map(|d| s.points.iter().map(move |p| p[d]))
+            .collect();
+        for (f, (u, t)) in s.frames.iter().zip(&s.times).enumerate() {
+            let path = seq.join(format!("h5_f_{f:010}.h5"));
+            let e = h5err(&path);
+            let file = hdf5::File::create(&path).map_err(&e)?;
+            let q: Vec<f64> = (0..3)
+                .flat_map(|d| (0..n).map(move |p| u[3 * p + d]))
+                .collect();
+            for (name, data) in [("x", &x), ("q", &q)] {
+                file.new_dataset_builder()
+                    .with_data(&view(data, n))
+                    .create(name)
+                    .map_err(&e)?;
+            }
+            file.new_dataset_builder()
+                .with_data(&view(&[*t], 1))
+                .create("time")
+                .map_err(&e)?;
+        }
+    }
+    Ok(())
+}
+
+/// Reads a CROM-layout dataset (see [`write_crom_dataset`]): every `sim_seq_*` folder of `dir`
+/// is a sequence, its `h5_f_*.h5` files the frames in name order.
+pub fn read_crom_dataset(dir: &Path) -> Result<crate::neural::SnapshotSet> {
+    use crate::neural::{Sequence, SnapshotSet};
+    let list = |d: &Path, prefix: &str| -> Result<Vec<PathBuf>> {
+        let mut v: Vec<PathBuf> = std::fs::read_dir(d)
+            .map_err(|e| Error::io(d, e))?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| {
+                p.file_name()
+                    .and_then(|n| n.to_str())
+                    .is_some_and(|n| n.starts_with(prefix))
+            })
+            .collect();
+        v.sort();
+        Ok(v)
+    };
+    let bad = |path: &Path, msg: String| Error::Parse {
+        file: path.to_path_buf(),
+        at: crate::error::Location::File,
+        msg,
+    };
+    let mut sequences = Vec::new();
+    for seq in list(dir, "sim_seq_")? {
+        let name = seq
+            .file_name()
+            .and_then(|n| n.to_str())
+            .map(|n| n.trim_start_matches("sim_seq_").to_string())
+            .unwrap_or_default();
+        let mut points: Vec<[f64; 3]> = Vec::new();
+        let mut times = Vec::new();
+        let mut frames = Vec::new();
+        for path in list(&seq, "h5_f_")? {
+            let e = h5err(&path);
+            let file = hdf5::File::open(&path).map_err(&e)?;
+            let read = |name: &str| -> Result<(Vec<usize>, Vec<f64>)> {
+                let d = file.dataset(name).map_err(&e)?;
+                Ok((d.shape(), d.read_raw::<f64>().map_err(&e)?))
+            };
+            let (xs, x) = read("x")?;
+            let (qs, q) = read("q")?;
+            let (_, t) = read("time")?;
+            let n = match xs[..] {
+                [3, n] if qs == xs => n,
+                _ => {
+                    return Err(bad(
+                        &path,
+                        format!("/x is {xs:?} and /q is {qs:?}; both must be 3 × N"),
+                    ));
+                }
+            };
+            if t.len() != 1 {
+                return Err(bad(&path, format!("/time holds {} values, not 1", t.len())));
+            }
+            let these: Vec<[f64; 3]> = (0..n).map(|p| [x[p], x[n + p], x[2 * n + p]]).collect();
+            if points.is_empty() {
+                points = these;
+            } else if these != points {
+                return Err(bad(
+                    &path,
+                    "/x differs from the sequence's first frame".into(),
+                ));
+            }
+            frames.push((0..3 * n).map(|i| q[(i % 3) * n + i / 3]).collect());
+            times.push(t[0]);
+        }
+        sequences.push(Sequence {
+            name,
+            points,
+            times,
+            frames,
+        });
+    }
+    let set = SnapshotSet { sequences };
+    set.validate(&dir.display().to_string())?;
+    Ok(set)
+}

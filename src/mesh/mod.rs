@@ -80,6 +80,33 @@ impl TetMesh {
     }
 
     /// Applies `f` to every rest position (used to scale, rotate or translate a mesh).
+    /// The mesh of the tets where `keep` is true, without the vertices no kept tet uses
+    /// (vertex order preserved). Carves holes and cuts into a shape.
+    pub fn retain_tets(&self, keep: &[bool]) -> TetMesh {
+        let mut new_index = vec![u32::MAX; self.vertices.len()];
+        let mut used = vec![false; self.vertices.len()];
+        for (t, tet) in self.tets.iter().enumerate() {
+            if keep[t] {
+                tet.iter().for_each(|&v| used[v as usize] = true);
+            }
+        }
+        let mut vertices = Vec::new();
+        for (v, &u) in used.iter().enumerate() {
+            if u {
+                new_index[v] = vertices.len() as u32;
+                vertices.push(self.vertices[v]);
+            }
+        }
+        let tets = self
+            .tets
+            .iter()
+            .zip(keep)
+            .filter(|(_, k)| **k)
+            .map(|(tet, _)| tet.map(|v| new_index[v as usize]))
+            .collect();
+        TetMesh { vertices, tets }
+    }
+
     pub fn map_vertices(&mut self, mut f: impl FnMut([f64; 3]) -> [f64; 3]) {
         for p in &mut self.vertices {
             *p = f(*p);

@@ -134,6 +134,7 @@ fn prepare_inner(scene: &Scene) -> Result<Prepared> {
         let s = spec.mesh.scale;
         mesh.map_vertices(|p| p.map(|c| c * s));
     }
+    let (mesh, labels) = carve(scene, mesh, labels)?;
     let materials = materials(scene, &mesh, labels.as_deref())?;
 
     let n = mesh.num_vertices();
@@ -280,6 +281,41 @@ fn prepare_rig(scene: &Scene, mesh: &TetMesh, spec: &RigSpec) -> Result<Prepared
 }
 
 /// Volume-weighted centroid of the rest shape.
+/// Removes the tets whose centroid lies in a `mesh.carve` box (labels follow their tets).
+fn carve(
+    scene: &Scene,
+    mesh: TetMesh,
+    labels: Option<Vec<i32>>,
+) -> Result<(TetMesh, Option<Vec<i32>>)> {
+    let boxes = &scene.spec.mesh.carve;
+    if boxes.is_empty() {
+        return Ok((mesh, labels));
+    }
+    let keep: Vec<bool> = (0..mesh.num_tets())
+        .map(|t| {
+            let c = mesh.tet_corners(t);
+            let x = [0, 1, 2].map(|d| 0.25 * (c[0][d] + c[1][d] + c[2][d] + c[3][d]));
+            !boxes
+                .iter()
+                .any(|b| (0..3).all(|d| b.min[d] <= x[d] && x[d] <= b.max[d]))
+        })
+        .collect();
+    if !keep.iter().any(|&k| k) {
+        return Err(Error::Scene {
+            file: scene.file.clone(),
+            msg: "mesh.carve removes every tet".into(),
+        });
+    }
+    let labels = labels.map(|l| {
+        l.into_iter()
+            .zip(&keep)
+            .filter(|(_, k)| **k)
+            .map(|(v, _)| v)
+            .collect()
+    });
+    Ok((mesh.retain_tets(&keep), labels))
+}
+
 pub fn centroid(mesh: &TetMesh) -> [f64; 3] {
     let mut c = [0.0; 3];
     let mut vol = 0.0;

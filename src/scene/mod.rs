@@ -41,6 +41,13 @@ impl Scene {
             }
         })?;
         let base_dir = path.parent().map(Path::to_path_buf).unwrap_or_default();
+        let mut spec = spec;
+        // The model path is resolved now, so that whoever builds the subspace needs no scene.
+        if let Some(m) = spec.subspace.as_mut().and_then(|s| s.model.as_mut())
+            && m.is_relative()
+        {
+            *m = base_dir.join(&*m);
+        }
         let scene = Scene {
             spec,
             file: path.to_path_buf(),

@@ -74,7 +74,7 @@ pub fn build_subspace(
     let mode_kind = match kind {
         SubspaceKind::Skinning => Some(ModeKind::Skinning),
         SubspaceKind::Displacement => Some(ModeKind::Displacement),
-        SubspaceKind::Pod => None,
+        SubspaceKind::Pod | SubspaceKind::Neural => None,
     };
     if let Some(mk) = mode_kind {
         let opts = ModeOptions {
@@ -110,19 +110,23 @@ pub fn build_subspace(
             from_cache,
         });
     }
-    let owned;
-    let snaps = match snapshots {
-        Some(s) => s,
-        None => {
-            owned = full_space_run(prep, spec, snapshot_steps)?.frames;
-            &owned
-        }
-    };
     let geom = ElementGeometry::new(&prep.mesh)?;
     let vm = mass::lumped_vertex_masses(&prep.mesh, &geom, &prep.materials.density());
     let dof_mass: Vec<f64> = vm.iter().flat_map(|&m| [m; 3]).collect();
-    let p = pod(snaps, &dof_mass, modes)?;
-    let basis = Arc::new(p.basis);
+    let basis = if kind == SubspaceKind::Neural {
+        neural_subspace(prep, spec, modes, &dof_mass)?
+    } else {
+        let owned;
+        let snaps = match snapshots {
+            Some(s) => s,
+            None => {
+                owned = full_space_run(prep, spec, snapshot_steps)?.frames;
+                &owned
+            }
+        };
+        pod(snaps, &dof_mass, modes)?.basis
+    };
+    let basis = Arc::new(basis);
     let (features, feature_dim) = basis_features(basis.as_ref());
     Ok(BuiltSubspace {
         basis,
@@ -131,6 +135,29 @@ pub fn build_subspace(
         seconds: t0.elapsed().as_secs_f64(),
         from_cache: false,
     })
+}
+
+/// The scene's trained field on its mesh; `modes`, when given (≠ 0), must be the field's k.
+fn neural_subspace(
+    prep: &Prepared,
+    spec: &SceneSpec,
+    modes: usize,
+    dof_mass: &[f64],
+) -> Result<crate::subspace::DenseBasis> {
+    let path = spec
+        .subspace
+        .as_ref()
+        .and_then(|s| s.model.as_ref())
+        .ok_or_else(|| crate::error::Error::param("subspace.model", "a neural subspace needs a model file"))?;
+    let field = romflex_training::FieldWeights::load(path)?;
+    if modes != 0 && modes != field.k {
+        return Err(crate::error::Error::param(
+            "subspace.modes",
+            format!("{} has k = {}, not {modes}", path.display(), field.k),
+        ));
+    }
+    let pinned = prep.pinned.iter().any(|&p| p).then_some(&prep.pinned[..]);
+    crate::neural::neural_basis(&field, &prep.mesh.vertices, dof_mass, pinned)
 }
 
 /// Clusters of the scene's tets on the subspace's features.

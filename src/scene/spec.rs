@@ -94,14 +94,20 @@ pub enum SubspaceKind {
     Skinning,
     Displacement,
     Pod,
+    /// A trained neural field (`model`), evaluated at this mesh's vertices.
+    Neural,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SubspaceSpec {
     pub kind: SubspaceKind,
-    /// Skinning: weight functions (12 DOFs each); displacement and POD: basis vectors.
+    /// Skinning: weight functions (12 DOFs each); displacement and POD: basis vectors;
+    /// neural: the field's k (may be omitted).
+    #[serde(default)]
     pub modes: usize,
+    /// Neural: the trained field written by `romflex train` (relative to the scene file).
+    pub model: Option<PathBuf>,
     #[serde(default = "default_clusters")]
     pub clusters: usize,
     /// Seed of the k-means++ cluster seeding.
@@ -142,6 +148,10 @@ pub struct MeshSpec {
     /// Uniform scale applied to the rest positions after loading.
     #[serde(default = "one")]
     pub scale: f64,
+    /// Tets whose centroid lies in any of these boxes (after scaling) are removed: holes and
+    /// cuts in a shape, e.g. to test a neural subspace on a changed geometry.
+    #[serde(default)]
+    pub carve: Vec<AabbSpec>,
 }
 
 fn one() -> f64 {
@@ -461,8 +471,14 @@ impl SceneSpec {
                     "the reduced integrator supports mass-proportional damping only",
                 ));
             }
-            if sub.modes == 0 {
+            if sub.modes == 0 && sub.kind != SubspaceKind::Neural {
                 return Err(Error::param("subspace.modes", "must be ≥ 1"));
+            }
+            if sub.model.is_some() != (sub.kind == SubspaceKind::Neural) {
+                return Err(Error::param(
+                    "subspace.model",
+                    "kind = \"neural\" needs a model file, and only it takes one",
+                ));
             }
             if sub.clusters == 0 {
                 return Err(Error::param("subspace.clusters", "must be ≥ 1"));

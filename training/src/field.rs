@@ -1,0 +1,233 @@
+//! The neural field in burn: an MLP from normalized positions to 3k basis values, with
+//! forward-mode tangents for its input Jacobian (burn 0.22 has no double backward, so a loss on
+//! ∂g/∂X cannot come from differentiating a gradient; the tangents are ordinary tensors, and
+//! first-order autodiff differentiates through them).
+
+use crate::weights::{Activation, DenseLayer, FieldWeights};
+use crate::{Error, Result};
+use burn::module::{Module, Param};
+use burn::nn::Linear;
+use rand::rngs::StdRng;
+use rand::{RngExt, SeedableRng};
+use burn::tensor::{Device, Tensor, TensorData};
+use serde::{Deserialize, Serialize};
+
+/// Shape of the network.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FieldConfig {
+    /// Basis functions k (3k outputs).
+    pub k: usize,
+    /// Hidden layer width.
+    #[serde(default = "default_width")]
+    pub width: usize,
+    /// Number of hidden layers (LiCROM: 5 of width 60).
+    #[serde(default = "default_depth")]
+    pub depth: usize,
+    #[serde(default = "default_activation")]
+    pub activation: Activation,
+}
+
+fn default_width() -> usize {
+    60
+}
+fn default_depth() -> usize {
+    5
+}
+fn default_activation() -> Activation {
+    Activation::Elu
+}
+
+impl FieldConfig {
+    pub fn validate(&self) -> Result<()> {
+        if self.k == 0 || self.width == 0 || self.depth == 0 {
+            return Err(Error::Config(format!(
+                "network.k, network.width and network.depth must be positive (got {}, {}, {})",
+                self.k, self.width, self.depth
+            )));
+        }
+        if let Activation::Siren { omega0 } = self.activation
+            && !(omega0.is_finite() && omega0 > 0.0)
+        {
+            return Err(Error::Config(format!(
+                "network.activation.omega0 must be positive, got {omega0}"
+            )));
+        }
+        Ok(())
+    }
+}
+
+/// The trainable layers.
+#[derive(Module, Debug)]
+pub struct FieldNet {
+    pub layers: Vec<Linear>,
+}
+
+/// The network with what is not trained: activation and input normalization.
+#[derive(Debug, Clone)]
+pub struct NeuralField {
+    pub net: FieldNet,
+    pub k: usize,
+    pub activation: Activation,
+    pub center: [f64; 3],
+    pub scale: f64,
+}
+
+impl NeuralField {
+    /// A freshly initialized field, drawn from its own generator seeded by `seed` (not burn's
+    /// global one, which concurrent trainings would interleave). ELU layers: U(±1/√n), burn's
+    /// Kaiming-uniform default; SIREN: U(±1/n) in the first layer, U(±√(6/n)/ω₀) after
+    /// (n = fan-in). Biases use the same bounds.
+    pub fn new(
+        config: &FieldConfig,
+        center: [f64; 3],
+        scale: f64,
+        seed: u64,
+        device: &Device,
+    ) -> Self {
+        let mut rng = StdRng::seed_from_u64(seed);
+        let mut sizes = vec![3];
+        sizes.extend(std::iter::repeat_n(config.width, config.depth));
+        sizes.push(3 * config.k);
+        let layers = sizes
+            .windows(2)
+            .enumerate()
+            .map(|(l, io)| {
+                let n = io[0] as f64;
+                let bound = match config.activation {
+                    Activation::Elu => 1.0 / n.sqrt(),
+                    Activation::Siren { .. } if l == 0 => 1.0 / n,
+                    Activation::Siren { omega0 } => (6.0 / n).sqrt() / omega0,
+                };
+                let mut draw = |count: usize| -> Vec<f32> {
+                    (0..count)
+                        .map(|_| rng.random_range(-bound..bound) as f32)
+                        .collect()
+                };
+                let weight = Tensor::<2>::from_data(
+                    TensorData::new(draw(io[0] * io[1]), [io[0], io[1]]),
+                    device,
+                );
+                let bias = Tensor::<1>::from_data(TensorData::new(draw(io[1]), [io[1]]), device);
+                Linear {
+                    weight: Param::from_tensor(weight),
+                    bias: Some(Param::from_tensor(bias)),
+                }
+            })
+            .collect();
+        NeuralField {
+            net: FieldNet { layers },
+            k: config.k,
+            activation: config.activation,
+            center,
+            scale,
+        }
+    }
+
+    /// Normalized inputs x̂ = (X − center)·scale as a `[P, 3]` tensor.
+    pub fn normalize(&self, points: &[[f64; 3]], device: &Device) -> Tensor<2> {
+        let data: Vec<f32> = points
+            .iter()
+            .flat_map(|x| (0..3).map(move |d| ((x[d] - self.center[d]) * self.scale) as f32))
+            .collect();
+        Tensor::from_data(TensorData::new(data, [points.len(), 3]), device)
+    }
+
+    /// g(x̂) as `[P, 3k]`.
+    pub fn forward(&self, x: Tensor<2>) -> Tensor<2> {
+        let last = self.net.layers.len() - 1;
+        let mut h = x;
+        for (l, layer) in self.net.layers.iter().enumerate() {
+            let z = layer.forward(h);
+            h = if l < last { self.activate(z) } else { z };
+        }
+        h
+    }
+
+    /// g(x̂) and its Jacobian with respect to the *physical* position X, by forward-mode
+    /// tangents: returns (`[P, 3k]`, `[3P, 3k]`) where row d·P + p of the second is ∂g(X_p)/∂X_d.
+    pub fn forward_with_jacobian(&self, x: Tensor<2>) -> (Tensor<2>, Tensor<2>) {
+        let [p, _] = x.dims();
+        let device = x.device();
+        // Seed tangents: ∂x̂/∂X_d = scale · e_d, stacked direction-major.
+        let mut seed = vec![0f32; 3 * p * 3];
+        for d in 0..3 {
+            for i in 0..p {
+                seed[(d * p + i) * 3 + d] = self.scale as f32;
+            }
+        }
+        let mut t: Tensor<2> = Tensor::from_data(TensorData::new(seed, [3 * p, 3]), &device);
+        let last = self.net.layers.len() - 1;
+        let mut h = x;
+        for (l, layer) in self.net.layers.iter().enumerate() {
+            let z = layer.forward(h);
+            // Tangents see only the linear part: dz = dh W.
+            let dz = t.matmul(layer.weight.val());
+            if l < last {
+                let slope = self.slope(z.clone()).repeat_dim(0, 3);
+                t = dz * slope;
+                h = self.activate(z);
+            } else {
+                t = dz;
+                h = z;
+            }
+        }
+        (h, t)
+    }
+
+    fn activate(&self, z: Tensor<2>) -> Tensor<2> {
+        match self.activation {
+            Activation::Elu => burn::tensor::activation::elu(z, 1.0),
+            Activation::Siren { omega0 } => z.mul_scalar(omega0).sin(),
+        }
+    }
+
+    /// σ'(z): ELU 1 or eᶻ; SIREN ω₀ cos(ω₀ z).
+    fn slope(&self, z: Tensor<2>) -> Tensor<2> {
+        match self.activation {
+            Activation::Elu => {
+                let negative = z.clone().lower_equal_scalar(0);
+                z.clone().ones_like().mask_where(negative, z.exp())
+            }
+            Activation::Siren { omega0 } => z.mul_scalar(omega0).cos().mul_scalar(omega0),
+        }
+    }
+
+    /// The parameters as plain numbers.
+    pub fn to_weights(&self) -> Result<FieldWeights> {
+        let layers = self
+            .net
+            .layers
+            .iter()
+            .map(|layer| {
+                let [inputs, outputs] = layer.weight.val().dims();
+                let weight = to_f32(layer.weight.val().into_data())?;
+                let bias = match &layer.bias {
+                    Some(b) => to_f32(b.val().into_data())?,
+                    None => vec![0.0; outputs],
+                };
+                Ok(DenseLayer {
+                    inputs,
+                    outputs,
+                    weight,
+                    bias,
+                })
+            })
+            .collect::<Result<Vec<_>>>()?;
+        let w = FieldWeights {
+            k: self.k,
+            activation: self.activation,
+            center: self.center,
+            scale: self.scale,
+            layers,
+        };
+        w.validate()?;
+        Ok(w)
+    }
+}
+
+/// A tensor's values as f32 (the dtype the field is trained in).
+pub fn to_f32(data: TensorData) -> Result<Vec<f32>> {
+    data.try_into_vec_as::<f32>()
+        .map_err(|e| Error::Model(format!("reading tensor data: {e:?}")))
+}

@@ -1,0 +1,32 @@
+//! romflex-training: neural displacement fields (LiCROM-style) for romflex.
+//!
+//! Without the `burn` feature this crate is only [`weights`]: a trained field as plain numbers,
+//! its file format and an f64 evaluator, which romflex's core reads. With it (the default),
+//! [`field`] is the network in burn (flex CPU backend, autodiff) and [`licrom`] trains it from
+//! point samples, weights and snapshot displacements. The crate knows nothing about meshes.
+
+pub mod weights;
+
+#[cfg(feature = "burn")]
+pub mod field;
+#[cfg(feature = "burn")]
+pub mod licrom;
+
+pub use weights::{Activation, DenseLayer, FieldWeights};
+
+/// Errors of reading, validating and training fields.
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    #[error("{0}: {1}")]
+    Io(String, #[source] std::io::Error),
+    #[error("neural field: {0}")]
+    Model(String),
+    #[error("training data: {0}")]
+    Data(String),
+    #[error("training configuration: {0}")]
+    Config(String),
+    #[error("training diverged: {0}")]
+    Diverged(String),
+}
+
+pub type Result<T> = std::result::Result<T, Error>;
