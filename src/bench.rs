@@ -190,10 +190,7 @@ pub fn sweep(
     let full = &reference.frames;
     let cache = sub.cache.as_ref().map(|c| scene.resolve(c));
     let mut runs = Vec::new();
-    for (&kind, &dim) in kinds
-        .iter()
-        .flat_map(|k| modes.iter().map(move |m| (k, m)))
-    {
+    for (&kind, &dim) in kinds.iter().flat_map(|k| modes.iter().map(move |m| (k, m))) {
         let m = match (compare, kind) {
             (_, SubspaceKind::Neural) => 0,
             (true, k) => modes_for_dimension(k, dim),
@@ -223,7 +220,12 @@ pub fn sweep(
             }
             runs.push(SweepRun {
                 kind,
-                modes: m,
+                // A neural field brings its own k.
+                modes: if kind == SubspaceKind::Neural {
+                    built.basis.dim()
+                } else {
+                    m
+                },
                 clusters: r,
                 dim: sim.dim(),
                 clusters_used: sim.num_clusters(),

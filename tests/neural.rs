@@ -88,10 +88,16 @@ fn field_basis_is_m_orthonormal_spans_the_field_and_respects_pins() {
     let b = neural_basis(&affine_field(), pts, &mass, None).unwrap();
     let dense = b.to_dense();
     for d in 0..3 {
-        let t: Vec<f64> = (0..3 * pts.len()).map(|r| (r % 3 == d) as u8 as f64).collect();
+        let t: Vec<f64> = (0..3 * pts.len())
+            .map(|r| (r % 3 == d) as u8 as f64)
+            .collect();
         let coeff = b.apply_transpose(&t.iter().zip(&mass).map(|(a, m)| a * m).collect::<Vec<_>>());
         let back = b.apply(&coeff);
-        let err = back.iter().zip(&t).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+        let err = back
+            .iter()
+            .zip(&t)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f64::max);
         assert!(err < 1e-12, "translation {d} not in the span: {err:e}");
     }
     // M-orthonormal columns (random field).
@@ -100,7 +106,9 @@ fn field_basis_is_m_orthonormal_spans_the_field_and_respects_pins() {
     let g = b.to_dense();
     for i in 0..6 {
         for j in 0..6 {
-            let v: f64 = (0..g.nrows()).map(|r| g[(r, i)] * mass[r] * g[(r, j)]).sum();
+            let v: f64 = (0..g.nrows())
+                .map(|r| g[(r, i)] * mass[r] * g[(r, j)])
+                .sum();
             let want = if i == j { 1.0 } else { 0.0 };
             assert!((v - want).abs() < 1e-10, "BᵀMB[{i},{j}] = {v}");
         }
@@ -113,7 +121,14 @@ fn field_basis_is_m_orthonormal_spans_the_field_and_respects_pins() {
         let mc: Vec<f64> = col.iter().zip(&mass).map(|(a, m)| a * m).collect();
         let back = b.apply(&b.apply_transpose(&mc));
         let nrm = col.iter().map(|v| v * v).sum::<f64>().sqrt();
-        worst = worst.max(back.iter().zip(&col).map(|(a, c)| (a - c).powi(2)).sum::<f64>().sqrt() / nrm);
+        worst = worst.max(
+            back.iter()
+                .zip(&col)
+                .map(|(a, c)| (a - c).powi(2))
+                .sum::<f64>()
+                .sqrt()
+                / nrm,
+        );
     }
     assert!(worst < 1e-10, "field columns leave the span by {worst:e}");
     // Pins: zero rows at pinned vertices.
@@ -128,7 +143,9 @@ fn field_basis_is_m_orthonormal_spans_the_field_and_respects_pins() {
     // Dependent functions (all columns the same) are refused.
     let mut dup = affine_field();
     dup.layers[0].bias = vec![1.0; 9];
-    let err = neural_basis(&dup, pts, &mass, None).unwrap_err().to_string();
+    let err = neural_basis(&dup, pts, &mass, None)
+        .unwrap_err()
+        .to_string();
     assert!(err.contains("dependent"), "{err}");
     let _ = dense;
 }
@@ -142,18 +159,28 @@ fn model_save_load_evaluate_gives_identical_bases() {
     f.save(&path).unwrap();
     let g = FieldWeights::load(&path).unwrap();
     assert_eq!(f, g, "parameters round-trip bit for bit");
-    let a = neural_basis(&f, &prep.mesh.vertices, &mass, None).unwrap().to_dense();
-    let b = neural_basis(&g, &prep.mesh.vertices, &mass, None).unwrap().to_dense();
+    let a = neural_basis(&f, &prep.mesh.vertices, &mass, None)
+        .unwrap()
+        .to_dense();
+    let b = neural_basis(&g, &prep.mesh.vertices, &mass, None)
+        .unwrap()
+        .to_dense();
     assert_eq!(a, b);
     // The f64 evaluator against a hand computation for one point.
     let x = [0.3, -0.1, 0.7];
     let mut h: Vec<f64> = (0..3).map(|d| (x[d] - f.center[d]) * f.scale).collect();
     for (l, layer) in f.layers.iter().enumerate() {
         let mut z: Vec<f64> = (0..layer.outputs)
-            .map(|o| layer.bias[o] as f64 + (0..layer.inputs).map(|i| h[i] * layer.weight[i * layer.outputs + o] as f64).sum::<f64>())
+            .map(|o| {
+                layer.bias[o] as f64
+                    + (0..layer.inputs)
+                        .map(|i| h[i] * layer.weight[i * layer.outputs + o] as f64)
+                        .sum::<f64>()
+            })
             .collect();
         if l + 1 < f.layers.len() {
-            z.iter_mut().for_each(|v| *v = if *v > 0.0 { *v } else { v.exp() - 1.0 });
+            z.iter_mut()
+                .for_each(|v| *v = if *v > 0.0 { *v } else { v.exp() - 1.0 });
         }
         h = z;
     }
@@ -198,7 +225,9 @@ fn sample_set(seed: u64) -> SnapshotSet {
             name: format!("seq{s}"),
             points: points.clone(),
             times: (0..3).map(|f| 0.01 * (f + 1) as f64).collect(),
-            frames: (0..3).map(|_| (0..21).map(|_| rng.sym() * 1e-3).collect()).collect(),
+            frames: (0..3)
+                .map(|_| (0..21).map(|_| rng.sym() * 1e-3).collect())
+                .collect(),
         })
         .collect();
     SnapshotSet { sequences }
@@ -219,10 +248,20 @@ fn native_snapshots_round_trip_bit_exactly_and_reject_damage() {
     let mut more = bytes.clone();
     more.extend_from_slice(b"xx");
     std::fs::write(&path, &more).unwrap();
-    assert!(SnapshotSet::load(&path).unwrap_err().to_string().contains("after the last frame"));
+    assert!(
+        SnapshotSet::load(&path)
+            .unwrap_err()
+            .to_string()
+            .contains("after the last frame")
+    );
     // Not a snapshot file.
     std::fs::write(&path, "hello\n").unwrap();
-    assert!(SnapshotSet::load(&path).unwrap_err().to_string().contains("line 1"));
+    assert!(
+        SnapshotSet::load(&path)
+            .unwrap_err()
+            .to_string()
+            .contains("line 1")
+    );
     // Mismatched shapes, empty sequences, NaN.
     let mut bad = sample_set(5);
     bad.sequences[1].frames[2].pop();
@@ -230,11 +269,27 @@ fn native_snapshots_round_trip_bit_exactly_and_reject_damage() {
     let mut bad = sample_set(5);
     bad.sequences[0].frames.clear();
     bad.sequences[0].times.clear();
-    assert!(bad.save(&path).unwrap_err().to_string().contains("no frames"));
+    assert!(
+        bad.save(&path)
+            .unwrap_err()
+            .to_string()
+            .contains("no frames")
+    );
     let mut bad = sample_set(5);
     bad.sequences[0].frames[1][4] = f64::NAN;
-    assert!(bad.save(&path).unwrap_err().to_string().contains("not finite"));
-    assert!(SnapshotSet::default().save(&path).unwrap_err().to_string().contains("no sequences"));
+    assert!(
+        bad.save(&path)
+            .unwrap_err()
+            .to_string()
+            .contains("not finite")
+    );
+    assert!(
+        SnapshotSet::default()
+            .save(&path)
+            .unwrap_err()
+            .to_string()
+            .contains("no sequences")
+    );
     let _ = std::fs::remove_file(&path);
 }
 
@@ -272,7 +327,13 @@ fn barycentric_transfer_reproduces_linear_fields_on_another_mesh() {
     let map = BarycentricMap::new(&coarse.mesh, &fine.mesh.vertices).unwrap();
     assert_eq!(map.outside, 0);
     // Two linear fields per component: interpolation is exact for them.
-    let lin = |x: &[f64; 3]| [0.3 * x[0] - x[1], 2.0 * x[2] + 0.1, x[0] * 0.5 + x[1] + x[2]];
+    let lin = |x: &[f64; 3]| {
+        [
+            0.3 * x[0] - x[1],
+            2.0 * x[2] + 0.1,
+            x[0] * 0.5 + x[1] + x[2],
+        ]
+    };
     let cols = Mat::<f64>::from_fn(3 * coarse.mesh.num_vertices(), 1, |r, _| {
         lin(&coarse.mesh.vertices[r / 3])[r % 3]
     });
@@ -303,18 +364,30 @@ fn carving_removes_tets_and_their_unused_vertices() {
     assert!(cut.mesh.num_tets() < solid.mesh.num_tets());
     for t in 0..cut.mesh.num_tets() {
         let c = cut.mesh.tet_corners(t);
-        let x: Vec<f64> = (0..3).map(|d| c.iter().map(|p| p[d]).sum::<f64>() / 4.0).collect();
-        assert!(!(x[0] >= 0.4 && x[0] <= 0.6 && x[1] <= 0.1), "tet {t} should be carved");
+        let x: Vec<f64> = (0..3)
+            .map(|d| c.iter().map(|p| p[d]).sum::<f64>() / 4.0)
+            .collect();
+        assert!(
+            !(x[0] >= 0.4 && x[0] <= 0.6 && x[1] <= 0.1),
+            "tet {t} should be carved"
+        );
         assert!(cut.mesh.signed_volume(t) > 0.0);
     }
     let mut used = vec![false; cut.mesh.num_vertices()];
-    cut.mesh.tets.iter().flatten().for_each(|&v| used[v as usize] = true);
+    cut.mesh
+        .tets
+        .iter()
+        .flatten()
+        .for_each(|&v| used[v as usize] = true);
     assert!(used.iter().all(|&u| u), "no orphan vertices");
     let all = BAR.replace(
         "cells = [10, 2, 2] }",
         "cells = [10, 2, 2] }\ncarve = [{ min = [-1.0, -1.0, -1.0], max = [2.0, 2.0, 2.0] }]",
     );
     let scene = romflex::scene::Scene::from_str(&all, std::path::Path::new("c.toml")).unwrap();
-    let e = romflex::scene::prepare(&scene).err().expect("carving everything fails").to_string();
+    let e = romflex::scene::prepare(&scene)
+        .err()
+        .expect("carving everything fails")
+        .to_string();
     assert!(e.contains("every tet"), "{e}");
 }

@@ -25,7 +25,9 @@ pub fn evaluate_field(field: &FieldWeights, points: &[[f64; 3]]) -> Vec<f64> {
 pub fn field_matrix(field: &FieldWeights, points: &[[f64; 3]]) -> Mat<f64> {
     let k = field.k;
     let g = evaluate_field(field, points);
-    Mat::from_fn(3 * points.len(), k, |r, i| g[(r / 3) * 3 * k + (r % 3) * k + i])
+    Mat::from_fn(3 * points.len(), k, |r, i| {
+        g[(r / 3) * 3 * k + (r % 3) * k + i]
+    })
 }
 
 /// The neural subspace of a mesh (`points` = its rest vertices, `dof_mass` its 3n lumped

@@ -87,10 +87,7 @@ impl Sequence {
 impl SnapshotSet {
     pub fn validate(&self, origin: &str) -> Result<()> {
         if self.sequences.is_empty() {
-            return Err(Error::param(
-                "snapshots",
-                format!("{origin}: no sequences"),
-            ));
+            return Err(Error::param("snapshots", format!("{origin}: no sequences")));
         }
         self.sequences.iter().try_for_each(|s| s.validate(origin))
     }
@@ -112,9 +109,8 @@ impl SnapshotSet {
                 times: s.times.clone(),
             })
             .collect();
-        let mut out = std::io::BufWriter::new(
-            std::fs::File::create(path).map_err(|e| Error::io(path, e))?,
-        );
+        let mut out =
+            std::io::BufWriter::new(std::fs::File::create(path).map_err(|e| Error::io(path, e))?);
         let json = serde_json::to_string(&header).expect("header serializes");
         let mut write = || -> std::io::Result<()> {
             writeln!(out, "{MAGIC}")?;

@@ -160,6 +160,9 @@ impl TrainJob {
         set.validate(&self.file.display().to_string())?;
         if let Some(out) = &data.save_dataset {
             let out = self.resolve(out);
+            if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
+                std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+            }
             if out.extension().is_none() {
                 #[cfg(feature = "hdf5")]
                 crate::io::hdf5::write_crom_dataset(&out, &set)?;

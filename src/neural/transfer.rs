@@ -30,9 +30,12 @@ impl PointDistance for TetBox {
     }
 }
 
-/// For each target point: the source tet's four vertices and their weights.
+/// A source tet's four vertices and a target point's weights on them.
+pub type Stencil = ([u32; 4], [f64; 4]);
+
+/// For each target point, its stencil in the source mesh.
 pub struct BarycentricMap {
-    pub entries: Vec<([u32; 4], [f64; 4])>,
+    pub entries: Vec<Stencil>,
     /// Points that lay outside the source mesh (beyond round-off).
     pub outside: usize,
 }
@@ -64,7 +67,7 @@ impl BarycentricMap {
             .collect();
         let tree = RTree::bulk_load(boxes);
         let tol = 1e-9 * from.diameter();
-        let located: Vec<(([u32; 4], [f64; 4]), bool)> = points
+        let located: Vec<(Stencil, bool)> = points
             .par_iter()
             .map(|&x| {
                 let probe = AABB::from_corners(x.map(|v| v - tol), x.map(|v| v + tol));

@@ -148,7 +148,9 @@ fn neural_subspace(
         .subspace
         .as_ref()
         .and_then(|s| s.model.as_ref())
-        .ok_or_else(|| crate::error::Error::param("subspace.model", "a neural subspace needs a model file"))?;
+        .ok_or_else(|| {
+            crate::error::Error::param("subspace.model", "a neural subspace needs a model file")
+        })?;
     let field = romflex_training::FieldWeights::load(path)?;
     if modes != 0 && modes != field.k {
         return Err(crate::error::Error::param(

@@ -7,9 +7,9 @@ use crate::weights::{Activation, DenseLayer, FieldWeights};
 use crate::{Error, Result};
 use burn::module::{Module, Param};
 use burn::nn::Linear;
+use burn::tensor::{Device, Tensor, TensorData};
 use rand::rngs::StdRng;
 use rand::{RngExt, SeedableRng};
-use burn::tensor::{Device, Tensor, TensorData};
 use serde::{Deserialize, Serialize};
 
 /// Shape of the network.

@@ -46,11 +46,22 @@ impl TrainingSet {
         if self.weights.len() != n {
             return bad(format!("{} weights for {n} points", self.weights.len()));
         }
-        if let Some(p) = self.points.iter().position(|x| x.iter().any(|v| !v.is_finite())) {
+        if let Some(p) = self
+            .points
+            .iter()
+            .position(|x| x.iter().any(|v| !v.is_finite()))
+        {
             return bad(format!("point {p} is not finite"));
         }
-        if let Some(p) = self.weights.iter().position(|w| !(w.is_finite() && *w > 0.0)) {
-            return bad(format!("weight {p} is {} (must be positive)", self.weights[p]));
+        if let Some(p) = self
+            .weights
+            .iter()
+            .position(|w| !(w.is_finite() && *w > 0.0))
+        {
+            return bad(format!(
+                "weight {p} is {} (must be positive)",
+                self.weights[p]
+            ));
         }
         for (f, u) in self.frames.iter().enumerate() {
             if u.len() != 3 * n {
@@ -277,7 +288,9 @@ pub fn train(
 
     for epoch in start_epoch..schedule.epochs {
         let t = Instant::now();
-        let mut rng = StdRng::seed_from_u64(schedule.seed ^ (epoch as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
+        let mut rng = StdRng::seed_from_u64(
+            schedule.seed ^ (epoch as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15),
+        );
         let mut point_order: Vec<usize> = (0..n).collect();
         let mut frame_order: Vec<usize> = (0..nf).collect();
         point_order.shuffle(&mut rng);
@@ -290,7 +303,9 @@ pub fn train(
             .enumerate()
         {
             lr = schedule.learning_rate_at(epoch * steps_per_epoch + b, total_steps);
-            let (loss, net) = step(&model, set, points, frames, schedule, &mut optim, lr, &device)?;
+            let (loss, net) = step(
+                &model, set, points, frames, schedule, &mut optim, lr, &device,
+            )?;
             model.net = net;
             loss_sum += loss;
             samples += points.len() * frames.len();

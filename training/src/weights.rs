@@ -65,7 +65,8 @@ impl FieldWeights {
         if self.layers.is_empty() {
             return bad("the field has no layers".into());
         }
-        if !(self.scale.is_finite() && self.scale > 0.0) || self.center.iter().any(|c| !c.is_finite())
+        if !(self.scale.is_finite() && self.scale > 0.0)
+            || self.center.iter().any(|c| !c.is_finite())
         {
             return bad(format!(
                 "input normalization must be finite with a positive scale (center {:?}, scale {})",
@@ -75,7 +76,9 @@ impl FieldWeights {
         if let Activation::Siren { omega0 } = self.activation
             && !(omega0.is_finite() && omega0 > 0.0)
         {
-            return bad(format!("SIREN ω₀ must be positive and finite, got {omega0}"));
+            return bad(format!(
+                "SIREN ω₀ must be positive and finite, got {omega0}"
+            ));
         }
         let mut width = 3;
         for (l, layer) in self.layers.iter().enumerate() {

@@ -9,7 +9,11 @@ fn points() -> Vec<[f64; 3]> {
     (0..40)
         .map(|i| {
             let t = i as f64 * 0.37;
-            [2.0 * (t.sin()), 0.5 * (1.3 * t).cos(), 0.3 * (0.7 * t).sin() + 1.0]
+            [
+                2.0 * (t.sin()),
+                0.5 * (1.3 * t).cos(),
+                0.3 * (0.7 * t).sin() + 1.0,
+            ]
         })
         .collect()
 }
@@ -32,10 +36,7 @@ fn check(activation: Activation) {
     let out = 3 * config.k;
     let scale = g64.iter().fold(0.0f64, |m, v| m.max(v.abs()));
     for (a, b) in g.iter().zip(&g64) {
-        assert!(
-            (*a as f64 - b).abs() <= 1e-5 * scale,
-            "burn {a} vs f64 {b}"
-        );
+        assert!((*a as f64 - b).abs() <= 1e-5 * scale, "burn {a} vs f64 {b}");
     }
     // Central differences of the f64 evaluator, h small against the field's length scale.
     let h = 1e-5;
@@ -43,8 +44,22 @@ fn check(activation: Activation) {
     let mut worst = 0.0f64;
     let mut size = 0.0f64;
     for d in 0..3 {
-        let plus: Vec<[f64; 3]> = pts.iter().map(|x| { let mut y = *x; y[d] += h; y }).collect();
-        let minus: Vec<[f64; 3]> = pts.iter().map(|x| { let mut y = *x; y[d] -= h; y }).collect();
+        let plus: Vec<[f64; 3]> = pts
+            .iter()
+            .map(|x| {
+                let mut y = *x;
+                y[d] += h;
+                y
+            })
+            .collect();
+        let minus: Vec<[f64; 3]> = pts
+            .iter()
+            .map(|x| {
+                let mut y = *x;
+                y[d] -= h;
+                y
+            })
+            .collect();
         let gp = weights.evaluate(&plus);
         let gm = weights.evaluate(&minus);
         for i in 0..p {

@@ -12,15 +12,19 @@ fn bar_set() -> TrainingSet {
     for i in 0..12 {
         for j in 0..4 {
             for l in 0..4 {
-                points.push([i as f64 * 2.0 / 11.0, j as f64 * 0.4 / 3.0, l as f64 * 0.4 / 3.0]);
+                points.push([
+                    i as f64 * 2.0 / 11.0,
+                    j as f64 * 0.4 / 3.0,
+                    l as f64 * 0.4 / 3.0,
+                ]);
             }
         }
     }
     let modes = |x: &[f64; 3]| {
         let (s, y, z) = (x[0] / 2.0, x[1] - 0.2, x[2] - 0.2);
         [
-            [0.0, 0.0, s * s],                // bending
-            [0.0, -z * s, y * s],             // twist
+            [0.0, 0.0, s * s],               // bending
+            [0.0, -z * s, y * s],            // twist
             [0.1 * s * (1.0 + s), 0.0, 0.0], // stretch
         ]
     };
@@ -70,7 +74,14 @@ fn schedule(epochs: usize) -> Schedule {
 #[test]
 fn training_lowers_the_loss_deterministically() {
     let set = bar_set();
-    let a = train(&set, &field(), &schedule(300), &Checkpoints::default(), |_| {}).unwrap();
+    let a = train(
+        &set,
+        &field(),
+        &schedule(300),
+        &Checkpoints::default(),
+        |_| {},
+    )
+    .unwrap();
     let first = a.history[0].loss;
     let last = a.history.last().unwrap().loss;
     assert!(
@@ -78,9 +89,19 @@ fn training_lowers_the_loss_deterministically() {
         "loss fell only from {first:e} to {last:e}"
     );
     assert!(a.samples_per_second > 0.0);
-    let b = train(&set, &field(), &schedule(300), &Checkpoints::default(), |_| {}).unwrap();
+    let b = train(
+        &set,
+        &field(),
+        &schedule(300),
+        &Checkpoints::default(),
+        |_| {},
+    )
+    .unwrap();
     assert_eq!(a.weights, b.weights, "same seed, same field");
-    assert_eq!(a.history.last().unwrap().loss, b.history.last().unwrap().loss);
+    assert_eq!(
+        a.history.last().unwrap().loss,
+        b.history.last().unwrap().loss
+    );
 }
 
 #[test]
@@ -88,7 +109,14 @@ fn resume_continues_where_the_checkpoint_left_off() {
     let set = bar_set();
     let dir = std::env::temp_dir().join(format!("romflex-train-resume-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
-    let straight = train(&set, &field(), &schedule(8), &Checkpoints::default(), |_| {}).unwrap();
+    let straight = train(
+        &set,
+        &field(),
+        &schedule(8),
+        &Checkpoints::default(),
+        |_| {},
+    )
+    .unwrap();
     // Stop after 4 epochs (a run of 8 whose callback is cut short is the same as one killed):
     // emulate with a checkpoint every 4 epochs and a copy of the state at epoch 4.
     let ck = Checkpoints {
@@ -125,7 +153,10 @@ fn resume_continues_where_the_checkpoint_left_off() {
         straight.history.last().unwrap().loss,
         resumed.history.last().unwrap().loss,
     );
-    assert_eq!(s, r, "a resumed run replays the same batches on the same state");
+    assert_eq!(
+        s, r,
+        "a resumed run replays the same batches on the same state"
+    );
     // Another network cannot resume this checkpoint.
     let mut other = field();
     other.width = 8;
@@ -153,7 +184,10 @@ fn smoothness_term_trains_and_stays_finite() {
     s.smoothness = 1e-5;
     let t = train(&set, &field(), &s, &Checkpoints::default(), |_| {}).unwrap();
     let last = t.history.last().unwrap().loss;
-    assert!(last.is_finite() && last < t.history[0].loss / 20.0, "{last}");
+    assert!(
+        last.is_finite() && last < t.history[0].loss / 20.0,
+        "{last}"
+    );
 }
 
 #[test]
@@ -167,10 +201,14 @@ fn bad_data_and_settings_are_refused() {
     assert!(matches!(run(&short, &field(), &schedule(1)), Error::Data(m) if m.contains("frame 3")));
     let mut nan = set.clone();
     nan.frames[1][5] = f64::NAN;
-    assert!(matches!(run(&nan, &field(), &schedule(1)), Error::Data(m) if m.contains("not finite")));
+    assert!(
+        matches!(run(&nan, &field(), &schedule(1)), Error::Data(m) if m.contains("not finite"))
+    );
     let mut empty = set.clone();
     empty.frames.clear();
-    assert!(matches!(run(&empty, &field(), &schedule(1)), Error::Data(m) if m.contains("no snapshot")));
+    assert!(
+        matches!(run(&empty, &field(), &schedule(1)), Error::Data(m) if m.contains("no snapshot"))
+    );
     let mut w = set.clone();
     w.weights.pop();
     assert!(matches!(run(&w, &field(), &schedule(1)), Error::Data(m) if m.contains("weights")));
