@@ -54,6 +54,7 @@ fn main() {
                 &mats,
                 &ModeOptions {
                     kind,
+                    mass: romflex::sim::MassKind::Lumped,
                     count: 16,
                     pinned: None,
                     rig: None,

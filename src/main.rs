@@ -78,6 +78,9 @@ enum Command {
         /// Write the basis: `.h5` (HDF5, feature `hdf5`) or the native format (any other name).
         #[arg(long)]
         out: Option<PathBuf>,
+        /// B = the consistent mass matrix instead of the lumped (diagonal) one.
+        #[arg(long)]
+        consistent_mass: bool,
     },
     /// Reduced integrator against the full-space reference over a sweep of modes × clusters:
     /// a table (or JSON) of precompute, ms per step and max relative error, and a PNG.
@@ -169,6 +172,7 @@ fn modes(
     cache: Option<&Path>,
     cache_format: CacheFormatArg,
     out: Option<&Path>,
+    consistent_mass: bool,
 ) -> Result<()> {
     use romflex::subspace::{ModeKind, ModeOptions, compute_modes};
     let material = material.validated("")?;
@@ -185,6 +189,11 @@ fn modes(
     let mats = romflex::fem::MaterialField::uniform(material, mesh.num_tets());
     let opts = ModeOptions {
         kind,
+        mass: if consistent_mass {
+            romflex::sim::MassKind::Consistent
+        } else {
+            romflex::sim::MassKind::Lumped
+        },
         count,
         pinned: None,
         rig: None,
@@ -686,6 +695,7 @@ fn main() {
             cache,
             cache_format,
             out,
+            consistent_mass,
         } => {
             let material = romflex::fem::Material {
                 youngs,
@@ -702,6 +712,7 @@ fn main() {
                 cache.as_deref(),
                 cache_format,
                 out.as_deref(),
+                consistent_mass,
             )
         }
     };

@@ -6,6 +6,7 @@ use common::Rng;
 use faer::Mat;
 use romflex::fem::{Material, MaterialField};
 use romflex::mesh::{TetMesh, generate};
+use romflex::sim::MassKind;
 use romflex::subspace::cache::{CacheFormat, compute_modes_cached};
 use romflex::subspace::{ModeKind, ModeOptions, Subspace, compute_modes};
 
@@ -33,33 +34,38 @@ fn uniform(mesh: &TetMesh) -> MaterialField {
     MaterialField::uniform(MAT, mesh.num_tets())
 }
 
-/// Dense generalized eigendecomposition of A x = λ diag(b) x via M^{-1/2} A M^{-1/2}.
-fn dense_eigen(a: &Mat<f64>, b: &[f64]) -> (Vec<f64>, Mat<f64>) {
-    let n = b.len();
-    let s: Vec<f64> = b.iter().map(|x| 1.0 / x.sqrt()).collect();
-    let c = Mat::<f64>::from_fn(n, n, |i, j| s[i] * a[(i, j)] * s[j]);
+/// Dense generalized eigendecomposition of A x = λ B x via L⁻¹AL⁻ᵀ, B = LLᵀ (dense Cholesky).
+fn dense_eigen(a: &Mat<f64>, b: &Mat<f64>) -> (Vec<f64>, Mat<f64>) {
+    use faer::linalg::triangular_solve::{
+        solve_lower_triangular_in_place, solve_upper_triangular_in_place,
+    };
+    let n = b.nrows();
+    let l = b.llt(faer::Side::Lower).unwrap().L().to_owned();
+    let mut x = a.clone();
+    solve_lower_triangular_in_place(l.as_ref(), x.as_mut(), faer::Par::Seq);
+    let mut c = x.transpose().to_owned();
+    solve_lower_triangular_in_place(l.as_ref(), c.as_mut(), faer::Par::Seq);
+    let c = Mat::<f64>::from_fn(n, n, |i, j| 0.5 * (c[(i, j)] + c[(j, i)]));
     let e = c.self_adjoint_eigen(faer::Side::Lower).unwrap();
     let vals: Vec<f64> = (0..n).map(|i| e.S()[i]).collect();
-    // Back to x = M^{-1/2} y (B-orthonormal).
-    let vecs = Mat::<f64>::from_fn(n, n, |i, j| s[i] * e.U()[(i, j)]);
+    // Back to x = L⁻ᵀ y (B-orthonormal).
+    let mut vecs = e.U().to_owned();
+    solve_upper_triangular_in_place(l.transpose(), vecs.as_mut(), faer::Par::Seq);
     (vals, vecs)
 }
 
+fn diagonal(b: &[f64]) -> Mat<f64> {
+    Mat::from_fn(b.len(), b.len(), |i, j| if i == j { b[i] } else { 0.0 })
+}
+
 /// sin of the largest principal angle between span(X) and span(Y), both B-orthonormal.
-fn subspace_distance(x: &Mat<f64>, y: &Mat<f64>, b: &[f64]) -> f64 {
+fn subspace_distance(x: &Mat<f64>, y: &Mat<f64>, b: &Mat<f64>) -> f64 {
     // ‖(I − Y Yᵀ B) X‖_B for B-orthonormal columns = sin θ_max bound (Frobenius over columns).
-    let mut worst = 0.0f64;
-    for j in 0..x.ncols() {
-        let mut r: Vec<f64> = (0..x.nrows()).map(|i| x[(i, j)]).collect();
-        for k in 0..y.ncols() {
-            let c: f64 = (0..x.nrows()).map(|i| y[(i, k)] * b[i] * x[(i, j)]).sum();
-            for i in 0..x.nrows() {
-                r[i] -= c * y[(i, k)];
-            }
-        }
-        worst = worst.max(r.iter().zip(b).map(|(v, w)| v * v * w).sum::<f64>().sqrt());
-    }
-    worst
+    let r = x - y * (y.transpose() * b * x);
+    let g = r.transpose() * b * &r;
+    (0..g.ncols())
+        .map(|j| g[(j, j)].max(0.0).sqrt())
+        .fold(0.0, f64::max)
 }
 
 /// Groups eigenvalue indices into clusters separated by relative gaps > 1e-6.
@@ -76,12 +82,23 @@ fn clusters(vals: &[f64], scale: f64) -> Vec<std::ops::Range<usize>> {
 }
 
 fn check_against_dense(kind: ModeKind, mesh: &TetMesh, pinned: Option<Vec<bool>>, count: usize) {
+    check_against_dense_with(kind, mesh, pinned, count, MassKind::Lumped);
+}
+
+fn check_against_dense_with(
+    kind: ModeKind,
+    mesh: &TetMesh,
+    pinned: Option<Vec<bool>>,
+    count: usize,
+    mass_kind: MassKind,
+) {
     let mats = uniform(mesh);
     let modes = compute_modes(
         mesh,
         &mats,
         &ModeOptions {
             kind,
+            mass: mass_kind,
             count,
             pinned: pinned.clone(),
             rig: None,
@@ -92,18 +109,56 @@ fn check_against_dense(kind: ModeKind, mesh: &TetMesh, pinned: Option<Vec<bool>>
     let geom = std::sync::Arc::new(romflex::fem::ElementGeometry::new(mesh).unwrap());
     let masses = romflex::fem::mass::lumped_vertex_masses(mesh, &geom, &mats.density());
     let pattern = romflex::linalg::Pattern::new(mesh, modes.dofs.clone());
-    let k = romflex::fem::stiffness_matrix(mesh, geom, mats.lame(), &pattern);
-    let (a, b): (Mat<f64>, Vec<f64>) = match kind {
-        ModeKind::Displacement => (
+    let k = romflex::fem::stiffness_matrix(mesh, geom.clone(), mats.lame(), &pattern);
+    let lumped: Vec<f64> = match kind {
+        ModeKind::Displacement => modes
+            .dofs
+            .free_vertices
+            .iter()
+            .flat_map(|&v| [masses[v as usize]; 3])
+            .collect(),
+        ModeKind::Skinning => modes
+            .dofs
+            .free_vertices
+            .iter()
+            .map(|&v| masses[v as usize])
+            .collect(),
+    };
+    let density = mats.density();
+    let (a, b): (Mat<f64>, Mat<f64>) = match (kind, mass_kind) {
+        (_, MassKind::Lumped) => (
+            match kind {
+                ModeKind::Displacement => k.to_dense(),
+                ModeKind::Skinning => k.block_traces().to_dense(),
+            },
+            diagonal(&lumped),
+        ),
+        (ModeKind::Displacement, MassKind::Consistent) => (
             k.to_dense(),
-            modes
+            romflex::fem::mass::consistent_mass(&pattern, &geom, &density).to_dense(),
+        ),
+        (ModeKind::Skinning, MassKind::Consistent) => {
+            // The scalar consistent mass ρV/20 (1 + δ_ab), assembled densely here.
+            let free: std::collections::HashMap<u32, usize> = modes
                 .dofs
                 .free_vertices
                 .iter()
-                .flat_map(|&v| [masses[v as usize]; 3])
-                .collect(),
-        ),
-        ModeKind::Skinning => (k.block_traces().to_dense(), masses.clone()),
+                .enumerate()
+                .map(|(i, &v)| (v, i))
+                .collect();
+            let mut m = Mat::<f64>::zeros(free.len(), free.len());
+            for (t, tet) in mesh.tets.iter().enumerate() {
+                let c = density[t] * geom.volume[t] / 20.0;
+                for a in 0..4 {
+                    for b in 0..4 {
+                        if let (Some(&i), Some(&j)) = (free.get(&tet[a]), free.get(&tet[b])) {
+                            m[(i, j)] += if a == b { 2.0 * c } else { c };
+                        }
+                    }
+                }
+            }
+            (k.block_traces().to_dense(), m)
+        }
     };
     assert!(a.nrows() <= 2100, "dense comparison only on small problems");
     let (dv, dx) = dense_eigen(&a, &b);
@@ -138,14 +193,54 @@ fn check_against_dense(kind: ModeKind, mesh: &TetMesh, pinned: Option<Vec<bool>>
         assert!(d <= 1e-8, "{kind:?} eigenspace {c:?}: distance {d:e}");
     }
     // B-orthonormality.
+    let g = p.vectors.transpose() * &b * &p.vectors;
     for i in 0..count {
         for j in 0..count {
-            let g: f64 = (0..a.nrows())
-                .map(|r| p.vectors[(r, i)] * b[r] * p.vectors[(r, j)])
-                .sum();
-            assert!((g - if i == j { 1.0 } else { 0.0 }).abs() < 1e-10);
+            assert!((g[(i, j)] - if i == j { 1.0 } else { 0.0 }).abs() < 1e-10);
         }
     }
+}
+
+#[test]
+fn consistent_mass_modes_match_dense() {
+    let mesh = jittered([6, 3, 3]);
+    let pinned: Vec<bool> = mesh.vertices.iter().map(|p| p[0] < 0.02).collect();
+    check_against_dense_with(
+        ModeKind::Displacement,
+        &mesh,
+        None,
+        16,
+        MassKind::Consistent,
+    );
+    check_against_dense_with(
+        ModeKind::Displacement,
+        &mesh,
+        Some(pinned.clone()),
+        16,
+        MassKind::Consistent,
+    );
+    check_against_dense_with(
+        ModeKind::Skinning,
+        &jittered([8, 4, 3]),
+        None,
+        16,
+        MassKind::Consistent,
+    );
+    check_against_dense_with(
+        ModeKind::Skinning,
+        &mesh,
+        Some(pinned),
+        8,
+        MassKind::Consistent,
+    );
+    // The dense path (≤ 64 DOFs).
+    check_against_dense_with(
+        ModeKind::Skinning,
+        &generate::box_mesh([1.0, 1.0, 1.0], [2, 2, 2]).unwrap(),
+        None,
+        6,
+        MassKind::Consistent,
+    );
 }
 
 #[test]
@@ -178,6 +273,7 @@ fn rigid_modes_show_up_as_zero_eigenvalues() {
         &uniform(&mesh),
         &ModeOptions {
             kind: ModeKind::Displacement,
+            mass: MassKind::Lumped,
             count: 10,
             pinned: None,
             rig: None,
@@ -194,6 +290,7 @@ fn rigid_modes_show_up_as_zero_eigenvalues() {
         &uniform(&mesh),
         &ModeOptions {
             kind: ModeKind::Skinning,
+            mass: MassKind::Lumped,
             count: 4,
             pinned: None,
             rig: None,
@@ -239,6 +336,7 @@ fn skinning_spans_affine_maps_and_rotations_displacement_modes_do_not() {
         &mats,
         &ModeOptions {
             kind: ModeKind::Skinning,
+            mass: MassKind::Lumped,
             count: 16,
             pinned: None,
             rig: None,
@@ -273,6 +371,7 @@ fn skinning_spans_affine_maps_and_rotations_displacement_modes_do_not() {
         &mats,
         &ModeOptions {
             kind: ModeKind::Displacement,
+            mass: MassKind::Lumped,
             count: 16,
             pinned: None,
             rig: None,
@@ -296,6 +395,7 @@ fn rotating_the_rest_mesh_rotates_the_modes() {
     let mats = uniform(&mesh);
     let opts = ModeOptions {
         kind: ModeKind::Skinning,
+        mass: MassKind::Lumped,
         count: 10,
         pinned: None,
         rig: None,
@@ -320,11 +420,15 @@ fn rotating_the_rest_mesh_rotates_the_modes() {
         let xb = Mat::<f64>::from_fn(mesh.num_vertices(), c.len(), |i, j| {
             b.pairs.vectors[(i, c.start + j)]
         });
-        assert!(subspace_distance(&xa, &xb, &masses) < 1e-8, "cluster {c:?}");
+        assert!(
+            subspace_distance(&xa, &xb, &diagonal(&masses)) < 1e-8,
+            "cluster {c:?}"
+        );
     }
     // Displacement modes rotate: span(R U) = span(U').
     let opts = ModeOptions {
         kind: ModeKind::Displacement,
+        mass: MassKind::Lumped,
         count: 12,
         pinned: None,
         rig: None,
@@ -348,7 +452,7 @@ fn rotating_the_rest_mesh_rotates_the_modes() {
         let xa = Mat::<f64>::from_fn(3 * n, c.len(), |i, j| ru[(i, c.start + j)]);
         let xb = Mat::<f64>::from_fn(3 * n, c.len(), |i, j| b.pairs.vectors[(i, c.start + j)]);
         assert!(
-            subspace_distance(&xa, &xb, &m3) < 1e-8,
+            subspace_distance(&xa, &xb, &diagonal(&m3)) < 1e-8,
             "displacement cluster {c:?}"
         );
     }
@@ -375,6 +479,7 @@ fn stiff_inclusion_keeps_residuals_small_and_weights_flat_inside() {
         &mats,
         &ModeOptions {
             kind: ModeKind::Skinning,
+            mass: MassKind::Lumped,
             count: 16,
             pinned: None,
             rig: None,
@@ -412,6 +517,7 @@ fn bad_parameters_are_clear_errors() {
             mats,
             &ModeOptions {
                 kind: ModeKind::Skinning,
+                mass: MassKind::Lumped,
                 count,
                 pinned: None,
                 rig: None,
@@ -463,11 +569,27 @@ fn rig_orthogonal_skinning_modes_satisfy_the_constraint_and_match_dense() {
             leak_weight: leak.clone(),
         };
         let count = 8;
+        // The constrained problem is solved with the lumped mass only: a clear refusal.
+        let err = compute_modes(
+            &mesh,
+            &mats,
+            &ModeOptions {
+                kind: ModeKind::Skinning,
+                mass: MassKind::Consistent,
+                count,
+                pinned: None,
+                rig: Some(rig.clone()),
+            },
+        )
+        .err()
+        .expect("a rig with a consistent mass is refused");
+        assert!(err.to_string().contains("consistent mass"), "{err}");
         let m = compute_modes(
             &mesh,
             &mats,
             &ModeOptions {
                 kind: ModeKind::Skinning,
+                mass: MassKind::Lumped,
                 count,
                 pinned: None,
                 rig: Some(rig),
@@ -561,6 +683,7 @@ fn cached_modes_round_trip(format: CacheFormat) {
             .then(|| mesh.vertices.iter().map(|p| p[0] < 0.02).collect());
         let opts = ModeOptions {
             kind,
+            mass: MassKind::Lumped,
             count: 6,
             pinned,
             rig: None,

@@ -175,6 +175,7 @@ fn simulation_is_rotation_equivariant() {
     let clusters = build_clusters(&prep, &sub, 12, 0).unwrap();
     let opts = romflex::subspace::ModeOptions {
         kind: romflex::subspace::ModeKind::Skinning,
+        mass: romflex::sim::MassKind::Lumped,
         count: 5,
         pinned: Some(prep.pinned.clone()),
         rig: None,

@@ -101,6 +101,86 @@ impl SparseCholesky {
     }
 
     /// The factor, for solves that bring their own workspace (e.g. from parallel operators).
+    /// The two halves of a solve. With P K Pᵀ = L Lᵀ (P the fill-reducing permutation,
+    /// (Px)ᵢ = x_fwd(i)): `lower_half` maps x ← L⁻¹ P x and `upper_half` maps y ← Pᵀ L⁻ᵀ y, so
+    /// upper ∘ lower = K⁻¹ and L⁻¹ P B Pᵀ L⁻ᵀ is a symmetric form of K⁻¹B.
+    pub fn lower_half(&self, x: MatMut<'_, f64>) -> Result<()> {
+        self.half(x, false)
+    }
+
+    pub fn upper_half(&self, y: MatMut<'_, f64>) -> Result<()> {
+        self.half(y, true)
+    }
+
+    fn half(&self, x: MatMut<'_, f64>, upper: bool) -> Result<()> {
+        use faer::sparse::linalg::cholesky::{SymbolicCholeskyRaw, simplicial, supernodal};
+        use faer::sparse::linalg::triangular_solve;
+        if !self.factored {
+            return Err(Error::Solver("no successful factorization".into()));
+        }
+        let mut x = x;
+        let (n, k) = (x.nrows(), x.ncols());
+        let par = faer::get_global_parallelism();
+        let fwd: Option<Vec<usize>> = self.symbolic.perm().map(|p| p.arrays().0.to_vec());
+        let mut work = faer::Mat::<f64>::zeros(n, k);
+        // Into the factor's ordering (lower half only): w = P x.
+        for j in 0..k {
+            for i in 0..n {
+                work[(i, j)] = if upper {
+                    x[(i, j)]
+                } else {
+                    x[(fwd.as_ref().map_or(i, |f| f[i]), j)]
+                };
+            }
+        }
+        match self.symbolic.raw() {
+            SymbolicCholeskyRaw::Simplicial(sym) => {
+                let llt = simplicial::SimplicialLltRef::new(sym, &self.values);
+                let l = SparseColMatRef::new(llt.symbolic().factor(), llt.values());
+                if upper {
+                    triangular_solve::solve_lower_triangular_transpose_in_place(
+                        l,
+                        Conj::No,
+                        work.as_mut(),
+                        par,
+                    );
+                } else {
+                    triangular_solve::solve_lower_triangular_in_place(
+                        l,
+                        Conj::No,
+                        work.as_mut(),
+                        par,
+                    );
+                }
+            }
+            SymbolicCholeskyRaw::Supernodal(sym) => {
+                let llt = supernodal::SupernodalLltRef::new(sym, &self.values);
+                let mut mem =
+                    MemBuffer::try_new(self.symbolic.solve_in_place_scratch::<f64>(k, par))
+                        .map_err(|_| {
+                            Error::Solver("out of memory for the Cholesky solve".into())
+                        })?;
+                let stack = MemStack::new(&mut mem);
+                if upper {
+                    llt.l_transpose_solve_with_conj(Conj::No, work.as_mut(), par, stack);
+                } else {
+                    llt.l_solve_with_conj(Conj::No, work.as_mut(), par, stack);
+                }
+            }
+        }
+        // Back from the factor's ordering (upper half only): x = Pᵀ w.
+        for j in 0..k {
+            for i in 0..n {
+                if upper {
+                    x[(fwd.as_ref().map_or(i, |f| f[i]), j)] = work[(i, j)];
+                } else {
+                    x[(i, j)] = work[(i, j)];
+                }
+            }
+        }
+        Ok(())
+    }
+
     pub fn factor_ref(&self) -> Result<LltRef<'_, usize, f64>> {
         if !self.factored {
             return Err(Error::Solver("no successful factorization".into()));

@@ -1,8 +1,10 @@
 //! The m smallest eigenpairs of A x = λ B x, A symmetric PSD (possibly singular with a small
-//! kernel: constants, rigid motions), B diagonal SPD (lumped mass).
+//! kernel: constants, rigid motions), B SPD: diagonal (lumped mass) or sparse (consistent mass).
 //!
-//! Shift-invert: with B = L Lᵀ (L = diag √b) and σ < 0, the operator Lᵀ(A − σB)⁻¹L is SPD and
-//! its largest eigenvalues θ = 1/(λ − σ) belong to the smallest λ. faer's Krylov–Schur Lanczos
+//! Shift-invert with σ < 0: for diagonal B = L Lᵀ (L = diag √b) the operator Lᵀ(A − σB)⁻¹L is
+//! SPD; for sparse B, with the Cholesky factor P(A − σB)Pᵀ = L_σ L_σᵀ, the operator
+//! L_σ⁻¹ P B Pᵀ L_σ⁻ᵀ is (no factorization of B needed: the same factor serves both halves).
+//! Either way its largest eigenvalues θ = 1/(λ − σ) belong to the smallest λ. faer's Krylov–Schur Lanczos
 //! (`partial_self_adjoint_eigen`, full reorthogonalization) finds them, applying one sparse
 //! Cholesky of A − σB factored once. σ is a fraction of a Rayleigh–Ritz estimate of the first
 //! nonzero eigenvalue from quadratic polynomials in the rest coordinates: far enough from zero to
@@ -37,28 +39,106 @@ pub struct EigenPairs {
     pub factor_len: usize,
 }
 
+/// B of A x = λ B x.
+#[derive(Debug, Clone, Copy)]
+pub enum Mass<'a> {
+    /// Lumped: B = diag(b).
+    Diagonal(&'a [f64]),
+    /// Consistent: sparse SPD with both triangles stored, its pattern inside A's.
+    Sparse(SparseColMatRef<'a, usize, f64>),
+}
+
+impl Mass<'_> {
+    fn len(&self) -> usize {
+        match self {
+            Mass::Diagonal(b) => b.len(),
+            Mass::Sparse(b) => b.nrows(),
+        }
+    }
+
+    /// B x.
+    fn mul(&self, x: &[f64]) -> Vec<f64> {
+        match self {
+            Mass::Diagonal(b) => x.iter().zip(*b).map(|(v, w)| v * w).collect(),
+            Mass::Sparse(b) => symmetric_mul(*b, x),
+        }
+    }
+
+    /// Positive diagonal and, when sparse, a square matrix with finite values.
+    fn validate(&self) -> Result<()> {
+        let bad = |i: usize, v: f64| {
+            Err(Error::param(
+                "mass",
+                format!("mass entry {i} is {v} (must be > 0)"),
+            ))
+        };
+        match self {
+            Mass::Diagonal(b) => match b.iter().position(|&x| !(x.is_finite() && x > 0.0)) {
+                Some(i) => bad(i, b[i]),
+                None => Ok(()),
+            },
+            Mass::Sparse(m) => {
+                if m.nrows() != m.ncols() || m.val().iter().any(|v| !v.is_finite()) {
+                    return Err(Error::param("mass", "must be square with finite entries"));
+                }
+                let (cp, ri, v) = (m.symbolic().col_ptr(), m.symbolic().row_idx(), m.val());
+                for c in 0..m.ncols() {
+                    let d = (cp[c]..cp[c + 1])
+                        .find(|&k| ri[k] == c)
+                        .map_or(0.0, |k| v[k]);
+                    if d.is_nan() || d <= 0.0 {
+                        return bad(c, d);
+                    }
+                }
+                Ok(())
+            }
+        }
+    }
+}
+
 /// Problems up to this many DOFs are solved densely (exact, and Krylov–Schur needs a Krylov
 /// space well below the problem size).
 const DENSE_MAX: usize = 64;
 
-/// The dense path for small problems: C = L⁻¹AL⁻ᵀ (L = diag √b) restricted to the null space
-/// of the scaled constraint, fully diagonalized.
+/// The dense path for small problems: C = L⁻¹AL⁻ᵀ (B = LLᵀ: L = diag √b, or B's dense Cholesky
+/// factor) restricted to the null space of the scaled constraint, fully diagonalized.
 fn dense_smallest(
     a: SparseColMatRef<'_, usize, f64>,
-    b: &[f64],
+    b: Mass<'_>,
     count: usize,
     constraint: Option<&Mat<f64>>,
 ) -> Result<EigenPairs> {
+    use faer::linalg::triangular_solve::{
+        solve_lower_triangular_in_place, solve_upper_triangular_in_place,
+    };
     let t0 = Instant::now();
     let n = a.nrows();
-    let sqrt_b: Vec<f64> = b.iter().map(|x| x.sqrt()).collect();
     let ad = a.to_dense();
-    let c = Mat::<f64>::from_fn(n, n, |i, j| ad[(i, j)] / (sqrt_b[i] * sqrt_b[j]));
+    // L as a dense lower-triangular matrix.
+    let l = match b {
+        Mass::Diagonal(b) => {
+            Mat::<f64>::from_fn(n, n, |i, j| if i == j { b[i].sqrt() } else { 0.0 })
+        }
+        Mass::Sparse(m) => {
+            let bd = m.to_dense();
+            let llt = bd
+                .llt(faer::Side::Lower)
+                .map_err(|_| Error::param("mass", "is not positive definite"))?;
+            llt.L().to_owned()
+        }
+    };
+    let par = Par::Seq;
+    // C = L⁻¹ A L⁻ᵀ: X = L⁻¹A, then C = L⁻¹Xᵀ (A symmetric).
+    let mut x = ad.clone();
+    solve_lower_triangular_in_place(l.as_ref(), x.as_mut(), par);
+    let mut c = x.transpose().to_owned();
+    solve_lower_triangular_in_place(l.as_ref(), c.as_mut(), par);
     // Orthonormal basis N of the allowed space (y = Lᵀx with Cᵀx = 0 ⇔ (L⁻¹C)ᵀ y = 0).
     let basis = match constraint {
         None => Mat::<f64>::identity(n, n),
         Some(cm) => {
-            let scaled = Mat::<f64>::from_fn(n, cm.ncols(), |i, j| cm[(i, j)] / sqrt_b[i]);
+            let mut scaled = cm.clone();
+            solve_lower_triangular_in_place(l.as_ref(), scaled.as_mut(), par);
             let svd = scaled
                 .svd()
                 .map_err(|e| Error::Solver(format!("constraint SVD failed: {e:?}")))?;
@@ -91,9 +171,11 @@ fn dense_smallest(
     let evd = sym
         .self_adjoint_eigen(faer::Side::Lower)
         .map_err(|e| Error::Solver(format!("dense eigensolve failed: {e:?}")))?;
-    let y = &basis * evd.U();
+    // x = L⁻ᵀ y.
+    let mut xs = &basis * evd.U();
+    solve_upper_triangular_in_place(l.transpose(), xs.as_mut(), par);
     let factorization_s = t0.elapsed().as_secs_f64();
-    let (values, vectors, residuals) = refine(a, b, &sqrt_b, y.as_ref(), count);
+    let (values, vectors, residuals) = refine(a, b, xs.as_ref(), count);
     Ok(EigenPairs {
         values,
         residuals,
@@ -105,13 +187,12 @@ fn dense_smallest(
     })
 }
 
-/// From the first `count` columns y of the scaled problem: x = L⁻ᵀ y B-normalized, λ refined as
+/// From the first `count` columns x (eigenvector approximations): B-normalized, λ refined as
 /// the Rayleigh quotient xᵀAx / xᵀBx, the relative residual ‖Ax − λBx‖ / (‖A‖‖x‖); ascending.
 fn refine(
     a: SparseColMatRef<'_, usize, f64>,
-    b: &[f64],
-    sqrt_b: &[f64],
-    y: MatRef<'_, f64>,
+    b: Mass<'_>,
+    xs: MatRef<'_, f64>,
     count: usize,
 ) -> (Vec<f64>, Mat<f64>, Vec<f64>) {
     let n = a.nrows();
@@ -119,16 +200,17 @@ fn refine(
     let mut pairs: Vec<(f64, Vec<f64>, f64)> = (0..count)
         .into_par_iter()
         .map(|j| {
-            let mut x: Vec<f64> = (0..n).map(|i| y[(i, j)] / sqrt_b[i]).collect();
-            let bnorm = x.iter().zip(b).map(|(v, w)| v * v * w).sum::<f64>().sqrt();
+            let mut x: Vec<f64> = (0..n).map(|i| xs[(i, j)]).collect();
+            let bx = b.mul(&x);
+            let bnorm = x.iter().zip(&bx).map(|(v, w)| v * w).sum::<f64>().sqrt();
             x.iter_mut().for_each(|v| *v /= bnorm);
+            let bx: Vec<f64> = bx.iter().map(|v| v / bnorm).collect();
             let ax = symmetric_mul(a, &x);
             let lambda = x.iter().zip(&ax).map(|(p, q)| p * q).sum::<f64>();
             let r = ax
                 .iter()
-                .zip(&x)
-                .zip(b)
-                .map(|((p, q), w)| (p - lambda * w * q).powi(2))
+                .zip(&bx)
+                .map(|(p, q)| (p - lambda * q).powi(2))
                 .sum::<f64>()
                 .sqrt();
             let xn = x.iter().map(|v| v * v).sum::<f64>().sqrt();
@@ -147,6 +229,57 @@ fn refine(
         vectors,
         pairs.iter().map(|p| p.2).collect(),
     )
+}
+
+/// L_σ⁻¹ P B Pᵀ L_σ⁻ᵀ for a sparse B, with P(A − σB)Pᵀ = L_σ L_σᵀ: symmetric, with the
+/// eigenvalues of (A − σB)⁻¹B.
+struct ShiftInvertSparse<'a> {
+    factor: &'a SparseCholesky,
+    mass: SparseColMatRef<'a, usize, f64>,
+}
+
+impl std::fmt::Debug for ShiftInvertSparse<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("ShiftInvertSparse")
+    }
+}
+
+impl LinOp<f64> for ShiftInvertSparse<'_> {
+    fn apply_scratch(&self, _rhs_ncols: usize, _par: Par) -> StackReq {
+        StackReq::EMPTY
+    }
+    fn nrows(&self) -> usize {
+        self.mass.nrows()
+    }
+    fn ncols(&self) -> usize {
+        self.mass.nrows()
+    }
+    fn apply(&self, out: MatMut<'_, f64>, rhs: MatRef<'_, f64>, _par: Par, _stack: &mut MemStack) {
+        let mut out = out;
+        let mut w = rhs.to_owned();
+        self.factor
+            .upper_half(w.as_mut())
+            .expect("the shifted matrix was factored");
+        for j in 0..w.ncols() {
+            let col: Vec<f64> = w.col(j).iter().copied().collect();
+            let bw = symmetric_mul(self.mass, &col);
+            for i in 0..bw.len() {
+                out[(i, j)] = bw[i];
+            }
+        }
+        self.factor
+            .lower_half(out.rb_mut())
+            .expect("the shifted matrix was factored");
+    }
+    fn conj_apply(
+        &self,
+        out: MatMut<'_, f64>,
+        rhs: MatRef<'_, f64>,
+        par: Par,
+        stack: &mut MemStack,
+    ) {
+        self.apply(out, rhs, par, stack)
+    }
 }
 
 /// Lᵀ (A − σB)⁻¹ L with L = diag(√b), or with a linear constraint Cᵀx = 0 the same operator
@@ -228,23 +361,19 @@ fn norm_1(a: SparseColMatRef<'_, usize, f64>) -> f64 {
 
 /// Smallest Rayleigh–Ritz value above the kernel on the span of `trial` columns (upper bound
 /// of the first nonzero eigenvalue by Courant–Fischer).
-fn ritz_estimate(a: SparseColMatRef<'_, usize, f64>, b: &[f64], trial: &Mat<f64>) -> Result<f64> {
+fn ritz_estimate(a: SparseColMatRef<'_, usize, f64>, b: Mass<'_>, trial: &Mat<f64>) -> Result<f64> {
     let k = trial.ncols();
     let cols: Vec<Vec<f64>> = (0..k)
         .map(|j| trial.col(j).iter().copied().collect())
         .collect();
     let acols: Vec<Vec<f64>> = cols.iter().map(|c| symmetric_mul(a, c)).collect();
+    let bcols: Vec<Vec<f64>> = cols.iter().map(|c| b.mul(c)).collect();
     let mut ka = Mat::<f64>::zeros(k, k);
     let mut kb = Mat::<f64>::zeros(k, k);
     for i in 0..k {
         for j in 0..k {
             ka[(i, j)] = cols[i].iter().zip(&acols[j]).map(|(x, y)| x * y).sum();
-            kb[(i, j)] = cols[i]
-                .iter()
-                .zip(&cols[j])
-                .zip(b)
-                .map(|((x, y), w)| x * y * w)
-                .sum();
+            kb[(i, j)] = cols[i].iter().zip(&bcols[j]).map(|(x, y)| x * y).sum();
         }
     }
     // Whiten with the eigendecomposition of the (possibly rank-deficient) projected B.
@@ -307,14 +436,107 @@ pub fn polynomial_trial(rest: &[[f64; 3]], dofs_per_vertex: usize) -> Mat<f64> {
     m
 }
 
-/// The `count` smallest eigenpairs of A x = λ diag(b) x. `trial` spans smooth fields used to
+/// GC and the Schur complement CᵀGC (G = (A − σB)⁻¹) of a constraint Cᵀx = 0.
+fn prepare_constraint(chol: &mut SparseCholesky, c: &Mat<f64>) -> Result<Constraint> {
+    let n = c.nrows();
+    let mut gc = c.clone();
+    for j in 0..gc.ncols() {
+        let mut col: Vec<f64> = gc.col(j).iter().copied().collect();
+        chol.solve_in_place(&mut col)?;
+        for i in 0..n {
+            gc[(i, j)] = col[i];
+        }
+    }
+    let s = c.transpose() * &gc;
+    let schur = s.llt(faer::Side::Lower).map_err(|_| {
+        Error::param(
+            "constraint",
+            "is rank deficient (the rig's handles are not independent on this mesh)",
+        )
+    })?;
+    Ok(Constraint {
+        c: c.clone(),
+        gc,
+        schur,
+    })
+}
+
+/// The `count` dominant eigenvectors of a symmetric PSD operator by faer's Krylov–Schur
+/// Lanczos, from a deterministic start vector.
+fn lanczos(op: &dyn LinOp<f64>, count: usize) -> Result<Mat<f64>> {
+    let n = op.nrows();
+    let par = faer::get_global_parallelism();
+    let params = PartialEigenParams {
+        max_dim: (2 * count).max(count + 32).min(n),
+        max_restarts: 200,
+        ..Default::default()
+    };
+    let mut y = Mat::<f64>::zeros(n, count);
+    let mut theta = vec![0.0; count];
+    // Deterministic start vector with components along every eigenvector (SplitMix64).
+    let mut state = 0x853c_49e6_748f_ea9bu64;
+    let v0 = faer::Col::<f64>::from_fn(n, |_| {
+        state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = state;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64 + 0.5
+    });
+    let mut mem = MemBuffer::try_new(partial_self_adjoint_eigen_scratch(op, count, par, params))
+        .map_err(|_| Error::Solver("out of memory for the Lanczos basis".into()))?;
+    let info = partial_self_adjoint_eigen(
+        y.as_mut(),
+        &mut theta,
+        op,
+        v0.as_ref(),
+        1e-14,
+        par,
+        MemStack::new(&mut mem),
+        params,
+    );
+    if info.n_converged_eigen < count {
+        return Err(Error::Solver(format!(
+            "Lanczos converged {} of {count} eigenpairs",
+            info.n_converged_eigen
+        )));
+    }
+    Ok(y)
+}
+
+/// A − σB on A's pattern (B's pattern must lie inside it, as FEM mass and stiffness share
+/// the mesh's adjacency).
+fn shifted_values(a: SparseColMatRef<'_, usize, f64>, b: Mass<'_>, shift: f64) -> Result<Vec<f64>> {
+    let (cp, ri) = (a.symbolic().col_ptr(), a.symbolic().row_idx());
+    let mut vals = a.val().to_vec();
+    let missing = |c: usize, r: usize| {
+        Error::Solver(format!(
+            "A has no entry ({r}, {c}) where B has one (is the diagonal stored?)"
+        ))
+    };
+    for c in 0..a.ncols() {
+        let col = cp[c]..cp[c + 1];
+        let find = |r: usize| col.clone().find(|&k| ri[k] == r);
+        match b {
+            Mass::Diagonal(d) => vals[find(c).ok_or_else(|| missing(c, c))?] -= shift * d[c],
+            Mass::Sparse(m) => {
+                let (bcp, bri, bv) = (m.symbolic().col_ptr(), m.symbolic().row_idx(), m.val());
+                for k in bcp[c]..bcp[c + 1] {
+                    vals[find(bri[k]).ok_or_else(|| missing(c, bri[k]))?] -= shift * bv[k];
+                }
+            }
+        }
+    }
+    Ok(vals)
+}
+
+/// The `count` smallest eigenpairs of A x = λ B x. `trial` spans smooth fields used to
 /// pick the shift (see [`polynomial_trial`]); the estimate is taken on `estimate_on` when given
 /// — an operator ≤ A in Loewner order (e.g. the stiffness with every tet softened to the
 /// smallest Young's modulus), so that a stiff inclusion cannot inflate the estimate and push σ
 /// far from the wanted eigenvalues.
 pub fn smallest_eigenpairs(
     a: SparseColMatRef<'_, usize, f64>,
-    b: &[f64],
+    b: Mass<'_>,
     count: usize,
     trial: &Mat<f64>,
     estimate_on: Option<SparseColMatRef<'_, usize, f64>>,
@@ -347,10 +569,10 @@ pub fn smallest_eigenpairs(
             ),
         ));
     }
-    if let Some(i) = b.iter().position(|&x| !(x.is_finite() && x > 0.0)) {
-        return Err(Error::param(
-            "mass",
-            format!("mass entry {i} is {} (must be > 0)", b[i]),
+    b.validate()?;
+    if constraint.is_some() && matches!(b, Mass::Sparse(_)) {
+        return Err(Error::Unsupported(
+            "a constrained (rig-orthogonal) eigenproblem with a consistent mass".into(),
         ));
     }
     if n <= DENSE_MAX {
@@ -359,15 +581,7 @@ pub fn smallest_eigenpairs(
     let t0 = Instant::now();
     let estimate = ritz_estimate(estimate_on.unwrap_or(a), b, trial)?;
     let shift = -0.1 * estimate;
-    // A − σB on A's pattern (the diagonal is always present in FEM matrices).
-    let (cp, ri) = (a.symbolic().col_ptr(), a.symbolic().row_idx());
-    let mut vals = a.val().to_vec();
-    for c in 0..n {
-        let k = (cp[c]..cp[c + 1])
-            .find(|&k| ri[k] == c)
-            .ok_or_else(|| Error::Solver(format!("A has no diagonal entry in column {c}")))?;
-        vals[k] -= shift * b[c];
-    }
+    let vals = shifted_values(a, b, shift)?;
     let shifted = SparseColMatRef::new(a.symbolic(), &vals);
     let mut chol = SparseCholesky::analyse(shifted)?;
     chol.factor(shifted)
@@ -375,75 +589,33 @@ pub fn smallest_eigenpairs(
     let factorization_s = t0.elapsed().as_secs_f64();
 
     let t1 = Instant::now();
-    let sqrt_b: Vec<f64> = b.iter().map(|x| x.sqrt()).collect();
-    let prepared = match constraint {
-        Some(c) => {
-            let mut gc = c.clone();
-            for j in 0..gc.ncols() {
-                let mut col: Vec<f64> = gc.col(j).iter().copied().collect();
-                chol.solve_in_place(&mut col)?;
-                for i in 0..n {
-                    gc[(i, j)] = col[i];
-                }
-            }
-            let s = c.transpose() * &gc;
-            let schur = s.llt(faer::Side::Lower).map_err(|_| {
-                Error::param(
-                    "constraint",
-                    "is rank deficient (the rig's handles are not independent on this mesh)",
-                )
-            })?;
-            Some(Constraint {
-                c: c.clone(),
-                gc,
-                schur,
-            })
+    // Eigenvector approximations x from the Lanczos vectors y of the symmetric operator.
+    let xs = match b {
+        Mass::Diagonal(d) => {
+            let sqrt_b: Vec<f64> = d.iter().map(|x| x.sqrt()).collect();
+            let prepared = constraint
+                .map(|c| prepare_constraint(&mut chol, c))
+                .transpose()?;
+            let op = ShiftInvert {
+                sqrt_b: &sqrt_b,
+                factor: chol.factor_ref()?,
+                solve_req: chol.solve_scratch(1),
+                constraint: prepared.as_ref(),
+            };
+            let y = lanczos(&op, count)?;
+            Mat::<f64>::from_fn(n, count, |i, j| y[(i, j)] / sqrt_b[i])
         }
-        None => None,
+        Mass::Sparse(m) => {
+            let op = ShiftInvertSparse {
+                factor: &chol,
+                mass: m,
+            };
+            let mut y = lanczos(&op, count)?;
+            chol.upper_half(y.as_mut())?;
+            y
+        }
     };
-    let op = ShiftInvert {
-        sqrt_b: &sqrt_b,
-        factor: chol.factor_ref()?,
-        solve_req: chol.solve_scratch(1),
-        constraint: prepared.as_ref(),
-    };
-    let par = faer::get_global_parallelism();
-    let params = PartialEigenParams {
-        max_dim: (2 * count).max(count + 32).min(n),
-        max_restarts: 200,
-        ..Default::default()
-    };
-    let mut y = Mat::<f64>::zeros(n, count);
-    let mut theta = vec![0.0; count];
-    // Deterministic start vector with components along every eigenvector (SplitMix64).
-    let mut state = 0x853c_49e6_748f_ea9bu64;
-    let v0 = faer::Col::<f64>::from_fn(n, |_| {
-        state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = state;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64 + 0.5
-    });
-    let mut mem = MemBuffer::try_new(partial_self_adjoint_eigen_scratch(&op, count, par, params))
-        .map_err(|_| Error::Solver("out of memory for the Lanczos basis".into()))?;
-    let info = partial_self_adjoint_eigen(
-        y.as_mut(),
-        &mut theta,
-        &op,
-        v0.as_ref(),
-        1e-14,
-        par,
-        MemStack::new(&mut mem),
-        params,
-    );
-    if info.n_converged_eigen < count {
-        return Err(Error::Solver(format!(
-            "Lanczos converged {} of {count} eigenpairs",
-            info.n_converged_eigen
-        )));
-    }
-
-    let (values, vectors, residuals) = refine(a, b, &sqrt_b, y.as_ref(), count);
+    let (values, vectors, residuals) = refine(a, b, xs.as_ref(), count);
     Ok(EigenPairs {
         values,
         residuals,

@@ -79,6 +79,7 @@ pub fn build_subspace(
     if let Some(mk) = mode_kind {
         let opts = ModeOptions {
             kind: mk,
+            mass: spec.solve.mass,
             count: modes,
             pinned,
             rig: prep.rig.as_ref().map(|r| RigOrthogonality {

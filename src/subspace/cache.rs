@@ -51,6 +51,9 @@ pub fn cache_key(mesh: &TetMesh, materials: &MaterialField, opts: &ModeOptions) 
     }
     h.u64(opts.kind as u64);
     h.u64(opts.count as u64);
+    if opts.mass == crate::sim::MassKind::Consistent {
+        h.bytes(b"consistent mass");
+    }
     if let Some(p) = &opts.pinned {
         h.bytes(b"pins");
         p.iter().for_each(|&b| h.bytes(&[b as u8]));

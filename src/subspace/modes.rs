@@ -4,9 +4,10 @@
 use super::{DenseBasis, SkinningBasis};
 use crate::error::{Error, Result};
 use crate::fem::{ElementGeometry, MaterialField, mass, stiffness_matrix};
-use crate::linalg::eigen::{EigenPairs, polynomial_trial, smallest_eigenpairs};
+use crate::linalg::eigen::{EigenPairs, Mass, polynomial_trial, smallest_eigenpairs};
 use crate::linalg::small::orthonormal_range;
 use crate::linalg::{DofMap, Pattern};
+use crate::sim::MassKind;
 
 /// Singular values of the rig constraint below this fraction of the largest count as
 /// dependent.
@@ -33,6 +34,8 @@ pub struct ModeOptions {
     pub pinned: Option<Vec<bool>>,
     /// Make skinning eigenmodes orthogonal to a rig (complementary dynamics).
     pub rig: Option<RigOrthogonality>,
+    /// B of K U = B U Λ: lumped (diagonal) or consistent (sparse; not with a rig).
+    pub mass: MassKind,
 }
 
 /// A linear-blend-skinning rig u_i = Σ_k ω_ik T_k [X_i; 1] (Jacobian J, 3n × 12b) and the
@@ -230,7 +233,8 @@ pub fn compute_modes(
             };
             let pattern = Pattern::new(mesh, dofs.clone());
             let k = stiffness_matrix(mesh, geom.clone(), materials.lame(), &pattern);
-            let soft = heterogeneous.then(|| stiffness_matrix(mesh, geom, softened(), &pattern));
+            let soft =
+                heterogeneous.then(|| stiffness_matrix(mesh, geom.clone(), softened(), &pattern));
             let b: Vec<f64> = dofs
                 .free_vertices
                 .iter()
@@ -242,9 +246,14 @@ pub fn compute_modes(
                 .map(|&v| mesh.vertices[v as usize])
                 .collect();
             let assembly_s = t0.elapsed().as_secs_f64();
+            let consistent = (opts.mass == MassKind::Consistent)
+                .then(|| mass::consistent_mass(&pattern, &geom, &materials.density()));
             let pairs = smallest_eigenpairs(
                 k.as_faer(),
-                &b,
+                match &consistent {
+                    Some(m) => Mass::Sparse(m.as_faer()),
+                    None => Mass::Diagonal(&b),
+                },
                 opts.count,
                 &polynomial_trial(&rest, 3),
                 soft.as_ref().map(|s| s.as_faer()),
@@ -285,11 +294,20 @@ pub fn compute_modes(
             let k = stiffness_matrix(mesh, geom.clone(), materials.lame(), &pattern);
             let hw = k.block_traces();
             let soft = heterogeneous
-                .then(|| stiffness_matrix(mesh, geom, softened(), &pattern).block_traces());
+                .then(|| stiffness_matrix(mesh, geom.clone(), softened(), &pattern).block_traces());
             let assembly_s = t0.elapsed().as_secs_f64();
+            let consistent = (opts.mass == MassKind::Consistent).then(|| {
+                let density = materials.density();
+                pattern.assemble_scalar(mesh.num_tets(), |t| {
+                    mass::consistent_element(density[t], geom.volume[t])
+                })
+            });
             let pairs = smallest_eigenpairs(
                 hw.as_ref(),
-                &free_masses,
+                match &consistent {
+                    Some(m) => Mass::Sparse(m.as_ref()),
+                    None => Mass::Diagonal(&free_masses),
+                },
                 opts.count,
                 &polynomial_trial(&free_rest, 1),
                 soft.as_ref().map(|s| s.as_ref()),
