@@ -33,7 +33,7 @@ fn main() {
         ));
     }
     println!(
-        "{:<12} {:>8} {:>13} {:>4} {:>10} {:>10} {:>11} {:>9} {:>10} {:>10}",
+        "{:<12} {:>8} {:>13} {:>4} {:>10} {:>10} {:>11} {:>9} {:>10} {:>10} {:>8}",
         "mesh",
         "tets",
         "kind",
@@ -43,7 +43,8 @@ fn main() {
         "eigensolve",
         "total s",
         "factor MB",
-        "max resid"
+        "max resid",
+        "Op x"
     );
     for (name, mesh) in &meshes {
         let mats = MaterialField::uniform(mat, mesh.num_tets());
@@ -64,7 +65,7 @@ fn main() {
             let total = t.elapsed().as_secs_f64();
             let p = &m.pairs;
             println!(
-                "{:<12} {:>8} {:>13} {:>4} {:>10.3} {:>10.3} {:>11.3} {:>9.3} {:>10.0} {:>10.1e}",
+                "{:<12} {:>8} {:>13} {:>4} {:>10.3} {:>10.3} {:>11.3} {:>9.3} {:>10.0} {:>10.1e} {:>8}",
                 name,
                 mesh.num_tets(),
                 format!("{kind:?}").to_lowercase(),
@@ -74,7 +75,8 @@ fn main() {
                 p.eigensolve_s,
                 total,
                 p.factor_len as f64 * 8.0 / 1e6,
-                p.residuals.iter().copied().fold(0.0, f64::max)
+                p.residuals.iter().copied().fold(0.0, f64::max),
+                p.operator_applications
             );
         }
     }

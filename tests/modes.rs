@@ -263,6 +263,13 @@ fn skinning_modes_match_dense() {
         None,
         12,
     );
+    // Triple eigenvalues up to the 16th mode: a single-vector Krylov method can miss a copy.
+    check_against_dense(
+        ModeKind::Skinning,
+        &generate::box_mesh([1.0, 1.0, 1.0], [10, 10, 10]).unwrap(),
+        None,
+        16,
+    );
 }
 
 #[test]

@@ -4,10 +4,13 @@
 //! Shift-invert with σ < 0: for diagonal B = L Lᵀ (L = diag √b) the operator Lᵀ(A − σB)⁻¹L is
 //! SPD; for sparse B, with the Cholesky factor P(A − σB)Pᵀ = L_σ L_σᵀ, the operator
 //! L_σ⁻¹ P B Pᵀ L_σ⁻ᵀ is (no factorization of B needed: the same factor serves both halves).
-//! Either way its largest eigenvalues θ = 1/(λ − σ) belong to the smallest λ. faer's Krylov–Schur Lanczos
-//! (`partial_self_adjoint_eigen`, full reorthogonalization) finds them, applying one sparse
-//! Cholesky of A − σB factored once. σ is a fraction of a Rayleigh–Ritz estimate of the first
-//! nonzero eigenvalue from quadratic polynomials in the rest coordinates: far enough from zero to
+//! Either way its largest eigenvalues θ = 1/(λ − σ) belong to the smallest λ. Block Lanczos
+//! (blocks of 4, full reorthogonalization) finds them: each step is one 4-column solve with the
+//! sparse Cholesky of A − σB (factored once), which costs little more than a 1-column solve,
+//! and a block Krylov space also holds every copy of a repeated eigenvalue (a cube's triple
+//! eigenvalues), which single-vector Lanczos can miss. faer's restarted Krylov–Schur Lanczos
+//! (`partial_self_adjoint_eigen`) takes over if the block space reaches its size limit. σ is a
+//! fraction of a Rayleigh–Ritz estimate of the first nonzero eigenvalue from quadratic polynomials in the rest coordinates: far enough from zero to
 //! keep A − σB well conditioned (a tiny shift costs digits), close enough to separate the wanted
 //! eigenvalues. Eigenvalues are then refined as Rayleigh quotients, and every pair's relative
 //! residual ‖Ax − λBx‖ / (‖A‖‖x‖) is reported.
@@ -24,6 +27,7 @@ use faer::reborrow::ReborrowMut;
 use faer::sparse::SparseColMatRef;
 use faer::{Conj, Mat, MatMut, MatRef, Par};
 use rayon::prelude::*;
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Instant;
 
 /// Eigenpairs, ascending; `vectors` columns are B-orthonormal.
@@ -37,6 +41,8 @@ pub struct EigenPairs {
     pub eigensolve_s: f64,
     /// Values in the Cholesky factor of A − σB (memory ≈ 8 bytes each).
     pub factor_len: usize,
+    /// Vectors the shift-invert operator was applied to (0 on the dense path).
+    pub operator_applications: usize,
 }
 
 /// B of A x = λ B x.
@@ -184,6 +190,7 @@ fn dense_smallest(
         factorization_s,
         eigensolve_s: t0.elapsed().as_secs_f64() - factorization_s,
         factor_len: 0,
+        operator_applications: 0,
     })
 }
 
@@ -236,6 +243,7 @@ fn refine(
 struct ShiftInvertSparse<'a> {
     factor: &'a SparseCholesky,
     mass: SparseColMatRef<'a, usize, f64>,
+    applied: AtomicUsize,
 }
 
 impl std::fmt::Debug for ShiftInvertSparse<'_> {
@@ -255,6 +263,7 @@ impl LinOp<f64> for ShiftInvertSparse<'_> {
         self.mass.nrows()
     }
     fn apply(&self, out: MatMut<'_, f64>, rhs: MatRef<'_, f64>, _par: Par, _stack: &mut MemStack) {
+        self.applied.fetch_add(rhs.ncols(), Ordering::Relaxed);
         let mut out = out;
         let mut w = rhs.to_owned();
         self.factor
@@ -291,6 +300,8 @@ struct ShiftInvert<'a> {
     factor: faer::sparse::linalg::cholesky::LltRef<'a, usize, f64>,
     solve_req: StackReq,
     constraint: Option<&'a Constraint>,
+    /// Right-hand sides applied so far (the cost measure of the eigensolve).
+    applied: AtomicUsize,
 }
 
 /// Precomputed pieces of a constraint Cᵀx = 0 for the shift-invert operator.
@@ -315,6 +326,7 @@ impl LinOp<f64> for ShiftInvert<'_> {
         self.sqrt_b.len()
     }
     fn apply(&self, out: MatMut<'_, f64>, rhs: MatRef<'_, f64>, par: Par, stack: &mut MemStack) {
+        self.applied.fetch_add(rhs.ncols(), Ordering::Relaxed);
         let mut out = out;
         for j in 0..rhs.ncols() {
             for i in 0..rhs.nrows() {
@@ -461,6 +473,151 @@ fn prepare_constraint(chol: &mut SparseCholesky, c: &Mat<f64>) -> Result<Constra
     })
 }
 
+/// Columns per operator application in [`block_lanczos`]: a sparse triangular solve reads the
+/// whole factor once per application, so several right-hand sides cost little more than one.
+const BLOCK: usize = 4;
+
+/// The largest Krylov dimension block Lanczos may reach, as a multiple of the wanted count,
+/// before it hands over to the restarted single-vector method.
+const BLOCK_KRYLOV_FACTOR: usize = 8;
+
+/// Ritz pairs count as converged when ‖Op y − θ y‖ ≤ this times the largest θ.
+const BLOCK_TOL: f64 = 1e-12;
+
+/// Deterministic uniform numbers in [0.5, 1.5) (SplitMix64), for start vectors.
+fn splitmix(state: &mut u64) -> f64 {
+    *state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    let mut z = *state;
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64 + 0.5
+}
+
+/// Orthonormalizes the columns of `w` against the first `used` columns of `v` (two passes of
+/// block Gram–Schmidt) and among themselves, writing them into `v` after `used`. Columns that
+/// vanish (an invariant subspace was found) are replaced by fresh random directions.
+fn extend_basis(v: &mut Mat<f64>, used: usize, w: &mut Mat<f64>, seed: &mut u64) -> Result<()> {
+    let (n, b) = (w.nrows(), w.ncols());
+    for attempt in 0..4 {
+        for _ in 0..2 {
+            if used > 0 {
+                let basis = v.as_ref().subcols(0, used);
+                let coeff = basis.transpose() * w.as_ref();
+                *w -= basis * &coeff;
+            }
+        }
+        // Modified Gram–Schmidt inside the block, with a relative deflation test.
+        let scale = (0..b)
+            .map(|j| w.col(j).norm_l2())
+            .fold(0.0f64, f64::max)
+            .max(f64::MIN_POSITIVE);
+        let mut ok = true;
+        for j in 0..b {
+            for i in 0..j {
+                let c = w.col(i).transpose() * w.col(j);
+                let ci = w.col(i).to_owned();
+                for r in 0..n {
+                    w[(r, j)] -= c * ci[r];
+                }
+            }
+            let nrm = w.col(j).norm_l2();
+            if nrm <= 1e-10 * scale || attempt > 0 && nrm == 0.0 {
+                ok = false;
+                for r in 0..n {
+                    w[(r, j)] = splitmix(seed) - 1.0;
+                }
+            } else {
+                for r in 0..n {
+                    w[(r, j)] /= nrm;
+                }
+            }
+        }
+        if ok {
+            for j in 0..b {
+                for r in 0..n {
+                    v[(r, used + j)] = w[(r, j)];
+                }
+            }
+            return Ok(());
+        }
+    }
+    Err(Error::Solver(
+        "block Lanczos could not extend its basis".into(),
+    ))
+}
+
+/// The `count` dominant eigenvectors of a symmetric PSD operator by block Lanczos with full
+/// reorthogonalization and no restart (blocks of [`BLOCK`] columns: each application is one
+/// multi-right-hand-side solve). Ritz pairs come from H = Vᵀ(Op V), residuals exactly from the
+/// stored Op V. `None` when the Krylov dimension limit is reached first.
+fn block_lanczos(op: &dyn LinOp<f64>, count: usize) -> Result<Option<Mat<f64>>> {
+    let n = op.nrows();
+    let kmax = (BLOCK_KRYLOV_FACTOR * count).max(count + 4 * BLOCK).min(n) / BLOCK * BLOCK;
+    if kmax < count + BLOCK {
+        return Ok(None);
+    }
+    let par = faer::get_global_parallelism();
+    let mut v = Mat::<f64>::zeros(n, kmax);
+    let mut opv = Mat::<f64>::zeros(n, kmax);
+    let mut seed = 0x853c_49e6_748f_ea9bu64;
+    let mut w = Mat::<f64>::from_fn(n, BLOCK, |_, _| splitmix(&mut seed));
+    extend_basis(&mut v, 0, &mut w, &mut seed)?;
+    let mut mem = MemBuffer::try_new(op.apply_scratch(BLOCK, par))
+        .map_err(|_| Error::Solver("out of memory for the operator".into()))?;
+    let mut used = BLOCK;
+    loop {
+        let start = used - BLOCK;
+        {
+            let (vb, mut ob) = (
+                v.as_ref().subcols(start, BLOCK),
+                opv.as_mut().subcols_mut(start, BLOCK),
+            );
+            op.apply(ob.rb_mut(), vb, par, MemStack::new(&mut mem));
+        }
+        // Ritz pairs on span(V) once it can hold the wanted count.
+        if used >= count + BLOCK {
+            let vk = v.as_ref().subcols(0, used);
+            let ok = opv.as_ref().subcols(0, used);
+            let h = vk.transpose() * ok;
+            let h = Mat::<f64>::from_fn(used, used, |i, j| 0.5 * (h[(i, j)] + h[(j, i)]));
+            let evd = h
+                .self_adjoint_eigen(faer::Side::Lower)
+                .map_err(|e| Error::Solver(format!("Ritz eigensolve failed: {e:?}")))?;
+            // Ascending: the wanted (largest) are the last `count`.
+            let top = evd.S()[used - 1].abs().max(f64::MIN_POSITIVE);
+            let s = evd.U().subcols(used - count, count);
+            let y = vk * s;
+            let r = ok * s;
+            let converged = (0..count).all(|j| {
+                let theta = evd.S()[used - count + j];
+                let res = (0..n)
+                    .map(|i| (r[(i, j)] - theta * y[(i, j)]).powi(2))
+                    .sum::<f64>()
+                    .sqrt();
+                res <= BLOCK_TOL * top
+            });
+            if converged {
+                return Ok(Some(y));
+            }
+        }
+        if used + BLOCK > kmax {
+            return Ok(None);
+        }
+        let mut w = opv.as_ref().subcols(start, BLOCK).to_owned();
+        extend_basis(&mut v, used, &mut w, &mut seed)?;
+        used += BLOCK;
+    }
+}
+
+/// The `count` dominant eigenvectors of a symmetric PSD operator: block Lanczos, and faer's
+/// restarted Krylov–Schur Lanczos when that does not converge within its Krylov limit.
+fn dominant_eigenvectors(op: &dyn LinOp<f64>, count: usize) -> Result<Mat<f64>> {
+    match block_lanczos(op, count)? {
+        Some(y) => Ok(y),
+        None => lanczos(op, count),
+    }
+}
+
 /// The `count` dominant eigenvectors of a symmetric PSD operator by faer's Krylov–Schur
 /// Lanczos, from a deterministic start vector.
 fn lanczos(op: &dyn LinOp<f64>, count: usize) -> Result<Mat<f64>> {
@@ -590,6 +747,7 @@ pub fn smallest_eigenpairs(
 
     let t1 = Instant::now();
     // Eigenvector approximations x from the Lanczos vectors y of the symmetric operator.
+    let applications;
     let xs = match b {
         Mass::Diagonal(d) => {
             let sqrt_b: Vec<f64> = d.iter().map(|x| x.sqrt()).collect();
@@ -599,18 +757,22 @@ pub fn smallest_eigenpairs(
             let op = ShiftInvert {
                 sqrt_b: &sqrt_b,
                 factor: chol.factor_ref()?,
-                solve_req: chol.solve_scratch(1),
+                solve_req: chol.solve_scratch(BLOCK),
                 constraint: prepared.as_ref(),
+                applied: AtomicUsize::new(0),
             };
-            let y = lanczos(&op, count)?;
+            let y = dominant_eigenvectors(&op, count)?;
+            applications = op.applied.load(Ordering::Relaxed);
             Mat::<f64>::from_fn(n, count, |i, j| y[(i, j)] / sqrt_b[i])
         }
         Mass::Sparse(m) => {
             let op = ShiftInvertSparse {
                 factor: &chol,
                 mass: m,
+                applied: AtomicUsize::new(0),
             };
-            let mut y = lanczos(&op, count)?;
+            let mut y = dominant_eigenvectors(&op, count)?;
+            applications = op.applied.load(Ordering::Relaxed);
             chol.upper_half(y.as_mut())?;
             y
         }
@@ -624,5 +786,6 @@ pub fn smallest_eigenpairs(
         factorization_s,
         eigensolve_s: t1.elapsed().as_secs_f64(),
         factor_len: chol.factor_len(),
+        operator_applications: applications,
     })
 }

@@ -144,6 +144,7 @@ impl Modes {
                 factorization_s: 0.0,
                 eigensolve_s: 0.0,
                 factor_len: 0,
+                operator_applications: 0,
             },
             assembly_s: 0.0,
             dofs: DofMap::from_pinned(&pinned),
