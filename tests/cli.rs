@@ -1,21 +1,8 @@
 //! The `romflex` binary end to end: JSON reports, frame output, demo, convert.
 
 mod common;
+use common::romflex;
 use std::path::{Path, PathBuf};
-use std::process::Command;
-
-fn romflex(args: &[&str], cwd: &Path) -> (i32, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_romflex"))
-        .args(args)
-        .current_dir(cwd)
-        .output()
-        .unwrap();
-    (
-        out.status.code().unwrap_or(-1),
-        String::from_utf8_lossy(&out.stdout).into(),
-        String::from_utf8_lossy(&out.stderr).into(),
-    )
-}
 
 fn tmp(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("romflex-cli-{}-{name}", std::process::id()));

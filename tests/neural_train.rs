@@ -6,7 +6,7 @@
 #![cfg(feature = "train")]
 
 mod common;
-use common::load;
+use common::{load, romflex};
 use faer::Mat;
 use romflex::bench::{projection_relative_error, trajectory_relative_error};
 use romflex::fem::operators::vertex_mass_operator;
@@ -235,19 +235,6 @@ fn neural_field_rivals_pod_and_beats_it_on_other_meshes() {
             "{name}: reduced runs off by {sim_neural:e} (neural) vs {sim_pod:e} (POD)"
         );
     }
-}
-
-fn romflex(args: &[&str], cwd: &std::path::Path) -> (i32, String, String) {
-    let out = std::process::Command::new(env!("CARGO_BIN_EXE_romflex"))
-        .args(args)
-        .current_dir(cwd)
-        .output()
-        .unwrap();
-    (
-        out.status.code().unwrap_or(-1),
-        String::from_utf8_lossy(&out.stdout).into(),
-        String::from_utf8_lossy(&out.stderr).into(),
-    )
 }
 
 #[test]

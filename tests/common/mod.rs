@@ -46,3 +46,17 @@ pub fn rotation(axis: [f64; 3], angle: f64) -> nalgebra::Matrix3<f64> {
     )
     .matrix()
 }
+
+/// Runs the `romflex` binary in `cwd`: (exit code, stdout, stderr).
+pub fn romflex(args: &[&str], cwd: &Path) -> (i32, String, String) {
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_romflex"))
+        .args(args)
+        .current_dir(cwd)
+        .output()
+        .unwrap();
+    (
+        out.status.code().unwrap_or(-1),
+        String::from_utf8_lossy(&out.stdout).into(),
+        String::from_utf8_lossy(&out.stderr).into(),
+    )
+}
