@@ -133,6 +133,17 @@ fn fuzz_scene(d: &[u8]) {
     }
 }
 
+fn fuzz_snapshots(d: &[u8]) {
+    let _ = romflex::neural::SnapshotSet::parse(Path::new("fuzz.rfsnap"), d);
+}
+fn fuzz_model(d: &[u8]) {
+    if let Ok(s) = std::str::from_utf8(d)
+        && let Ok(field) = romflex::neural::FieldWeights::parse("fuzz.json", s)
+    {
+        let _ = field.evaluate(&[[0.1, 0.2, 0.3]]);
+    }
+}
+
 fn seeds(target: &str) -> Vec<Vec<u8>> {
     let corpus = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/corpus");
     let mesh = generate::box_mesh([1.0, 1.0, 1.0], [2, 1, 1]).expect("box");
@@ -152,6 +163,44 @@ fn seeds(target: &str) -> Vec<Vec<u8>> {
             let (n, e) = tetgen::write(&mesh, Some(&vec![1; mesh.num_tets()]));
             out.push(format!("{n}\u{1}{e}").into_bytes());
             "node"
+        }
+        "snapshots" => {
+            let set = romflex::neural::SnapshotSet {
+                sequences: vec![romflex::neural::Sequence {
+                    name: "s".into(),
+                    points: mesh.vertices.clone(),
+                    times: vec![0.01, 0.02],
+                    frames: vec![vec![1e-3; 3 * mesh.num_vertices()]; 2],
+                }],
+            };
+            let file =
+                std::env::temp_dir().join(format!("fuzz-seed-{}.rfsnap", std::process::id()));
+            if set.save(&file).is_ok()
+                && let Ok(b) = std::fs::read(&file)
+            {
+                out.push(b);
+            }
+            let _ = std::fs::remove_file(&file);
+            "rfsnap"
+        }
+        "model" => {
+            let layer = |i: usize, o: usize| romflex_training::DenseLayer {
+                inputs: i,
+                outputs: o,
+                weight: vec![0.1; i * o],
+                bias: vec![0.0; o],
+            };
+            let field = romflex::neural::FieldWeights {
+                k: 2,
+                activation: romflex_training::Activation::Siren { omega0: 30.0 },
+                center: [0.0; 3],
+                scale: 1.0,
+                layers: vec![layer(3, 4), layer(4, 6)],
+            };
+            if let Ok(text) = serde_json::to_string(&field) {
+                out.push(text.into_bytes());
+            }
+            "json"
         }
         _ => {
             let data = Path::new(env!("CARGO_MANIFEST_DIR")).join("data");
@@ -180,7 +229,7 @@ fn main() {
     let secs: u64 = args.first().and_then(|s| s.parse().ok()).unwrap_or(10);
     let mut targets: Vec<&str> = args.iter().skip(1).map(String::as_str).collect();
     if targets.is_empty() {
-        targets = vec!["medit", "gmsh", "tetgen", "scene"];
+        targets = vec!["medit", "gmsh", "tetgen", "scene", "snapshots", "model"];
     }
     std::panic::set_hook(Box::new(|_| {}));
     let mut failed = false;
@@ -190,8 +239,12 @@ fn main() {
             "gmsh" => fuzz_gmsh,
             "tetgen" => fuzz_tetgen,
             "scene" => fuzz_scene,
+            "snapshots" => fuzz_snapshots,
+            "model" => fuzz_model,
             other => {
-                eprintln!("unknown target {other} (medit | gmsh | tetgen | scene)");
+                eprintln!(
+                    "unknown target {other} (medit | gmsh | tetgen | scene | snapshots | model)"
+                );
                 std::process::exit(2);
             }
         };

@@ -9,7 +9,7 @@
 
 use crate::error::{Error, Location, Result};
 use serde::{Deserialize, Serialize};
-use std::io::{BufRead, BufReader, Read, Write};
+use std::io::Write;
 use std::path::Path;
 
 /// One simulated sequence: reference points and displacement frames.
@@ -127,65 +127,79 @@ impl SnapshotSet {
 
     /// Reads the native format, with errors naming the file and the line or byte.
     pub fn load(path: &Path) -> Result<Self> {
-        let file = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
-        let mut r = BufReader::new(file);
+        let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+        Self::parse(path, &bytes)
+    }
+
+    /// Parses the native format (`path` names the source in errors). The header's sizes are
+    /// checked against the data before anything is allocated for it.
+    pub fn parse(path: &Path, bytes: &[u8]) -> Result<Self> {
         let parse = |at: Location, msg: String| Error::Parse {
             file: path.to_path_buf(),
             at,
             msg,
         };
-        let mut line = String::new();
-        r.read_line(&mut line).map_err(|e| Error::io(path, e))?;
-        if line.trim_end() != MAGIC {
+        let mut lines = bytes.splitn(3, |&b| b == b'\n');
+        let magic = lines.next().unwrap_or_default();
+        if magic != MAGIC.as_bytes() {
             return Err(parse(
                 Location::Line(1),
                 format!("not a romflex snapshot file (expected `{MAGIC}`)"),
             ));
         }
-        line.clear();
-        r.read_line(&mut line).map_err(|e| Error::io(path, e))?;
-        let header: Vec<HeaderEntry> = serde_json::from_str(&line)
+        let header_line = lines
+            .next()
+            .ok_or_else(|| parse(Location::Line(2), "no header".into()))?;
+        let header: Vec<HeaderEntry> = std::str::from_utf8(header_line)
+            .map_err(|e| e.to_string())
+            .and_then(|t| serde_json::from_str(t).map_err(|e| e.to_string()))
             .map_err(|e| parse(Location::Line(2), format!("header: {e}")))?;
-        let mut offset = MAGIC.len() + 1 + line.len();
-        let mut read_f64s = |count: usize| -> Result<Vec<f64>> {
-            let bytes = count
-                .checked_mul(8)
-                .ok_or_else(|| parse(Location::Line(2), "sizes overflow".into()))?;
-            let mut buf = vec![0u8; bytes];
-            r.read_exact(&mut buf).map_err(|_| {
-                parse(
-                    Location::Byte(offset),
-                    format!("file ends before {count} values"),
-                )
-            })?;
-            offset += bytes;
-            Ok(buf
-                .chunks_exact(8)
-                .map(|b| f64::from_le_bytes(b.try_into().expect("8 bytes")))
-                .collect())
-        };
-        let mut sequences = Vec::with_capacity(header.len());
-        for h in header {
-            let pts = read_f64s(3 * h.points)?;
-            let points = pts.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
-            let frames = (0..h.times.len())
-                .map(|_| read_f64s(3 * h.points))
-                .collect::<Result<Vec<_>>>()?;
-            sequences.push(Sequence {
-                name: h.name,
-                points,
-                times: h.times,
-                frames,
-            });
+        let start = MAGIC.len() + 1 + header_line.len() + 1;
+        let data = bytes.get(start..).unwrap_or_default();
+        // Values the header promises: per sequence 3N for the points and 3N per frame.
+        let expected = header.iter().try_fold(0usize, |acc, h| {
+            h.points
+                .checked_mul(3)
+                .and_then(|p| p.checked_mul(h.times.len().checked_add(1)?))
+                .and_then(|v| acc.checked_add(v))
+        });
+        match expected.and_then(|v| v.checked_mul(8)) {
+            Some(len) if len == data.len() => {}
+            Some(len) if len > data.len() => {
+                return Err(parse(
+                    Location::Byte(start + data.len()),
+                    format!(
+                        "file ends after {} of the {len} data bytes the header promises",
+                        data.len()
+                    ),
+                ));
+            }
+            Some(len) => {
+                return Err(parse(
+                    Location::Byte(start + len),
+                    format!("{} bytes after the last frame", data.len() - len),
+                ));
+            }
+            None => return Err(parse(Location::Line(2), "header sizes overflow".into())),
         }
-        let mut rest = Vec::new();
-        r.read_to_end(&mut rest).map_err(|e| Error::io(path, e))?;
-        if !rest.is_empty() {
-            return Err(parse(
-                Location::Byte(offset),
-                format!("{} bytes after the last frame", rest.len()),
-            ));
-        }
+        let mut values = data
+            .chunks_exact(8)
+            .map(|b| f64::from_le_bytes(b.try_into().expect("8 bytes")));
+        let mut take = |count: usize| -> Vec<f64> { values.by_ref().take(count).collect() };
+        let sequences = header
+            .into_iter()
+            .map(|h| {
+                let pts = take(3 * h.points);
+                let points = pts.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
+                let frames = (0..h.times.len()).map(|_| take(3 * h.points)).collect();
+                Sequence {
+                    name: h.name,
+                    points,
+                    times: h.times,
+                    frames,
+                }
+            })
+            .collect();
         let set = SnapshotSet { sequences };
         set.validate(&path.display().to_string())?;
         Ok(set)

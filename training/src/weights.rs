@@ -88,7 +88,7 @@ impl FieldWeights {
                     layer.inputs
                 ));
             }
-            if layer.weight.len() != layer.inputs * layer.outputs
+            if layer.inputs.checked_mul(layer.outputs) != Some(layer.weight.len())
                 || layer.bias.len() != layer.outputs
             {
                 return bad(format!(
@@ -109,7 +109,7 @@ impl FieldWeights {
             }
             width = layer.outputs;
         }
-        if width != 3 * self.k {
+        if self.k.checked_mul(3) != Some(width) {
             return bad(format!(
                 "the last layer gives {width} outputs, a field of k = {} needs {}",
                 self.k,
@@ -161,16 +161,20 @@ impl FieldWeights {
     pub fn load(path: &Path) -> Result<Self> {
         let text =
             std::fs::read_to_string(path).map_err(|e| Error::Io(path.display().to_string(), e))?;
-        let w: FieldWeights = serde_json::from_str(&text).map_err(|e| {
+        Self::parse(&path.display().to_string(), &text)
+    }
+
+    /// Parses and validates model JSON; `origin` names the source in errors.
+    pub fn parse(origin: &str, text: &str) -> Result<Self> {
+        let w: FieldWeights = serde_json::from_str(text).map_err(|e| {
             Error::Model(format!(
-                "{}: line {}, column {}: {e}",
-                path.display(),
+                "{origin}: line {}, column {}: {e}",
                 e.line(),
                 e.column()
             ))
         })?;
         w.validate()
-            .map_err(|e| Error::Model(format!("{}: {e}", path.display())))?;
+            .map_err(|e| Error::Model(format!("{origin}: {e}")))?;
         Ok(w)
     }
 }
