@@ -8,8 +8,8 @@
 //! (blocks of 4, full reorthogonalization) finds them: each step is one 4-column solve with the
 //! sparse Cholesky of A − σB (factored once), which costs little more than a 1-column solve,
 //! and a block Krylov space also holds every copy of a repeated eigenvalue (a cube's triple
-//! eigenvalues), which single-vector Lanczos can miss. faer's restarted Krylov–Schur Lanczos
-//! (`partial_self_adjoint_eigen`) takes over if the block space reaches its size limit. σ is a
+//! eigenvalues), which single-vector Lanczos can miss (faer's Krylov–Schur, used before, also
+//! spun without end on a small cube in one build). Thick restarts bound the basis size. σ is a
 //! fraction of a Rayleigh–Ritz estimate of the first nonzero eigenvalue from quadratic polynomials in the rest coordinates: far enough from zero to
 //! keep A − σB well conditioned (a tiny shift costs digits), close enough to separate the wanted
 //! eigenvalues. Eigenvalues are then refined as Rayleigh quotients, and every pair's relative
@@ -20,9 +20,6 @@ use super::assembly::symmetric_mul;
 use crate::error::{Error, Result};
 use faer::dyn_stack::{MemBuffer, MemStack, StackReq};
 use faer::matrix_free::LinOp;
-use faer::matrix_free::eigen::{
-    PartialEigenParams, partial_self_adjoint_eigen, partial_self_adjoint_eigen_scratch,
-};
 use faer::reborrow::ReborrowMut;
 use faer::sparse::SparseColMatRef;
 use faer::{Conj, Mat, MatMut, MatRef, Par};
@@ -477,9 +474,12 @@ fn prepare_constraint(chol: &mut SparseCholesky, c: &Mat<f64>) -> Result<Constra
 /// whole factor once per application, so several right-hand sides cost little more than one.
 const BLOCK: usize = 4;
 
-/// The largest Krylov dimension block Lanczos may reach, as a multiple of the wanted count,
-/// before it hands over to the restarted single-vector method.
+/// The largest basis block Lanczos keeps, as a multiple of the wanted count; at that size it
+/// restarts from its best Ritz vectors (a thick restart).
 const BLOCK_KRYLOV_FACTOR: usize = 8;
+
+/// Restarts before the eigensolve gives up.
+const BLOCK_MAX_RESTARTS: usize = 100;
 
 /// Ritz pairs count as converged when ‖Op y − θ y‖ ≤ this times the largest θ.
 const BLOCK_TOL: f64 = 1e-12;
@@ -546,15 +546,26 @@ fn extend_basis(v: &mut Mat<f64>, used: usize, w: &mut Mat<f64>, seed: &mut u64)
     ))
 }
 
-/// The `count` dominant eigenvectors of a symmetric PSD operator by block Lanczos with full
-/// reorthogonalization and no restart (blocks of [`BLOCK`] columns: each application is one
-/// multi-right-hand-side solve). Ritz pairs come from H = Vᵀ(Op V), residuals exactly from the
-/// stored Op V. `None` when the Krylov dimension limit is reached first.
-fn block_lanczos(op: &dyn LinOp<f64>, count: usize) -> Result<Option<Mat<f64>>> {
+/// The `count` dominant eigenvectors of a symmetric PSD operator by thick-restarted block
+/// Lanczos with full reorthogonalization (blocks of [`BLOCK`] columns: each application is one
+/// multi-right-hand-side solve). Ritz pairs come from H = Vᵀ(Op V) with Op V stored, so
+/// residuals are exact and a restart is just a change of basis: V, Op V ← (V, Op V)·S for the
+/// best Ritz vectors S, continued with their largest residuals (the next Krylov directions).
+/// Needs `count + 2·BLOCK ≤ n` (smaller problems take the dense path).
+fn block_lanczos(op: &dyn LinOp<f64>, count: usize) -> Result<Mat<f64>> {
+    block_lanczos_sized(op, count, BLOCK_KRYLOV_FACTOR * count)
+}
+
+/// [`block_lanczos`] with at most `max_basis` basis vectors (rounded to whole blocks).
+fn block_lanczos_sized(op: &dyn LinOp<f64>, count: usize, max_basis: usize) -> Result<Mat<f64>> {
     let n = op.nrows();
-    let kmax = (BLOCK_KRYLOV_FACTOR * count).max(count + 4 * BLOCK).min(n) / BLOCK * BLOCK;
-    if kmax < count + BLOCK {
-        return Ok(None);
+    let keep = count + BLOCK;
+    let kmax = (max_basis.max(keep + BLOCK).div_ceil(BLOCK) * BLOCK).min(n / BLOCK * BLOCK);
+    if kmax < keep + BLOCK {
+        return Err(Error::Solver(format!(
+            "block Lanczos needs {} degrees of freedom for {count} eigenpairs, the problem has {n}",
+            keep + BLOCK
+        )));
     }
     let par = faer::get_global_parallelism();
     let mut v = Mat::<f64>::zeros(n, kmax);
@@ -565,6 +576,7 @@ fn block_lanczos(op: &dyn LinOp<f64>, count: usize) -> Result<Option<Mat<f64>>> 
     let mut mem = MemBuffer::try_new(op.apply_scratch(BLOCK, par))
         .map_err(|_| Error::Solver("out of memory for the operator".into()))?;
     let mut used = BLOCK;
+    let mut restarts = 0;
     loop {
         let start = used - BLOCK;
         {
@@ -574,8 +586,9 @@ fn block_lanczos(op: &dyn LinOp<f64>, count: usize) -> Result<Option<Mat<f64>>> 
             );
             op.apply(ob.rb_mut(), vb, par, MemStack::new(&mut mem));
         }
-        // Ritz pairs on span(V) once it can hold the wanted count.
-        if used >= count + BLOCK {
+        let full = used + BLOCK > kmax;
+        // Ritz pairs on span(V) once it can hold the wanted count (and always before a restart).
+        if used >= keep || full {
             let vk = v.as_ref().subcols(0, used);
             let ok = opv.as_ref().subcols(0, used);
             let h = vk.transpose() * ok;
@@ -583,81 +596,53 @@ fn block_lanczos(op: &dyn LinOp<f64>, count: usize) -> Result<Option<Mat<f64>>> 
             let evd = h
                 .self_adjoint_eigen(faer::Side::Lower)
                 .map_err(|e| Error::Solver(format!("Ritz eigensolve failed: {e:?}")))?;
-            // Ascending: the wanted (largest) are the last `count`.
+            // Ascending: the wanted (largest) are the last ones.
             let top = evd.S()[used - 1].abs().max(f64::MIN_POSITIVE);
-            let s = evd.U().subcols(used - count, count);
-            let y = vk * s;
-            let r = ok * s;
-            let converged = (0..count).all(|j| {
-                let theta = evd.S()[used - count + j];
-                let res = (0..n)
-                    .map(|i| (r[(i, j)] - theta * y[(i, j)]).powi(2))
-                    .sum::<f64>()
-                    .sqrt();
-                res <= BLOCK_TOL * top
-            });
-            if converged {
-                return Ok(Some(y));
+            let m = if full { keep.min(used) } else { count };
+            let s = evd.U().subcols(used - m, m).to_owned();
+            let y = vk * &s;
+            let r = ok * &s;
+            let theta = |j: usize| evd.S()[used - m + j];
+            let norms: Vec<f64> = (0..m)
+                .map(|j| {
+                    (0..n)
+                        .map(|i| (r[(i, j)] - theta(j) * y[(i, j)]).powi(2))
+                        .sum::<f64>()
+                        .sqrt()
+                })
+                .collect();
+            if norms[m - count..].iter().all(|&res| res <= BLOCK_TOL * top) {
+                return Ok(y.subcols(m - count, count).to_owned());
             }
-        }
-        if used + BLOCK > kmax {
-            return Ok(None);
+            if full {
+                restarts += 1;
+                if restarts > BLOCK_MAX_RESTARTS {
+                    return Err(Error::Solver(format!(
+                        "block Lanczos did not converge in {BLOCK_MAX_RESTARTS} restarts"
+                    )));
+                }
+                // Thick restart: keep the m best Ritz pairs, continue with the largest residuals.
+                for j in 0..m {
+                    for i in 0..n {
+                        v[(i, j)] = y[(i, j)];
+                        opv[(i, j)] = r[(i, j)];
+                    }
+                }
+                let mut order: Vec<usize> = (0..m).collect();
+                order.sort_by(|&a, &b| norms[b].total_cmp(&norms[a]));
+                let mut w = Mat::<f64>::from_fn(n, BLOCK, |i, c| {
+                    let j = order[c];
+                    r[(i, j)] - theta(j) * y[(i, j)]
+                });
+                extend_basis(&mut v, m, &mut w, &mut seed)?;
+                used = m + BLOCK;
+                continue;
+            }
         }
         let mut w = opv.as_ref().subcols(start, BLOCK).to_owned();
         extend_basis(&mut v, used, &mut w, &mut seed)?;
         used += BLOCK;
     }
-}
-
-/// The `count` dominant eigenvectors of a symmetric PSD operator: block Lanczos, and faer's
-/// restarted Krylov–Schur Lanczos when that does not converge within its Krylov limit.
-fn dominant_eigenvectors(op: &dyn LinOp<f64>, count: usize) -> Result<Mat<f64>> {
-    match block_lanczos(op, count)? {
-        Some(y) => Ok(y),
-        None => lanczos(op, count),
-    }
-}
-
-/// The `count` dominant eigenvectors of a symmetric PSD operator by faer's Krylov–Schur
-/// Lanczos, from a deterministic start vector.
-fn lanczos(op: &dyn LinOp<f64>, count: usize) -> Result<Mat<f64>> {
-    let n = op.nrows();
-    let par = faer::get_global_parallelism();
-    let params = PartialEigenParams {
-        max_dim: (2 * count).max(count + 32).min(n),
-        max_restarts: 200,
-        ..Default::default()
-    };
-    let mut y = Mat::<f64>::zeros(n, count);
-    let mut theta = vec![0.0; count];
-    // Deterministic start vector with components along every eigenvector (SplitMix64).
-    let mut state = 0x853c_49e6_748f_ea9bu64;
-    let v0 = faer::Col::<f64>::from_fn(n, |_| {
-        state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = state;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64 + 0.5
-    });
-    let mut mem = MemBuffer::try_new(partial_self_adjoint_eigen_scratch(op, count, par, params))
-        .map_err(|_| Error::Solver("out of memory for the Lanczos basis".into()))?;
-    let info = partial_self_adjoint_eigen(
-        y.as_mut(),
-        &mut theta,
-        op,
-        v0.as_ref(),
-        1e-14,
-        par,
-        MemStack::new(&mut mem),
-        params,
-    );
-    if info.n_converged_eigen < count {
-        return Err(Error::Solver(format!(
-            "Lanczos converged {} of {count} eigenpairs",
-            info.n_converged_eigen
-        )));
-    }
-    Ok(y)
 }
 
 /// A − σB on A's pattern (B's pattern must lie inside it, as FEM mass and stiffness share
@@ -732,7 +717,8 @@ pub fn smallest_eigenpairs(
             "a constrained (rig-orthogonal) eigenproblem with a consistent mass".into(),
         ));
     }
-    if n <= DENSE_MAX {
+    // Block Lanczos needs room for the wanted pairs and two blocks beyond them.
+    if n <= DENSE_MAX || n < count + q + 4 * BLOCK {
         return dense_smallest(a, b, count, constraint);
     }
     let t0 = Instant::now();
@@ -761,7 +747,7 @@ pub fn smallest_eigenpairs(
                 constraint: prepared.as_ref(),
                 applied: AtomicUsize::new(0),
             };
-            let y = dominant_eigenvectors(&op, count)?;
+            let y = block_lanczos(&op, count)?;
             applications = op.applied.load(Ordering::Relaxed);
             Mat::<f64>::from_fn(n, count, |i, j| y[(i, j)] / sqrt_b[i])
         }
@@ -771,7 +757,7 @@ pub fn smallest_eigenpairs(
                 mass: m,
                 applied: AtomicUsize::new(0),
             };
-            let mut y = dominant_eigenvectors(&op, count)?;
+            let mut y = block_lanczos(&op, count)?;
             applications = op.applied.load(Ordering::Relaxed);
             chol.upper_half(y.as_mut())?;
             y
@@ -788,4 +774,65 @@ pub fn smallest_eigenpairs(
         factor_len: chol.factor_len(),
         operator_applications: applications,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// diag(d) as an operator.
+    #[derive(Debug)]
+    struct Diagonal(Vec<f64>);
+
+    impl LinOp<f64> for Diagonal {
+        fn apply_scratch(&self, _: usize, _: Par) -> StackReq {
+            StackReq::EMPTY
+        }
+        fn nrows(&self) -> usize {
+            self.0.len()
+        }
+        fn ncols(&self) -> usize {
+            self.0.len()
+        }
+        fn apply(&self, out: MatMut<'_, f64>, rhs: MatRef<'_, f64>, _: Par, _: &mut MemStack) {
+            let mut out = out;
+            for j in 0..rhs.ncols() {
+                for i in 0..rhs.nrows() {
+                    out[(i, j)] = self.0[i] * rhs[(i, j)];
+                }
+            }
+        }
+        fn conj_apply(&self, out: MatMut<'_, f64>, rhs: MatRef<'_, f64>, p: Par, s: &mut MemStack) {
+            self.apply(out, rhs, p, s)
+        }
+    }
+
+    #[test]
+    fn thick_restarts_find_the_dominant_eigenvectors_with_a_small_basis() {
+        // 400 eigenvalues, the top 10 (with a triple one) in a slowly decaying spectrum.
+        let n = 400;
+        let mut d: Vec<f64> = (0..n).map(|i| 1.0 / (1.0 + i as f64 * 0.2)).collect();
+        d[1] = d[0];
+        d[2] = d[0];
+        let op = Diagonal(d.clone());
+        let count = 10;
+        // A basis of 2·count + a block (vs 8·count by default) forces restarts.
+        let y = block_lanczos_sized(&op, count, 2 * count + BLOCK).unwrap();
+        // The span of y must be the span of the first `count` unit vectors.
+        let mut outside = 0.0f64;
+        for j in 0..count {
+            let tail: f64 = (count..n).map(|i| y[(i, j)] * y[(i, j)]).sum();
+            outside = outside.max(tail.sqrt());
+        }
+        assert!(
+            outside < 1e-8,
+            "eigenvectors leave the dominant space by {outside:e}"
+        );
+        // The same with the default basis size.
+        let y = block_lanczos(&op, count).unwrap();
+        for j in 0..count {
+            let tail: f64 = (count..n).map(|i| y[(i, j)] * y[(i, j)]).sum();
+            assert!(tail.sqrt() < 1e-8);
+        }
+    }
 }
