@@ -587,8 +587,10 @@ fn block_lanczos_sized(op: &dyn LinOp<f64>, count: usize, max_basis: usize) -> R
             op.apply(ob.rb_mut(), vb, par, MemStack::new(&mut mem));
         }
         let full = used + BLOCK > kmax;
-        // Ritz pairs on span(V) once it can hold the wanted count (and always before a restart).
-        if used >= keep || full {
+        // Ritz pairs on span(V) once it can hold the wanted count, then every other block (the
+        // check costs O(n·used·count), comparable to a cheap operator's application), and
+        // always before a restart.
+        if full || (used >= keep && (used - keep) % (2 * BLOCK) == 0) {
             let vk = v.as_ref().subcols(0, used);
             let ok = opv.as_ref().subcols(0, used);
             let h = vk.transpose() * ok;
