@@ -590,7 +590,7 @@ fn block_lanczos_sized(op: &dyn LinOp<f64>, count: usize, max_basis: usize) -> R
         // Ritz pairs on span(V) once it can hold the wanted count, then every other block (the
         // check costs O(n·used·count), comparable to a cheap operator's application), and
         // always before a restart.
-        if full || (used >= keep && (used - keep) % (2 * BLOCK) == 0) {
+        if full || (used >= keep && (used - keep).is_multiple_of(2 * BLOCK)) {
             let vk = v.as_ref().subcols(0, used);
             let ok = opv.as_ref().subcols(0, used);
             let h = vk.transpose() * ok;
