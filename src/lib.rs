@@ -13,6 +13,7 @@ pub mod mesh;
 pub mod neural;
 pub mod plot;
 pub mod rig;
+pub mod rng;
 pub mod scene;
 pub mod sim;
 pub mod subspace;

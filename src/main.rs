@@ -314,8 +314,8 @@ fn bench(
 #[cfg(feature = "train")]
 fn train(config: &Path, json: bool, resume: bool) -> Result<()> {
     let job = romflex::neural::train::TrainJob::load(config)?;
-    let epochs = job.config.schedule.epochs as u64;
     let bar = progress_bar(json);
+    bar.set_length(job.config.schedule.epochs as u64);
     let report = job.run(
         resume,
         |m| {
@@ -323,7 +323,6 @@ fn train(config: &Path, json: bool, resume: bool) -> Result<()> {
             bar.tick();
         },
         |p| {
-            bar.set_length(epochs);
             bar.set_position(p.epoch as u64 + 1);
             bar.set_message(format!("loss {:.3e}", p.last.loss));
         },

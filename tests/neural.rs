@@ -390,4 +390,16 @@ fn carving_removes_tets_and_their_unused_vertices() {
         .expect("carving everything fails")
         .to_string();
     assert!(e.contains("every tet"), "{e}");
+    // A carve box with NaN or min > max is refused at load, naming it.
+    for bad in [
+        "min = [nan, 0.0, 0.0], max = [1.0, 1.0, 1.0]",
+        "min = [0.5, 0.0, 0.0], max = [0.4, 1.0, 1.0]",
+    ] {
+        let text = BAR.replace(
+            "cells = [10, 2, 2] }",
+            &format!("cells = [10, 2, 2] }}\ncarve = [{{ {bad} }}]"),
+        );
+        let e = romflex::scene::Scene::from_str(&text, std::path::Path::new("c.toml")).unwrap_err();
+        assert!(e.to_string().contains("mesh.carve[0]"), "{e}");
+    }
 }

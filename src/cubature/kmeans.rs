@@ -2,6 +2,7 @@
 //! because the Rust k-means crates either lack point weights or are not deterministic across
 //! thread counts; both matter for reproducible cubature.
 
+use crate::rng::SplitMix64;
 use rayon::prelude::*;
 
 /// Points per parallel work item (fixed, so sums do not depend on the thread count).
@@ -21,20 +22,6 @@ impl Default for KMeansOptions {
             seed: 0,
             max_iters: 100,
         }
-    }
-}
-
-/// SplitMix64: a tiny, well-known generator; enough for seeding, and stable across releases
-/// (a cache of clusters keyed by seed must mean the same clusters tomorrow).
-struct SplitMix64(u64);
-impl SplitMix64 {
-    fn next_f64(&mut self) -> f64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^= z >> 31;
-        (z >> 11) as f64 / (1u64 << 53) as f64
     }
 }
 

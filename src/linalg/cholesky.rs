@@ -100,7 +100,6 @@ impl SparseCholesky {
         Ok(())
     }
 
-    /// The factor, for solves that bring their own workspace (e.g. from parallel operators).
     /// The two halves of a solve. With P K Pᵀ = L Lᵀ (P the fill-reducing permutation,
     /// (Px)ᵢ = x_fwd(i)): `lower_half` maps x ← L⁻¹ P x and `upper_half` maps y ← Pᵀ L⁻ᵀ y, so
     /// upper ∘ lower = K⁻¹ and L⁻¹ P B Pᵀ L⁻ᵀ is a symmetric form of K⁻¹B.
@@ -121,18 +120,12 @@ impl SparseCholesky {
         let mut x = x;
         let (n, k) = (x.nrows(), x.ncols());
         let par = faer::get_global_parallelism();
-        let fwd: Option<Vec<usize>> = self.symbolic.perm().map(|p| p.arrays().0.to_vec());
-        let mut work = faer::Mat::<f64>::zeros(n, k);
-        // Into the factor's ordering (lower half only): w = P x.
-        for j in 0..k {
-            for i in 0..n {
-                work[(i, j)] = if upper {
-                    x[(i, j)]
-                } else {
-                    x[(fwd.as_ref().map_or(i, |f| f[i]), j)]
-                };
-            }
-        }
+        // Row i of the factor's ordering is row fwd(i) of the original one.
+        let fwd = self.symbolic.perm().map(|p| p.arrays().0);
+        let row = |i: usize| fwd.map_or(i, |f| f[i]);
+        // The lower half permutes on the way in (w = P x), the upper half on the way out.
+        let mut work =
+            faer::Mat::<f64>::from_fn(n, k, |i, j| if upper { x[(i, j)] } else { x[(row(i), j)] });
         match self.symbolic.raw() {
             SymbolicCholeskyRaw::Simplicial(sym) => {
                 let llt = simplicial::SimplicialLltRef::new(sym, &self.values);
@@ -168,19 +161,16 @@ impl SparseCholesky {
                 }
             }
         }
-        // Back from the factor's ordering (upper half only): x = Pᵀ w.
         for j in 0..k {
             for i in 0..n {
-                if upper {
-                    x[(fwd.as_ref().map_or(i, |f| f[i]), j)] = work[(i, j)];
-                } else {
-                    x[(i, j)] = work[(i, j)];
-                }
+                let r = if upper { row(i) } else { i };
+                x[(r, j)] = work[(i, j)];
             }
         }
         Ok(())
     }
 
+    /// The factor, for solves that bring their own workspace (e.g. from parallel operators).
     pub fn factor_ref(&self) -> Result<LltRef<'_, usize, f64>> {
         if !self.factored {
             return Err(Error::Solver("no successful factorization".into()));

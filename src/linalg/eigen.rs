@@ -1,23 +1,24 @@
 //! The m smallest eigenpairs of A x = λ B x, A symmetric PSD (possibly singular with a small
 //! kernel: constants, rigid motions), B SPD: diagonal (lumped mass) or sparse (consistent mass).
 //!
-//! Shift-invert with σ < 0: for diagonal B = L Lᵀ (L = diag √b) the operator Lᵀ(A − σB)⁻¹L is
-//! SPD; for sparse B, with the Cholesky factor P(A − σB)Pᵀ = L_σ L_σᵀ, the operator
-//! L_σ⁻¹ P B Pᵀ L_σ⁻ᵀ is (no factorization of B needed: the same factor serves both halves).
-//! Either way its largest eigenvalues θ = 1/(λ − σ) belong to the smallest λ. Block Lanczos
-//! (blocks of 4, full reorthogonalization) finds them: each step is one 4-column solve with the
-//! sparse Cholesky of A − σB (factored once), which costs little more than a 1-column solve,
-//! and a block Krylov space also holds every copy of a repeated eigenvalue (a cube's triple
-//! eigenvalues), which single-vector Lanczos can miss (faer's Krylov–Schur, used before, also
-//! spun without end on a small cube in one build). Thick restarts bound the basis size. σ is a
-//! fraction of a Rayleigh–Ritz estimate of the first nonzero eigenvalue from quadratic polynomials in the rest coordinates: far enough from zero to
-//! keep A − σB well conditioned (a tiny shift costs digits), close enough to separate the wanted
-//! eigenvalues. Eigenvalues are then refined as Rayleigh quotients, and every pair's relative
-//! residual ‖Ax − λBx‖ / (‖A‖‖x‖) is reported.
+//! Shift-invert with σ < 0: for diagonal B = L Lᵀ (L = diag √b) the operator Lᵀ(A − σB)⁻¹L is SPD;
+//! for sparse B, with the Cholesky factor P(A − σB)Pᵀ = L_σ L_σᵀ, the operator L_σ⁻¹ P B Pᵀ L_σ⁻ᵀ
+//! is (no factorization of B needed: the same factor serves both halves). Either way its largest
+//! eigenvalues θ = 1/(λ − σ) belong to the smallest λ. Block Lanczos (blocks of 4, full
+//! reorthogonalization) finds them: each step is one 4-column solve with the sparse Cholesky of
+//! A − σB (factored once), which costs little more than a 1-column solve, and a block Krylov space
+//! also holds every copy of a repeated eigenvalue (a cube's triple eigenvalues), which
+//! single-vector Lanczos can miss (faer's Krylov–Schur, used before, also spun without end on a
+//! small cube in one build). Thick restarts bound the basis size. σ is a fraction of a
+//! Rayleigh–Ritz estimate of the first nonzero eigenvalue from quadratic polynomials in the rest
+//! coordinates: far enough from zero to keep A − σB well conditioned (a tiny shift costs digits),
+//! close enough to separate the wanted eigenvalues. Eigenvalues are then refined as Rayleigh
+//! quotients, and every pair's relative residual ‖Ax − λBx‖ / (‖A‖‖x‖) is reported.
 
 use super::SparseCholesky;
 use super::assembly::symmetric_mul;
 use crate::error::{Error, Result};
+use crate::rng::SplitMix64;
 use faer::dyn_stack::{MemBuffer, MemStack, StackReq};
 use faer::matrix_free::LinOp;
 use faer::reborrow::ReborrowMut;
@@ -99,8 +100,8 @@ impl Mass<'_> {
     }
 }
 
-/// Problems up to this many DOFs are solved densely (exact, and Krylov–Schur needs a Krylov
-/// space well below the problem size).
+/// Problems up to this many DOFs are solved densely (exact, and a Krylov space should stay well
+/// below the problem size).
 const DENSE_MAX: usize = 64;
 
 /// The dense path for small problems: C = L⁻¹AL⁻ᵀ (B = LLᵀ: L = diag √b, or B's dense Cholesky
@@ -484,21 +485,17 @@ const BLOCK_MAX_RESTARTS: usize = 100;
 /// Ritz pairs count as converged when ‖Op y − θ y‖ ≤ this times the largest θ.
 const BLOCK_TOL: f64 = 1e-12;
 
-/// Deterministic uniform numbers in [0.5, 1.5) (SplitMix64), for start vectors.
-fn splitmix(state: &mut u64) -> f64 {
-    *state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
-    let mut z = *state;
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64 + 0.5
-}
-
 /// Orthonormalizes the columns of `w` against the first `used` columns of `v` (two passes of
 /// block Gram–Schmidt) and among themselves, writing them into `v` after `used`. Columns that
 /// vanish (an invariant subspace was found) are replaced by fresh random directions.
-fn extend_basis(v: &mut Mat<f64>, used: usize, w: &mut Mat<f64>, seed: &mut u64) -> Result<()> {
+fn extend_basis(
+    v: &mut Mat<f64>,
+    used: usize,
+    w: &mut Mat<f64>,
+    rng: &mut SplitMix64,
+) -> Result<()> {
     let (n, b) = (w.nrows(), w.ncols());
-    for attempt in 0..4 {
+    for _attempt in 0..4 {
         for _ in 0..2 {
             if used > 0 {
                 let basis = v.as_ref().subcols(0, used);
@@ -521,10 +518,10 @@ fn extend_basis(v: &mut Mat<f64>, used: usize, w: &mut Mat<f64>, seed: &mut u64)
                 }
             }
             let nrm = w.col(j).norm_l2();
-            if nrm <= 1e-10 * scale || attempt > 0 && nrm == 0.0 {
+            if nrm <= 1e-10 * scale {
                 ok = false;
                 for r in 0..n {
-                    w[(r, j)] = splitmix(seed) - 1.0;
+                    w[(r, j)] = rng.next_f64() - 0.5;
                 }
             } else {
                 for r in 0..n {
@@ -570,9 +567,10 @@ fn block_lanczos_sized(op: &dyn LinOp<f64>, count: usize, max_basis: usize) -> R
     let par = faer::get_global_parallelism();
     let mut v = Mat::<f64>::zeros(n, kmax);
     let mut opv = Mat::<f64>::zeros(n, kmax);
-    let mut seed = 0x853c_49e6_748f_ea9bu64;
-    let mut w = Mat::<f64>::from_fn(n, BLOCK, |_, _| splitmix(&mut seed));
-    extend_basis(&mut v, 0, &mut w, &mut seed)?;
+    // A deterministic start block with components along every eigenvector.
+    let mut rng = SplitMix64(0x853c_49e6_748f_ea9b);
+    let mut w = Mat::<f64>::from_fn(n, BLOCK, |_, _| rng.next_f64() + 0.5);
+    extend_basis(&mut v, 0, &mut w, &mut rng)?;
     let mut mem = MemBuffer::try_new(op.apply_scratch(BLOCK, par))
         .map_err(|_| Error::Solver("out of memory for the operator".into()))?;
     let mut used = BLOCK;
@@ -636,13 +634,13 @@ fn block_lanczos_sized(op: &dyn LinOp<f64>, count: usize, max_basis: usize) -> R
                     let j = order[c];
                     r[(i, j)] - theta(j) * y[(i, j)]
                 });
-                extend_basis(&mut v, m, &mut w, &mut seed)?;
+                extend_basis(&mut v, m, &mut w, &mut rng)?;
                 used = m + BLOCK;
                 continue;
             }
         }
         let mut w = opv.as_ref().subcols(start, BLOCK).to_owned();
-        extend_basis(&mut v, used, &mut w, &mut seed)?;
+        extend_basis(&mut v, used, &mut w, &mut rng)?;
         used += BLOCK;
     }
 }

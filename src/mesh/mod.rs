@@ -79,7 +79,6 @@ impl TetMesh {
         ((hi[0] - lo[0]).powi(2) + (hi[1] - lo[1]).powi(2) + (hi[2] - lo[2]).powi(2)).sqrt()
     }
 
-    /// Applies `f` to every rest position (used to scale, rotate or translate a mesh).
     /// The mesh of the tets where `keep` is true, without the vertices no kept tet uses
     /// (vertex order preserved). Carves holes and cuts into a shape.
     pub fn retain_tets(&self, keep: &[bool]) -> TetMesh {
@@ -107,6 +106,13 @@ impl TetMesh {
         TetMesh { vertices, tets }
     }
 
+    /// The centroid of tet `t` (the mean of its corners).
+    pub fn tet_centroid(&self, t: usize) -> [f64; 3] {
+        let c = self.tet_corners(t);
+        [0, 1, 2].map(|d| (c[0][d] + c[1][d] + c[2][d] + c[3][d]) / 4.0)
+    }
+
+    /// Applies `f` to every rest position (used to scale, rotate or translate a mesh).
     pub fn map_vertices(&mut self, mut f: impl FnMut([f64; 3]) -> [f64; 3]) {
         for p in &mut self.vertices {
             *p = f(*p);

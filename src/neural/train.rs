@@ -106,10 +106,7 @@ impl TrainJob {
     }
 
     fn resolve(&self, p: &Path) -> PathBuf {
-        match self.file.parent() {
-            Some(dir) if p.is_relative() => dir.join(p),
-            _ => p.to_path_buf(),
-        }
+        crate::scene::resolve_against(self.file.parent().unwrap_or(Path::new("")), p)
     }
 
     /// Snapshots and per-point weights (lumped masses for scenes, uniform for datasets,

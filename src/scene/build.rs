@@ -236,9 +236,7 @@ fn prepare_rig(scene: &Scene, mesh: &TetMesh, spec: &RigSpec) -> Result<Prepared
         for (k, bone) in spec.bone.iter().enumerate() {
             let mut hits = 0;
             for (v, p) in mesh.vertices.iter().enumerate() {
-                let inside =
-                    (0..3).all(|d| p[d] >= bone.region.min[d] && p[d] <= bone.region.max[d]);
-                if inside {
+                if bone.region.contains(*p) {
                     if fixed[v] {
                         return Err(Error::Scene {
                             file: scene.file.clone(),
@@ -280,7 +278,6 @@ fn prepare_rig(scene: &Scene, mesh: &TetMesh, spec: &RigSpec) -> Result<Prepared
     })
 }
 
-/// Volume-weighted centroid of the rest shape.
 /// Removes the tets whose centroid lies in a `mesh.carve` box (labels follow their tets).
 fn carve(
     scene: &Scene,
@@ -293,11 +290,8 @@ fn carve(
     }
     let keep: Vec<bool> = (0..mesh.num_tets())
         .map(|t| {
-            let c = mesh.tet_corners(t);
-            let x = [0, 1, 2].map(|d| 0.25 * (c[0][d] + c[1][d] + c[2][d] + c[3][d]));
-            !boxes
-                .iter()
-                .any(|b| (0..3).all(|d| b.min[d] <= x[d] && x[d] <= b.max[d]))
+            let x = mesh.tet_centroid(t);
+            !boxes.iter().any(|b| b.contains(x))
         })
         .collect();
     if !keep.iter().any(|&k| k) {
@@ -316,6 +310,7 @@ fn carve(
     Ok((mesh.retain_tets(&keep), labels))
 }
 
+/// Volume-weighted centroid of the rest shape.
 pub fn centroid(mesh: &TetMesh) -> [f64; 3] {
     let mut c = [0.0; 3];
     let mut vol = 0.0;
@@ -351,13 +346,7 @@ fn materials(scene: &Scene, mesh: &TetMesh, labels: Option<&[i32]>) -> Result<Ma
         let mut hits = 0;
         for t in 0..mesh.num_tets() {
             let inside = match (r.box_, r.label) {
-                (Some(b), _) => {
-                    let p = mesh.tet_corners(t);
-                    (0..3).all(|d| {
-                        let c = (p[0][d] + p[1][d] + p[2][d] + p[3][d]) / 4.0;
-                        c >= b.min[d] && c <= b.max[d]
-                    })
-                }
+                (Some(b), _) => b.contains(mesh.tet_centroid(t)),
                 (None, Some(l)) => labels.is_some_and(|ls| ls[t] == l),
                 (None, None) => false,
             };

@@ -27,7 +27,7 @@ impl Scene {
 
     /// Parses scene text; `path` is used for messages and to resolve relative mesh paths.
     pub fn from_str(text: &str, path: &Path) -> Result<Self> {
-        let spec: SceneSpec = toml::from_str(text).map_err(|e| {
+        let mut spec: SceneSpec = toml::from_str(text).map_err(|e| {
             let line = e
                 .span()
                 .map(|s| text[..s.start.min(text.len())].lines().count().max(1));
@@ -41,12 +41,9 @@ impl Scene {
             }
         })?;
         let base_dir = path.parent().map(Path::to_path_buf).unwrap_or_default();
-        let mut spec = spec;
         // The model path is resolved now, so that whoever builds the subspace needs no scene.
-        if let Some(m) = spec.subspace.as_mut().and_then(|s| s.model.as_mut())
-            && m.is_relative()
-        {
-            *m = base_dir.join(&*m);
+        if let Some(m) = spec.subspace.as_mut().and_then(|s| s.model.as_mut()) {
+            *m = resolve_against(&base_dir, m);
         }
         let scene = Scene {
             spec,
@@ -64,10 +61,16 @@ impl Scene {
     }
 
     pub fn resolve(&self, p: &Path) -> PathBuf {
-        if p.is_absolute() {
-            p.to_path_buf()
-        } else {
-            self.base_dir.join(p)
-        }
+        resolve_against(&self.base_dir, p)
+    }
+}
+
+/// `p` relative to `base_dir` unless it is absolute: how every file a scene or config names is
+/// found.
+pub fn resolve_against(base_dir: &Path, p: &Path) -> PathBuf {
+    if p.is_absolute() {
+        p.to_path_buf()
+    } else {
+        base_dir.join(p)
     }
 }

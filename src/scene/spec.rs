@@ -207,6 +207,25 @@ pub struct AabbSpec {
     pub max: [f64; 3],
 }
 
+impl AabbSpec {
+    /// Whether p lies in the box (boundary included).
+    pub fn contains(&self, p: [f64; 3]) -> bool {
+        (0..3).all(|d| self.min[d] <= p[d] && p[d] <= self.max[d])
+    }
+
+    /// Finite corners with min ≤ max; `ctx` names the box in errors.
+    pub fn validate(&self, ctx: &str) -> Result<()> {
+        for d in 0..3 {
+            require_finite(&format!("{ctx}.min"), self.min[d])?;
+            require_finite(&format!("{ctx}.max"), self.max[d])?;
+            if self.min[d] > self.max[d] {
+                return Err(Error::param(ctx, "min must not exceed max"));
+            }
+        }
+        Ok(())
+    }
+}
+
 /// Vertices with coordinate `axis` ≤ `below` and/or ≥ `above` (plus a tolerance of 1e-9 of the
 /// mesh size, so `below = 0.0` catches the face at 0 exactly).
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -387,6 +406,9 @@ impl SceneSpec {
             ));
         }
         require_positive("mesh.scale", m.scale)?;
+        for (i, b) in m.carve.iter().enumerate() {
+            b.validate(&format!("mesh.carve[{i}]"))?;
+        }
         Material {
             youngs: self.material.youngs,
             poisson: self.material.poisson,
@@ -399,16 +421,7 @@ impl SceneSpec {
                 return Err(Error::param(&ctx, "give exactly one of `box` or `label`"));
             }
             if let Some(b) = r.box_ {
-                for d in 0..3 {
-                    require_finite(&format!("{ctx}.box.min"), b.min[d])?;
-                    require_finite(&format!("{ctx}.box.max"), b.max[d])?;
-                    if b.min[d] > b.max[d] {
-                        return Err(Error::param(
-                            format!("{ctx}.box"),
-                            "min must not exceed max",
-                        ));
-                    }
-                }
+                b.validate(&format!("{ctx}.box"))?;
             }
             Material {
                 youngs: r.youngs.unwrap_or(self.material.youngs),
