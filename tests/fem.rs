@@ -4,7 +4,10 @@
 
 mod common;
 use common::Rng;
-use romflex::fem::{ElasticModel, ElementGeometry, EnergyModel, Material, mass, stiffness_matrix};
+use romflex::fem::{
+    ElasticModel, ElementGeometry, EnergyModel, Material, mass, stiffness_block_traces,
+    stiffness_matrix,
+};
 use romflex::linalg::{DofMap, Pattern};
 use romflex::mesh::{TetMesh, generate};
 use std::sync::Arc;
@@ -159,6 +162,35 @@ fn diagonal_blocks_of_k_sum_to_scaled_cotangent_laplacian() {
     assert!(
         max_err <= 1e-10 * max_val,
         "max error {max_err:e} vs entries up to {max_val:e}"
+    );
+}
+
+/// The vertex-level H_w assembled from element traces (without forming K) is the same
+/// operator: (λ + 4μ) times the cotangent Laplacian, and equal to K's block traces.
+#[test]
+fn trace_assembly_equals_blocks_of_k_and_scaled_cotangent_laplacian() {
+    let s = setup([3, 2, 2]);
+    let hw = stiffness_block_traces(&s.mesh, s.geom.clone(), lame(&s), &s.pattern).to_dense();
+    let traces = stiffness_matrix(&s.mesh, s.geom.clone(), lame(&s), &s.pattern)
+        .block_traces()
+        .to_dense();
+    let lap = cotangent_laplacian(&s.mesh);
+    let l = STEEL_ISH.lame();
+    let c = l.lambda + 4.0 * l.mu;
+    let n = s.mesh.num_vertices();
+    let (mut err_lap, mut err_traces, mut max_val) = (0.0f64, 0.0f64, 0.0f64);
+    for i in 0..n {
+        for j in 0..n {
+            let want = c * lap[i].get(&j).copied().unwrap_or(0.0);
+            err_lap = err_lap.max((hw[(i, j)] - want).abs());
+            err_traces = err_traces.max((hw[(i, j)] - traces[(i, j)]).abs());
+            max_val = max_val.max(want.abs());
+        }
+    }
+    assert!(err_lap <= 1e-10 * max_val, "vs Laplacian {err_lap:e}");
+    assert!(
+        err_traces <= 1e-12 * max_val,
+        "vs block traces {err_traces:e}"
     );
 }
 

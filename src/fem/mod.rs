@@ -11,4 +11,4 @@ pub mod operators;
 pub use element::ElementGeometry;
 pub use energy::EnergyModel;
 pub use material::{Lame, Material, MaterialField};
-pub use model::{ElasticModel, stiffness_matrix};
+pub use model::{ElasticModel, stiffness_block_traces, stiffness_matrix};

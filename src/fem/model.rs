@@ -194,3 +194,24 @@ pub fn stiffness_matrix(
             .expect("the linear element Hessian never reads positions")
     })
 }
+
+/// H_w = Σ_d P_dᵀ K P_d, the sum of the rest stiffness K's three diagonal blocks (n × n on the
+/// vertex graph, the operator of skinning eigenmodes), assembled from the traces of each
+/// element's 3×3 blocks: K itself (9× the values) is never formed. Equals
+/// `stiffness_matrix(..).block_traces()`.
+pub fn stiffness_block_traces(
+    mesh: &TetMesh,
+    geometry: Arc<ElementGeometry>,
+    lame: Vec<Lame>,
+    pattern: &Arc<crate::linalg::Pattern>,
+) -> faer::sparse::SparseColMat<usize, f64> {
+    let model = ElasticModel::new(mesh, geometry, EnergyModel::Linear, lame);
+    pattern.assemble_scalar(mesh.num_tets(), |t| {
+        let ke = model
+            .element_hessian(t, &[], false)
+            .expect("the linear element Hessian never reads positions");
+        std::array::from_fn(|a| {
+            std::array::from_fn(|b| (0..3).map(|d| ke[(3 * a + d, 3 * b + d)]).sum())
+        })
+    })
+}

@@ -10,11 +10,13 @@
 //! Layout: the three columns 3j, 3j+1, 3j+2 of free vertex j are contiguous in the value array
 //! and each holds, for every neighbour i of j (sorted), the three rows 3i..3i+2.
 
+use super::ordering::{FillOrdering, nested_dissection, use_nested_dissection};
+use crate::error::Result;
 use crate::mesh::TetMesh;
 use faer::sparse::{SparseColMatRef, SymbolicSparseColMat};
 use nalgebra::{SMatrix, SVector};
 use rayon::prelude::*;
-use std::sync::Arc;
+use std::sync::{Arc, OnceLock};
 
 pub type ElementMatrix = SMatrix<f64, 12, 12>;
 pub type ElementVector = SVector<f64, 12>;
@@ -90,9 +92,17 @@ pub struct Pattern {
     /// Per free vertex, its incident (tet, local corner) pairs in tet order.
     inc_ptr: Vec<usize>,
     incidences: Vec<(u32, u8)>,
+    /// The DOF-level (3n × 3n) structure, built on first use: vertex-level (scalar) operators
+    /// such as skinning eigenmodes' H_w never need it.
+    dof_level: OnceLock<DofStructure>,
+}
+
+/// CSC structure of the 3n × 3n matrices and where each DOF's diagonal entry lives.
+#[derive(Debug)]
+struct DofStructure {
+    symbolic: SymbolicSparseColMat<usize>,
     /// Value index of each free DOF's diagonal entry.
     diag: Vec<usize>,
-    symbolic: SymbolicSparseColMat<usize>,
 }
 
 impl Pattern {
@@ -165,47 +175,6 @@ impl Pattern {
             })
             .collect();
 
-        // Scalar CSC structure: column 3j+d holds rows 3i..3i+2 of every neighbour i of j.
-        let n = 3 * nf;
-        let mut col_ptr = Vec::with_capacity(n + 1);
-        col_ptr.push(0usize);
-        for j in 0..nf {
-            let deg = vptr[j + 1] - vptr[j];
-            for _ in 0..3 {
-                col_ptr.push(col_ptr[col_ptr.len() - 1] + 3 * deg);
-            }
-        }
-        let mut row_idx = vec![0usize; 9 * neighbours.len()];
-        let mut chunks: Vec<&mut [usize]> = Vec::with_capacity(nf);
-        let mut rest = row_idx.as_mut_slice();
-        for j in 0..nf {
-            let (head, tail) = rest.split_at_mut(9 * (vptr[j + 1] - vptr[j]));
-            chunks.push(head);
-            rest = tail;
-        }
-        chunks.into_par_iter().enumerate().for_each(|(j, out)| {
-            let list = &neighbours[vptr[j]..vptr[j + 1]];
-            let rows = list
-                .iter()
-                .flat_map(|&i| (0..3).map(move |r| 3 * i as usize + r));
-            for (o, r) in out
-                .iter_mut()
-                .zip(rows.clone().chain(rows.clone()).chain(rows))
-            {
-                *o = r;
-            }
-        });
-        let diag: Vec<usize> = (0..n)
-            .map(|c| {
-                let (j, d) = (c / 3, c % 3);
-                let p = neighbours[vptr[j]..vptr[j + 1]]
-                    .binary_search(&(j as u32))
-                    .expect("vertex is its own neighbour");
-                col_ptr[c] + 3 * p + d
-            })
-            .collect();
-        // new_checked validates the (sorted, in-range) structure built above.
-        let symbolic = SymbolicSparseColMat::new_checked(n, n, col_ptr, None, row_idx);
         Arc::new(Pattern {
             dofs,
             vptr,
@@ -213,8 +182,56 @@ impl Pattern {
             slots,
             inc_ptr,
             incidences,
-            diag,
-            symbolic,
+            dof_level: OnceLock::new(),
+        })
+    }
+
+    /// The 3n × 3n CSC structure: column 3j+d holds rows 3i..3i+2 of every neighbour i of j.
+    fn dof_structure(&self) -> &DofStructure {
+        self.dof_level.get_or_init(|| {
+            let (vptr, neighbours) = (&self.vptr, &self.neighbours);
+            let nf = self.dofs.num_free();
+            let n = 3 * nf;
+            let mut col_ptr = Vec::with_capacity(n + 1);
+            col_ptr.push(0usize);
+            for j in 0..nf {
+                let deg = vptr[j + 1] - vptr[j];
+                for _ in 0..3 {
+                    col_ptr.push(col_ptr[col_ptr.len() - 1] + 3 * deg);
+                }
+            }
+            let mut row_idx = vec![0usize; 9 * neighbours.len()];
+            let mut chunks: Vec<&mut [usize]> = Vec::with_capacity(nf);
+            let mut rest = row_idx.as_mut_slice();
+            for j in 0..nf {
+                let (head, tail) = rest.split_at_mut(9 * (vptr[j + 1] - vptr[j]));
+                chunks.push(head);
+                rest = tail;
+            }
+            chunks.into_par_iter().enumerate().for_each(|(j, out)| {
+                let list = &neighbours[vptr[j]..vptr[j + 1]];
+                let rows = list
+                    .iter()
+                    .flat_map(|&i| (0..3).map(move |r| 3 * i as usize + r));
+                for (o, r) in out
+                    .iter_mut()
+                    .zip(rows.clone().chain(rows.clone()).chain(rows))
+                {
+                    *o = r;
+                }
+            });
+            let diag: Vec<usize> = (0..n)
+                .map(|c| {
+                    let (j, d) = (c / 3, c % 3);
+                    let p = neighbours[vptr[j]..vptr[j + 1]]
+                        .binary_search(&(j as u32))
+                        .expect("vertex is its own neighbour");
+                    col_ptr[c] + 3 * p + d
+                })
+                .collect();
+            // new_checked validates the (sorted, in-range) structure built above.
+            let symbolic = SymbolicSparseColMat::new_checked(n, n, col_ptr, None, row_idx);
+            DofStructure { symbolic, diag }
         })
     }
 
@@ -226,8 +243,26 @@ impl Pattern {
         9 * self.neighbours.len()
     }
 
+    /// The fill-reducing ordering for matrices on this pattern with `per_vertex` unknowns per
+    /// free vertex (1: vertex-level operators, 3: DOF-level): nested dissection of the vertex
+    /// graph, expanded to the unknowns, when [`use_nested_dissection`]; `None` (AMD) otherwise. Ordering the vertex graph is `per_vertex` times less work for METIS than
+    /// ordering the matrix, and it depends only on the mesh, so it can run while values are
+    /// assembled.
+    pub fn fill_ordering(&self, per_vertex: usize) -> Result<Option<FillOrdering>> {
+        let nf = self.dofs.num_free();
+        if !use_nested_dissection(per_vertex * nf) {
+            return Ok(None);
+        }
+        let vertices = nested_dissection(nf, |j| {
+            self.neighbours[self.vptr[j]..self.vptr[j + 1]]
+                .iter()
+                .map(|&i| i as usize)
+        })?;
+        Ok(Some(vertices.expand(per_vertex)))
+    }
+
     pub fn symbolic(&self) -> &SymbolicSparseColMat<usize> {
-        &self.symbolic
+        &self.dof_structure().symbolic
     }
 
     /// Assembles Σ_t A_t from element matrices `elem(t)` (rows/cols ordered corner-major:
@@ -378,7 +413,7 @@ impl BlockMatrix {
 
     /// Adds `d[i]` to each diagonal entry (lumped mass, regularization).
     pub fn add_diagonal(&mut self, d: &[f64]) {
-        for (&slot, &v) in self.pattern.diag.iter().zip(d) {
+        for (&slot, &v) in self.pattern.dof_structure().diag.iter().zip(d) {
             self.values[slot] += v;
         }
     }
@@ -396,7 +431,12 @@ impl BlockMatrix {
     }
 
     pub fn diagonal(&self) -> Vec<f64> {
-        self.pattern.diag.iter().map(|&s| self.values[s]).collect()
+        self.pattern
+            .dof_structure()
+            .diag
+            .iter()
+            .map(|&s| self.values[s])
+            .collect()
     }
 
     /// y = A x (see [`symmetric_mul`]).

@@ -17,13 +17,14 @@
 
 use super::SparseCholesky;
 use super::assembly::symmetric_mul;
+use super::ordering::FillOrdering;
 use crate::error::{Error, Result};
 use crate::rng::SplitMix64;
 use faer::dyn_stack::{MemBuffer, MemStack, StackReq};
 use faer::matrix_free::LinOp;
 use faer::reborrow::ReborrowMut;
 use faer::sparse::SparseColMatRef;
-use faer::{Conj, Mat, MatMut, MatRef, Par};
+use faer::{Mat, MatMut, MatRef, Par};
 use rayon::prelude::*;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Instant;
@@ -292,14 +293,18 @@ impl LinOp<f64> for ShiftInvertSparse<'_> {
 /// Lᵀ (A − σB)⁻¹ L with L = diag(√b), or with a linear constraint Cᵀx = 0 the same operator
 /// on the constrained space: x = G r − GC S⁻¹ CᵀG r with G = (A − σB)⁻¹ and S = CᵀGC (the
 /// Schur complement of the KKT system), which is still symmetric PSD.
-#[derive(Debug)]
 struct ShiftInvert<'a> {
     sqrt_b: &'a [f64],
-    factor: faer::sparse::linalg::cholesky::LltRef<'a, usize, f64>,
-    solve_req: StackReq,
+    factor: &'a SparseCholesky,
     constraint: Option<&'a Constraint>,
     /// Right-hand sides applied so far (the cost measure of the eigensolve).
     applied: AtomicUsize,
+}
+
+impl std::fmt::Debug for ShiftInvert<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("ShiftInvert")
+    }
 }
 
 /// Precomputed pieces of a constraint Cᵀx = 0 for the shift-invert operator.
@@ -311,11 +316,8 @@ struct Constraint {
 }
 
 impl LinOp<f64> for ShiftInvert<'_> {
-    fn apply_scratch(&self, rhs_ncols: usize, _par: Par) -> StackReq {
-        StackReq::all_of(&[
-            self.solve_req,
-            faer::linalg::temp_mat_scratch::<f64>(self.sqrt_b.len(), rhs_ncols),
-        ])
+    fn apply_scratch(&self, _rhs_ncols: usize, _par: Par) -> StackReq {
+        StackReq::EMPTY
     }
     fn nrows(&self) -> usize {
         self.sqrt_b.len()
@@ -323,7 +325,7 @@ impl LinOp<f64> for ShiftInvert<'_> {
     fn ncols(&self) -> usize {
         self.sqrt_b.len()
     }
-    fn apply(&self, out: MatMut<'_, f64>, rhs: MatRef<'_, f64>, par: Par, stack: &mut MemStack) {
+    fn apply(&self, out: MatMut<'_, f64>, rhs: MatRef<'_, f64>, _par: Par, _stack: &mut MemStack) {
         self.applied.fetch_add(rhs.ncols(), Ordering::Relaxed);
         let mut out = out;
         for j in 0..rhs.ncols() {
@@ -332,7 +334,8 @@ impl LinOp<f64> for ShiftInvert<'_> {
             }
         }
         self.factor
-            .solve_in_place_with_conj(Conj::No, out.rb_mut(), par, stack);
+            .solve_columns_in_place(out.rb_mut())
+            .expect("the shifted matrix was factored");
         if let Some(k) = self.constraint {
             use faer::linalg::solvers::Solve;
             let mut mu: Mat<f64> = k.c.transpose() * out.as_ref();
@@ -447,16 +450,9 @@ pub fn polynomial_trial(rest: &[[f64; 3]], dofs_per_vertex: usize) -> Mat<f64> {
 }
 
 /// GC and the Schur complement CᵀGC (G = (A − σB)⁻¹) of a constraint Cᵀx = 0.
-fn prepare_constraint(chol: &mut SparseCholesky, c: &Mat<f64>) -> Result<Constraint> {
-    let n = c.nrows();
+fn prepare_constraint(chol: &SparseCholesky, c: &Mat<f64>) -> Result<Constraint> {
     let mut gc = c.clone();
-    for j in 0..gc.ncols() {
-        let mut col: Vec<f64> = gc.col(j).iter().copied().collect();
-        chol.solve_in_place(&mut col)?;
-        for i in 0..n {
-            gc[(i, j)] = col[i];
-        }
-    }
+    chol.solve_columns_in_place(gc.as_mut())?;
     let s = c.transpose() * &gc;
     let schur = s.llt(faer::Side::Lower).map_err(|_| {
         Error::param(
@@ -472,7 +468,9 @@ fn prepare_constraint(chol: &mut SparseCholesky, c: &Mat<f64>) -> Result<Constra
 }
 
 /// Columns per operator application in [`block_lanczos`]: a sparse triangular solve reads the
-/// whole factor once per application, so several right-hand sides cost little more than one.
+/// whole factor once per application, so several right-hand sides cost little more than one
+/// (blocks of 8 needed 1.5× the applications of blocks of 4 on a cube's skinning modes, which
+/// ate their cheaper per-column cost).
 const BLOCK: usize = 4;
 
 /// The largest basis block Lanczos keeps, as a multiple of the wanted count; at that size it
@@ -485,25 +483,27 @@ const BLOCK_MAX_RESTARTS: usize = 100;
 /// Ritz pairs count as converged when ‖Op y − θ y‖ ≤ this times the largest θ.
 const BLOCK_TOL: f64 = 1e-12;
 
-/// Orthonormalizes the columns of `w` against the first `used` columns of `v` (two passes of
-/// block Gram–Schmidt) and among themselves, writing them into `v` after `used`. Columns that
-/// vanish (an invariant subspace was found) are replaced by fresh random directions.
+/// Writes the columns of `w` into `v` after its first `used` columns, orthonormalized against
+/// them and among themselves. `w` must already have had one Gram–Schmidt pass against those
+/// columns; this adds the second (full reorthogonalization) and a modified Gram–Schmidt inside
+/// the block with a relative deflation test. Columns that vanish (an invariant subspace was
+/// found) are replaced by fresh random directions.
 fn extend_basis(
     v: &mut Mat<f64>,
     used: usize,
     w: &mut Mat<f64>,
     rng: &mut SplitMix64,
 ) -> Result<()> {
-    let (n, b) = (w.nrows(), w.ncols());
-    for _attempt in 0..4 {
-        for _ in 0..2 {
+    let b = w.ncols();
+    for attempt in 0..4 {
+        // Random replacements have not been projected yet: two passes for them.
+        for _ in 0..(1 + usize::from(attempt > 0)) {
             if used > 0 {
                 let basis = v.as_ref().subcols(0, used);
                 let coeff = basis.transpose() * w.as_ref();
                 *w -= basis * &coeff;
             }
         }
-        // Modified Gram–Schmidt inside the block, with a relative deflation test.
         let scale = (0..b)
             .map(|j| w.col(j).norm_l2())
             .fold(0.0f64, f64::max)
@@ -511,30 +511,31 @@ fn extend_basis(
         let mut ok = true;
         for j in 0..b {
             for i in 0..j {
-                let c = w.col(i).transpose() * w.col(j);
-                let ci = w.col(i).to_owned();
-                for r in 0..n {
-                    w[(r, j)] -= c * ci[r];
-                }
+                let (done, rest) = w.as_mut().split_at_col_mut(j);
+                let (wi, wj) = (
+                    done.col(i)
+                        .try_as_col_major()
+                        .expect("owned column")
+                        .as_slice(),
+                    rest.col_mut(0)
+                        .try_as_col_major_mut()
+                        .expect("owned column")
+                        .as_slice_mut(),
+                );
+                let c: f64 = wi.iter().zip(wj.iter()).map(|(x, y)| x * y).sum();
+                wj.iter_mut().zip(wi).for_each(|(x, y)| *x -= c * y);
             }
             let nrm = w.col(j).norm_l2();
+            let wj = w.col_as_slice_mut(j);
             if nrm <= 1e-10 * scale {
                 ok = false;
-                for r in 0..n {
-                    w[(r, j)] = rng.next_f64() - 0.5;
-                }
+                wj.iter_mut().for_each(|x| *x = rng.next_f64() - 0.5);
             } else {
-                for r in 0..n {
-                    w[(r, j)] /= nrm;
-                }
+                wj.iter_mut().for_each(|x| *x /= nrm);
             }
         }
         if ok {
-            for j in 0..b {
-                for r in 0..n {
-                    v[(r, used + j)] = w[(r, j)];
-                }
-            }
+            v.as_mut().subcols_mut(used, b).copy_from(w.as_ref());
             return Ok(());
         }
     }
@@ -545,9 +546,14 @@ fn extend_basis(
 
 /// The `count` dominant eigenvectors of a symmetric PSD operator by thick-restarted block
 /// Lanczos with full reorthogonalization (blocks of [`BLOCK`] columns: each application is one
-/// multi-right-hand-side solve). Ritz pairs come from H = Vᵀ(Op V) with Op V stored, so
-/// residuals are exact and a restart is just a change of basis: V, Op V ← (V, Op V)·S for the
-/// best Ritz vectors S, continued with their largest residuals (the next Krylov directions).
+/// multi-right-hand-side solve). H = Vᵀ(Op V) grows by one block column per step. Since every
+/// earlier block of Op V lies in span(V), the residual of a Ritz pair (θ, y = V s) is
+/// E s_last, with E the part of the newest block of Op V outside span(V) (the next Lanczos
+/// block before normalization) and s_last the newest block of s: its norm comes from the small
+/// Gram matrix EᵀE, so convergence is tested after every step for O(used³) work; when the test
+/// passes, the residuals are recomputed exactly from the stored Op V before returning. A full
+/// basis restarts from the best Ritz pairs plus the next Lanczos block (V, Op V ← (V, Op V)·S:
+/// a change of basis, no new applications).
 /// Needs `count + 2·BLOCK ≤ n` (smaller problems take the dense path).
 fn block_lanczos(op: &dyn LinOp<f64>, count: usize) -> Result<Mat<f64>> {
     block_lanczos_sized(op, count, BLOCK_KRYLOV_FACTOR * count)
@@ -555,93 +561,109 @@ fn block_lanczos(op: &dyn LinOp<f64>, count: usize) -> Result<Mat<f64>> {
 
 /// [`block_lanczos`] with at most `max_basis` basis vectors (rounded to whole blocks).
 fn block_lanczos_sized(op: &dyn LinOp<f64>, count: usize, max_basis: usize) -> Result<Mat<f64>> {
+    let bs = BLOCK;
     let n = op.nrows();
-    let keep = count + BLOCK;
-    let kmax = (max_basis.max(keep + BLOCK).div_ceil(BLOCK) * BLOCK).min(n / BLOCK * BLOCK);
-    if kmax < keep + BLOCK {
+    let keep = count + bs;
+    let kmax = (max_basis.max(keep + bs).div_ceil(bs) * bs).min(n / bs * bs);
+    if kmax < keep + bs {
         return Err(Error::Solver(format!(
             "block Lanczos needs {} degrees of freedom for {count} eigenpairs, the problem has {n}",
-            keep + BLOCK
+            keep + bs
         )));
     }
     let par = faer::get_global_parallelism();
     let mut v = Mat::<f64>::zeros(n, kmax);
     let mut opv = Mat::<f64>::zeros(n, kmax);
+    let mut h = Mat::<f64>::zeros(kmax, kmax);
     // A deterministic start block with components along every eigenvector.
     let mut rng = SplitMix64(0x853c_49e6_748f_ea9b);
-    let mut w = Mat::<f64>::from_fn(n, BLOCK, |_, _| rng.next_f64() + 0.5);
+    let mut w = Mat::<f64>::from_fn(n, bs, |_, _| rng.next_f64() + 0.5);
     extend_basis(&mut v, 0, &mut w, &mut rng)?;
-    let mut mem = MemBuffer::try_new(op.apply_scratch(BLOCK, par))
+    let mut mem = MemBuffer::try_new(op.apply_scratch(bs, par))
         .map_err(|_| Error::Solver("out of memory for the operator".into()))?;
-    let mut used = BLOCK;
+    let mut used = bs;
     let mut restarts = 0;
     loop {
-        let start = used - BLOCK;
+        let start = used - bs;
         {
             let (vb, mut ob) = (
-                v.as_ref().subcols(start, BLOCK),
-                opv.as_mut().subcols_mut(start, BLOCK),
+                v.as_ref().subcols(start, bs),
+                opv.as_mut().subcols_mut(start, bs),
             );
             op.apply(ob.rb_mut(), vb, par, MemStack::new(&mut mem));
         }
-        let full = used + BLOCK > kmax;
-        // Ritz pairs on span(V) once it can hold the wanted count, then every other block (the
-        // check costs O(n·used·count), comparable to a cheap operator's application), and
-        // always before a restart.
-        if full || (used >= keep && (used - keep).is_multiple_of(2 * BLOCK)) {
-            let vk = v.as_ref().subcols(0, used);
-            let ok = opv.as_ref().subcols(0, used);
-            let h = vk.transpose() * ok;
-            let h = Mat::<f64>::from_fn(used, used, |i, j| 0.5 * (h[(i, j)] + h[(j, i)]));
-            let evd = h
+        // The new block column of H (mirrored into the new block row: H is symmetric), and the
+        // first Gram–Schmidt pass of the next block with the same coefficients.
+        let basis = v.as_ref().subcols(0, used);
+        let coeff = basis.transpose() * opv.as_ref().subcols(start, bs);
+        for j in 0..bs {
+            for i in 0..used {
+                let c = if i >= start {
+                    0.5 * (coeff[(i, j)] + coeff[(start + j, i - start)])
+                } else {
+                    coeff[(i, j)]
+                };
+                h[(i, start + j)] = c;
+                h[(start + j, i)] = c;
+            }
+        }
+        let mut w = opv.as_ref().subcols(start, bs) - basis * &coeff;
+        let full = used + bs > kmax;
+        if used >= keep {
+            let hk = h.as_ref().submatrix(0, 0, used, used);
+            let evd = hk
                 .self_adjoint_eigen(faer::Side::Lower)
                 .map_err(|e| Error::Solver(format!("Ritz eigensolve failed: {e:?}")))?;
             // Ascending: the wanted (largest) are the last ones.
             let top = evd.S()[used - 1].abs().max(f64::MIN_POSITIVE);
-            let m = if full { keep.min(used) } else { count };
-            let s = evd.U().subcols(used - m, m).to_owned();
-            let y = vk * &s;
-            let r = ok * &s;
-            let theta = |j: usize| evd.S()[used - m + j];
-            let norms: Vec<f64> = (0..m)
-                .map(|j| {
-                    (0..n)
+            let gram = w.transpose() * &w;
+            let estimate = |j: usize| {
+                let s_last = evd.U().col(j).subrows(start, bs);
+                let e = s_last.transpose() * &gram * s_last;
+                e.max(0.0).sqrt()
+            };
+            let converged_estimate = (used - count..used).all(|j| estimate(j) <= BLOCK_TOL * top);
+            if converged_estimate || full {
+                let m = if full { keep.min(used) } else { count };
+                let s = evd.U().subcols(used - m, m).to_owned();
+                let y = basis * &s;
+                let r = opv.as_ref().subcols(0, used) * &s;
+                let theta = |j: usize| evd.S()[used - m + j];
+                let converged = (m - count..m).all(|j| {
+                    let res = (0..n)
                         .map(|i| (r[(i, j)] - theta(j) * y[(i, j)]).powi(2))
                         .sum::<f64>()
-                        .sqrt()
-                })
-                .collect();
-            if norms[m - count..].iter().all(|&res| res <= BLOCK_TOL * top) {
-                return Ok(y.subcols(m - count, count).to_owned());
-            }
-            if full {
-                restarts += 1;
-                if restarts > BLOCK_MAX_RESTARTS {
-                    return Err(Error::Solver(format!(
-                        "block Lanczos did not converge in {BLOCK_MAX_RESTARTS} restarts"
-                    )));
-                }
-                // Thick restart: keep the m best Ritz pairs, continue with the largest residuals.
-                for j in 0..m {
-                    for i in 0..n {
-                        v[(i, j)] = y[(i, j)];
-                        opv[(i, j)] = r[(i, j)];
-                    }
-                }
-                let mut order: Vec<usize> = (0..m).collect();
-                order.sort_by(|&a, &b| norms[b].total_cmp(&norms[a]));
-                let mut w = Mat::<f64>::from_fn(n, BLOCK, |i, c| {
-                    let j = order[c];
-                    r[(i, j)] - theta(j) * y[(i, j)]
+                        .sqrt();
+                    res <= BLOCK_TOL * top
                 });
-                extend_basis(&mut v, m, &mut w, &mut rng)?;
-                used = m + BLOCK;
-                continue;
+                if converged {
+                    return Ok(y.subcols(m - count, count).to_owned());
+                }
+                if full {
+                    restarts += 1;
+                    if restarts > BLOCK_MAX_RESTARTS {
+                        return Err(Error::Solver(format!(
+                            "block Lanczos did not converge in {BLOCK_MAX_RESTARTS} restarts"
+                        )));
+                    }
+                    // Thick restart: the m best Ritz pairs, then the next Lanczos block (w is
+                    // orthogonal to span(V) ⊃ span(y), so their residuals stay inside the basis).
+                    v.as_mut().subcols_mut(0, m).copy_from(&y);
+                    opv.as_mut().subcols_mut(0, m).copy_from(&r);
+                    let hy = y.transpose() * &r;
+                    for i in 0..m {
+                        for j in 0..m {
+                            h[(i, j)] = 0.5 * (hy[(i, j)] + hy[(j, i)]);
+                        }
+                    }
+                    extend_basis(&mut v, m, &mut w, &mut rng)?;
+                    used = m + bs;
+                    continue;
+                }
             }
         }
-        let mut w = opv.as_ref().subcols(start, BLOCK).to_owned();
         extend_basis(&mut v, used, &mut w, &mut rng)?;
-        used += BLOCK;
+        used += bs;
     }
 }
 
@@ -671,19 +693,38 @@ fn shifted_values(a: SparseColMatRef<'_, usize, f64>, b: Mass<'_>, shift: f64) -
     Ok(vals)
 }
 
-/// The `count` smallest eigenpairs of A x = λ B x. `trial` spans smooth fields used to
-/// pick the shift (see [`polynomial_trial`]); the estimate is taken on `estimate_on` when given
-/// — an operator ≤ A in Loewner order (e.g. the stiffness with every tet softened to the
-/// smallest Young's modulus), so that a stiff inclusion cannot inflate the estimate and push σ
-/// far from the wanted eigenvalues.
-pub fn smallest_eigenpairs(
-    a: SparseColMatRef<'_, usize, f64>,
-    b: Mass<'_>,
-    count: usize,
-    trial: &Mat<f64>,
-    estimate_on: Option<SparseColMatRef<'_, usize, f64>>,
-    constraint: Option<&Mat<f64>>,
-) -> Result<EigenPairs> {
+/// A x = λ B x and what the solver needs to know about it.
+#[derive(Debug, Clone, Copy)]
+pub struct EigenProblem<'a> {
+    /// Symmetric PSD, both triangles stored.
+    pub a: SparseColMatRef<'a, usize, f64>,
+    pub b: Mass<'a>,
+    /// How many of the smallest eigenpairs.
+    pub count: usize,
+    /// Columns spanning smooth fields, used to pick the shift (see [`polynomial_trial`]).
+    pub trial: &'a Mat<f64>,
+    /// Where to estimate the shift instead of A: an operator ≤ A in Loewner order (e.g. the
+    /// stiffness with every tet softened to the smallest Young's modulus), so that a stiff
+    /// inclusion cannot inflate the estimate and push σ far from the wanted eigenvalues.
+    pub estimate_on: Option<SparseColMatRef<'a, usize, f64>>,
+    /// A linear constraint Cᵀx = 0 (rig orthogonality), one column per condition.
+    pub constraint: Option<&'a Mat<f64>>,
+    /// A fill-reducing ordering of A's pattern computed ahead (e.g. from the mesh while A was
+    /// assembled); `None`: [`SparseCholesky::analyse`] picks one.
+    pub ordering: Option<&'a FillOrdering>,
+}
+
+/// The `count` smallest eigenpairs of A x = λ B x.
+pub fn smallest_eigenpairs(problem: &EigenProblem<'_>) -> Result<EigenPairs> {
+    let &EigenProblem {
+        a,
+        b,
+        count,
+        trial,
+        estimate_on,
+        constraint,
+        ordering,
+    } = problem;
     let n = a.nrows();
     if a.ncols() != n || b.len() != n {
         return Err(Error::param(
@@ -726,7 +767,10 @@ pub fn smallest_eigenpairs(
     let shift = -0.1 * estimate;
     let vals = shifted_values(a, b, shift)?;
     let shifted = SparseColMatRef::new(a.symbolic(), &vals);
-    let mut chol = SparseCholesky::analyse(shifted)?;
+    let mut chol = match ordering {
+        Some(fill) => SparseCholesky::analyse_ordered(shifted, Some(fill))?,
+        None => SparseCholesky::analyse(shifted)?,
+    };
     chol.factor(shifted)
         .map_err(|e| Error::Solver(format!("A − σB is not positive definite (is A PSD?): {e}")))?;
     let factorization_s = t0.elapsed().as_secs_f64();
@@ -738,12 +782,11 @@ pub fn smallest_eigenpairs(
         Mass::Diagonal(d) => {
             let sqrt_b: Vec<f64> = d.iter().map(|x| x.sqrt()).collect();
             let prepared = constraint
-                .map(|c| prepare_constraint(&mut chol, c))
+                .map(|c| prepare_constraint(&chol, c))
                 .transpose()?;
             let op = ShiftInvert {
                 sqrt_b: &sqrt_b,
-                factor: chol.factor_ref()?,
-                solve_req: chol.solve_scratch(BLOCK),
+                factor: &chol,
                 constraint: prepared.as_ref(),
                 applied: AtomicUsize::new(0),
             };

@@ -4,6 +4,7 @@
 pub mod assembly;
 pub mod cholesky;
 pub mod eigen;
+pub mod ordering;
 pub mod small;
 
 pub use assembly::{BlockMatrix, DofMap, Pattern};

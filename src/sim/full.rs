@@ -613,7 +613,11 @@ impl FullSpaceSim {
     /// Numeric factorization of the current Hessian (symbolic analysis on first use).
     fn factor(&mut self) -> Result<()> {
         if self.chol.is_none() {
-            self.chol = Some(SparseCholesky::analyse(self.hessian.as_faer())?);
+            let fill = self.pattern.fill_ordering(3)?;
+            self.chol = Some(SparseCholesky::analyse_ordered(
+                self.hessian.as_faer(),
+                fill.as_ref(),
+            )?);
         }
         self.chol
             .as_mut()

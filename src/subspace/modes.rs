@@ -3,8 +3,8 @@
 
 use super::{DenseBasis, SkinningBasis};
 use crate::error::{Error, Result};
-use crate::fem::{ElementGeometry, MaterialField, mass, stiffness_matrix};
-use crate::linalg::eigen::{EigenPairs, Mass, polynomial_trial, smallest_eigenpairs};
+use crate::fem::{ElementGeometry, MaterialField, mass, stiffness_block_traces, stiffness_matrix};
+use crate::linalg::eigen::{EigenPairs, EigenProblem, Mass, polynomial_trial, smallest_eigenpairs};
 use crate::linalg::small::orthonormal_range;
 use crate::linalg::{DofMap, Pattern};
 use crate::sim::MassKind;
@@ -233,9 +233,17 @@ pub fn compute_modes(
                 None => DofMap::all_free(n),
             };
             let pattern = Pattern::new(mesh, dofs.clone());
-            let k = stiffness_matrix(mesh, geom.clone(), materials.lame(), &pattern);
-            let soft =
-                heterogeneous.then(|| stiffness_matrix(mesh, geom.clone(), softened(), &pattern));
+            // The ordering needs only the mesh: METIS runs on one core while the other assembles.
+            let (ordering, (k, soft)) = rayon::join(
+                || pattern.fill_ordering(3),
+                || {
+                    let k = stiffness_matrix(mesh, geom.clone(), materials.lame(), &pattern);
+                    let soft = heterogeneous
+                        .then(|| stiffness_matrix(mesh, geom.clone(), softened(), &pattern));
+                    (k, soft)
+                },
+            );
+            let ordering = ordering?;
             let b: Vec<f64> = dofs
                 .free_vertices
                 .iter()
@@ -249,17 +257,18 @@ pub fn compute_modes(
             let assembly_s = t0.elapsed().as_secs_f64();
             let consistent = (opts.mass == MassKind::Consistent)
                 .then(|| mass::consistent_mass(&pattern, &geom, &materials.density()));
-            let pairs = smallest_eigenpairs(
-                k.as_faer(),
-                match &consistent {
+            let pairs = smallest_eigenpairs(&EigenProblem {
+                a: k.as_faer(),
+                b: match &consistent {
                     Some(m) => Mass::Sparse(m.as_faer()),
                     None => Mass::Diagonal(&b),
                 },
-                opts.count,
-                &polynomial_trial(&rest, 3),
-                soft.as_ref().map(|s| s.as_faer()),
-                None,
-            )?;
+                count: opts.count,
+                trial: &polynomial_trial(&rest, 3),
+                estimate_on: soft.as_ref().map(|s| s.as_faer()),
+                constraint: None,
+                ordering: ordering.as_ref(),
+            })?;
             Ok(Modes {
                 kind: opts.kind,
                 pairs,
@@ -292,10 +301,17 @@ pub fn compute_modes(
                 .map(|v| mesh.vertices[free(v)])
                 .collect();
             let pattern = Pattern::new(mesh, dofs.clone());
-            let k = stiffness_matrix(mesh, geom.clone(), materials.lame(), &pattern);
-            let hw = k.block_traces();
-            let soft = heterogeneous
-                .then(|| stiffness_matrix(mesh, geom.clone(), softened(), &pattern).block_traces());
+            // The ordering needs only the mesh: METIS runs on one core while the other assembles.
+            let (ordering, (hw, soft)) = rayon::join(
+                || pattern.fill_ordering(1),
+                || {
+                    let hw = stiffness_block_traces(mesh, geom.clone(), materials.lame(), &pattern);
+                    let soft = heterogeneous
+                        .then(|| stiffness_block_traces(mesh, geom.clone(), softened(), &pattern));
+                    (hw, soft)
+                },
+            );
+            let ordering = ordering?;
             let assembly_s = t0.elapsed().as_secs_f64();
             let consistent = (opts.mass == MassKind::Consistent).then(|| {
                 let density = materials.density();
@@ -303,17 +319,18 @@ pub fn compute_modes(
                     mass::consistent_element(density[t], geom.volume[t])
                 })
             });
-            let pairs = smallest_eigenpairs(
-                hw.as_ref(),
-                match &consistent {
+            let pairs = smallest_eigenpairs(&EigenProblem {
+                a: hw.as_ref(),
+                b: match &consistent {
                     Some(m) => Mass::Sparse(m.as_ref()),
                     None => Mass::Diagonal(&free_masses),
                 },
-                opts.count,
-                &polynomial_trial(&free_rest, 1),
-                soft.as_ref().map(|s| s.as_ref()),
-                constraint.as_ref(),
-            )?;
+                count: opts.count,
+                trial: &polynomial_trial(&free_rest, 1),
+                estimate_on: soft.as_ref().map(|s| s.as_ref()),
+                constraint: constraint.as_ref(),
+                ordering: ordering.as_ref(),
+            })?;
             Ok(Modes {
                 kind: opts.kind,
                 pairs,
