@@ -104,12 +104,8 @@ pub fn for_matrix(a: SymbolicSparseColMatRef<'_, usize>) -> Result<Option<FillOr
     nested_dissection(n, |v| lists[v].iter().copied()).map(Some)
 }
 
-/// Nested dissection of the undirected graph on `n` vertices whose neighbours of v are
-/// `neighbours(v)` (symmetric, without duplicates; self loops are skipped). The top levels run
-/// in parallel: a METIS vertex separator splits the graph, the two halves are ordered
-/// concurrently and the separator goes last — the same recursion METIS_NodeND runs serially
-/// (its first separator costs about one level of ~log₂ n, so two cores nearly halve the time).
-/// The result does not depend on the thread count's timing, only on the thread count.
+/// Nested dissection (METIS_NodeND) of the undirected graph on `n` vertices whose neighbours
+/// of v are `neighbours(v)` (symmetric, without duplicates; self loops are skipped).
 pub fn nested_dissection<I: Iterator<Item = usize>>(
     n: usize,
     neighbours: impl Fn(usize) -> I,
@@ -128,8 +124,39 @@ pub fn nested_dissection<I: Iterator<Item = usize>>(
         }
         xadj.push(to_idx(adjncy.len())?);
     }
-    let levels = rayon::current_num_threads().max(1).ilog2() as usize;
-    let fwd = order_graph(Graph { xadj, adjncy }, (0..n).collect(), levels)?;
+    let mut perm: Vec<Idx> = vec![0; n];
+    let mut iperm: Vec<Idx> = vec![0; n];
+    if n > 0 {
+        let mut nvtxs = to_idx(n)?;
+        let mut options = metis_options();
+        // METIS keeps its random generator in C globals (GKlib's `mt`/`mti`): concurrent calls
+        // would race on them (nondeterministic orderings at best), so calls are serialized.
+        let _serial = METIS_LOCK
+            .lock()
+            .unwrap_or_else(|poisoned| poisoned.into_inner());
+        // SAFETY: xadj/adjncy form a valid CSR graph of nvtxs vertices (indices checked < n,
+        // xadj nondecreasing, last entry = adjncy.len()); perm and iperm have n entries; a null
+        // vwgt asks for unit weights; no other METIS call runs meanwhile. METIS writes only
+        // perm and iperm.
+        let status = unsafe {
+            metis_sys::METIS_NodeND(
+                &mut nvtxs,
+                xadj.as_mut_ptr(),
+                adjncy.as_mut_ptr(),
+                std::ptr::null_mut(),
+                options.as_mut_ptr(),
+                perm.as_mut_ptr(),
+                iperm.as_mut_ptr(),
+            )
+        };
+        if status != metis_sys::rstatus_et_METIS_OK {
+            return Err(Error::Solver(format!(
+                "METIS nested dissection failed (status {status})"
+            )));
+        }
+    }
+    // METIS: row i of the permuted matrix is row perm[i] of the original.
+    let fwd: Vec<usize> = perm.iter().map(|&p| p as usize).collect();
     let mut inv = vec![usize::MAX; n];
     for (i, &f) in fwd.iter().enumerate() {
         if f >= n || inv[f] != usize::MAX {
@@ -142,110 +169,13 @@ pub fn nested_dissection<I: Iterator<Item = usize>>(
     Ok(FillOrdering { fwd, inv })
 }
 
+static METIS_LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 type Idx = metis_sys::idx_t;
 
 fn to_idx(x: usize) -> Result<Idx> {
     Idx::try_from(x)
         .map_err(|_| Error::Solver(format!("graph of {x} entries is too large for METIS")))
-}
-
-/// A graph in METIS's CSR form.
-struct Graph {
-    xadj: Vec<Idx>,
-    adjncy: Vec<Idx>,
-}
-
-/// Below this many vertices a graph is ordered serially (splitting costs more than it saves).
-const PARALLEL_SPLIT_MIN: usize = 20_000;
-
-/// The elimination order of `g`'s vertices, as entries of `labels` (g's vertex i is
-/// `labels[i]` of the whole graph), splitting in parallel for `levels` more levels.
-fn order_graph(mut g: Graph, labels: Vec<usize>, levels: usize) -> Result<Vec<usize>> {
-    let n = labels.len();
-    if n == 0 {
-        return Ok(Vec::new());
-    }
-    let mut options = metis_options();
-    let mut nvtxs = to_idx(n)?;
-    if levels == 0 || n < PARALLEL_SPLIT_MIN {
-        let mut perm: Vec<Idx> = vec![0; n];
-        let mut iperm: Vec<Idx> = vec![0; n];
-        // SAFETY: xadj/adjncy form a valid CSR graph of nvtxs vertices (indices < n, xadj
-        // nondecreasing, last entry = adjncy.len()); perm and iperm have n entries; a null vwgt
-        // asks for unit weights. METIS writes only perm and iperm.
-        let status = unsafe {
-            metis_sys::METIS_NodeND(
-                &mut nvtxs,
-                g.xadj.as_mut_ptr(),
-                g.adjncy.as_mut_ptr(),
-                std::ptr::null_mut(),
-                options.as_mut_ptr(),
-                perm.as_mut_ptr(),
-                iperm.as_mut_ptr(),
-            )
-        };
-        check(status, "nested dissection")?;
-        // METIS: row i of the permuted matrix is row perm[i] of the original.
-        return perm
-            .iter()
-            .map(|&p| labels.get(p as usize).copied())
-            .collect::<Option<Vec<usize>>>()
-            .ok_or_else(|| Error::Solver("METIS returned an invalid permutation".into()));
-    }
-    let mut part: Vec<Idx> = vec![0; n];
-    let mut sepsize: Idx = 0;
-    // SAFETY: as above; part has n entries, and METIS writes only part and sepsize.
-    let status = unsafe {
-        metis_sys::METIS_ComputeVertexSeparator(
-            &mut nvtxs,
-            g.xadj.as_mut_ptr(),
-            g.adjncy.as_mut_ptr(),
-            std::ptr::null_mut(),
-            options.as_mut_ptr(),
-            &mut sepsize,
-            part.as_mut_ptr(),
-        )
-    };
-    check(status, "vertex separator")?;
-    let (g0, l0) = subgraph(&g, &labels, &part, 0)?;
-    let (g1, l1) = subgraph(&g, &labels, &part, 1)?;
-    drop(g);
-    let (first, second) = rayon::join(
-        || order_graph(g0, l0, levels - 1),
-        || order_graph(g1, l1, levels - 1),
-    );
-    let mut order = first?;
-    order.extend(second?);
-    order.extend((0..n).filter(|&i| part[i] == 2).map(|i| labels[i]));
-    Ok(order)
-}
-
-/// The subgraph induced by the vertices with `part[i] == side`, and their labels.
-fn subgraph(g: &Graph, labels: &[usize], part: &[Idx], side: Idx) -> Result<(Graph, Vec<usize>)> {
-    let mut local = vec![Idx::MAX; part.len()];
-    let mut sub_labels = Vec::new();
-    for (i, &p) in part.iter().enumerate() {
-        if p == side {
-            local[i] = to_idx(sub_labels.len())?;
-            sub_labels.push(labels[i]);
-        }
-    }
-    let mut xadj = Vec::with_capacity(sub_labels.len() + 1);
-    let mut adjncy = Vec::new();
-    xadj.push(0);
-    for (i, &p) in part.iter().enumerate() {
-        if p == side {
-            let row = g.xadj[i] as usize..g.xadj[i + 1] as usize;
-            adjncy.extend(
-                g.adjncy[row]
-                    .iter()
-                    .map(|&u| local[u as usize])
-                    .filter(|&u| u != Idx::MAX),
-            );
-            xadj.push(to_idx(adjncy.len())?);
-        }
-    }
-    Ok((Graph { xadj, adjncy }, sub_labels))
 }
 
 /// METIS's defaults with one refinement iteration per level (on meshes as good as the default
@@ -256,16 +186,6 @@ fn metis_options() -> [Idx; metis_sys::METIS_NOPTIONS as usize] {
     unsafe { metis_sys::METIS_SetDefaultOptions(options.as_mut_ptr()) };
     options[metis_sys::moptions_et_METIS_OPTION_NITER as usize] = 1;
     options
-}
-
-fn check(status: std::os::raw::c_int, what: &str) -> Result<()> {
-    if status == metis_sys::rstatus_et_METIS_OK {
-        Ok(())
-    } else {
-        Err(Error::Solver(format!(
-            "METIS {what} failed (status {status})"
-        )))
-    }
 }
 
 #[cfg(test)]
@@ -300,6 +220,36 @@ mod tests {
             last > 0 && last < n - 1,
             "last vertex {last} is an end of the path"
         );
+    }
+
+    /// METIS keeps global random state: orderings computed on several threads at once must
+    /// equal the one computed alone (they would differ, or worse, if the calls raced).
+    #[test]
+    fn concurrent_orderings_are_identical() {
+        let side = 16;
+        let grid = move |v: usize| {
+            let (x, y, z) = (v % side, (v / side) % side, v / (side * side));
+            let mut nb = Vec::new();
+            for (d, c) in [(1, x), (side, y), (side * side, z)] {
+                if c > 0 {
+                    nb.push(v - d);
+                }
+                if c + 1 < side {
+                    nb.push(v + d);
+                }
+            }
+            nb.sort_unstable();
+            nb.into_iter()
+        };
+        let n = side * side * side;
+        let alone = nested_dissection(n, grid).unwrap();
+        let together: Vec<FillOrdering> = std::thread::scope(|s| {
+            let handles: Vec<_> = (0..4)
+                .map(|_| s.spawn(move || nested_dissection(n, grid).unwrap()))
+                .collect();
+            handles.into_iter().map(|h| h.join().unwrap()).collect()
+        });
+        assert!(together.iter().all(|o| *o == alone));
     }
 
     #[test]
