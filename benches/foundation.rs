@@ -38,6 +38,8 @@ fn main() {
     let geom_s = t.elapsed().as_secs_f64();
     let t = Instant::now();
     let pattern = Pattern::new(&mesh, DofMap::all_free(mesh.num_vertices()));
+    // The 3n × 3n structure is built on first use; a usable K needs it, so it is timed here.
+    std::hint::black_box(pattern.symbolic().row_idx().len());
     let pattern_s = t.elapsed().as_secs_f64();
     let lame = vec![MAT.lame(); mesh.num_tets()];
     let mut assembly = Vec::new();
