@@ -3,8 +3,11 @@
 
 use super::{DenseBasis, SkinningBasis};
 use crate::error::{Error, Result};
-use crate::fem::{ElementGeometry, MaterialField, mass, stiffness_block_traces, stiffness_matrix};
+use crate::fem::{
+    ElementGeometry, Lame, MaterialField, mass, stiffness_block_traces, stiffness_matrix,
+};
 use crate::linalg::eigen::{EigenPairs, EigenProblem, Mass, polynomial_trial, smallest_eigenpairs};
+use crate::linalg::ordering::FillOrdering;
 use crate::linalg::small::orthonormal_range;
 use crate::linalg::{DofMap, Pattern};
 use crate::sim::MassKind;
@@ -198,6 +201,24 @@ impl Modes {
     }
 }
 
+/// `assemble` on the materials and, when given, on the softened ones (the shift estimate's
+/// operator), with the fill-reducing ordering of `pattern` for `per_vertex` unknowns per vertex
+/// computed meanwhile: it needs only the mesh, so METIS runs on one core while the other
+/// assembles.
+fn assemble_with_ordering<T: Send>(
+    pattern: &Pattern,
+    per_vertex: usize,
+    lame: Vec<Lame>,
+    softened: Option<Vec<Lame>>,
+    assemble: impl Fn(Vec<Lame>) -> T + Sync,
+) -> Result<(Option<FillOrdering>, T, Option<T>)> {
+    let (ordering, (a, soft)) = rayon::join(
+        || pattern.fill_ordering(per_vertex),
+        || (assemble(lame), softened.map(&assemble)),
+    );
+    Ok((ordering?, a, soft))
+}
+
 pub fn compute_modes(
     mesh: &TetMesh,
     materials: &MaterialField,
@@ -233,17 +254,13 @@ pub fn compute_modes(
                 None => DofMap::all_free(n),
             };
             let pattern = Pattern::new(mesh, dofs.clone());
-            // The ordering needs only the mesh: METIS runs on one core while the other assembles.
-            let (ordering, (k, soft)) = rayon::join(
-                || pattern.fill_ordering(3),
-                || {
-                    let k = stiffness_matrix(mesh, geom.clone(), materials.lame(), &pattern);
-                    let soft = heterogeneous
-                        .then(|| stiffness_matrix(mesh, geom.clone(), softened(), &pattern));
-                    (k, soft)
-                },
-            );
-            let ordering = ordering?;
+            let (ordering, k, soft) = assemble_with_ordering(
+                &pattern,
+                3,
+                materials.lame(),
+                heterogeneous.then(softened),
+                |lame| stiffness_matrix(mesh, geom.clone(), lame, &pattern),
+            )?;
             let b: Vec<f64> = dofs
                 .free_vertices
                 .iter()
@@ -301,17 +318,13 @@ pub fn compute_modes(
                 .map(|v| mesh.vertices[free(v)])
                 .collect();
             let pattern = Pattern::new(mesh, dofs.clone());
-            // The ordering needs only the mesh: METIS runs on one core while the other assembles.
-            let (ordering, (hw, soft)) = rayon::join(
-                || pattern.fill_ordering(1),
-                || {
-                    let hw = stiffness_block_traces(mesh, geom.clone(), materials.lame(), &pattern);
-                    let soft = heterogeneous
-                        .then(|| stiffness_block_traces(mesh, geom.clone(), softened(), &pattern));
-                    (hw, soft)
-                },
-            );
-            let ordering = ordering?;
+            let (ordering, hw, soft) = assemble_with_ordering(
+                &pattern,
+                1,
+                materials.lame(),
+                heterogeneous.then(softened),
+                |lame| stiffness_block_traces(mesh, geom.clone(), lame, &pattern),
+            )?;
             let assembly_s = t0.elapsed().as_secs_f64();
             let consistent = (opts.mass == MassKind::Consistent).then(|| {
                 let density = materials.density();
