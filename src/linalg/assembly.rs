@@ -245,9 +245,9 @@ impl Pattern {
 
     /// The fill-reducing ordering for matrices on this pattern with `per_vertex` unknowns per
     /// free vertex (1: vertex-level operators, 3: DOF-level): nested dissection of the vertex
-    /// graph, expanded to the unknowns, when [`use_nested_dissection`]; `None` (AMD) otherwise. Ordering the vertex graph is `per_vertex` times less work for METIS than
-    /// ordering the matrix, and it depends only on the mesh, so it can run while values are
-    /// assembled.
+    /// graph, expanded to the unknowns, when [`use_nested_dissection`]; `None` (AMD) otherwise.
+    /// Ordering the vertex graph is `per_vertex` times less work for METIS than ordering the
+    /// matrix, and it depends only on the mesh, so it can run while values are assembled.
     pub fn fill_ordering(&self, per_vertex: usize) -> Result<Option<FillOrdering>> {
         let nf = self.dofs.num_free();
         if !use_nested_dissection(per_vertex * nf) {

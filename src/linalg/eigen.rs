@@ -561,14 +561,13 @@ fn block_lanczos(op: &dyn LinOp<f64>, count: usize) -> Result<Mat<f64>> {
 
 /// [`block_lanczos`] with at most `max_basis` basis vectors (rounded to whole blocks).
 fn block_lanczos_sized(op: &dyn LinOp<f64>, count: usize, max_basis: usize) -> Result<Mat<f64>> {
-    let bs = BLOCK;
     let n = op.nrows();
-    let keep = count + bs;
-    let kmax = (max_basis.max(keep + bs).div_ceil(bs) * bs).min(n / bs * bs);
-    if kmax < keep + bs {
+    let keep = count + BLOCK;
+    let kmax = (max_basis.max(keep + BLOCK).div_ceil(BLOCK) * BLOCK).min(n / BLOCK * BLOCK);
+    if kmax < keep + BLOCK {
         return Err(Error::Solver(format!(
             "block Lanczos needs {} degrees of freedom for {count} eigenpairs, the problem has {n}",
-            keep + bs
+            keep + BLOCK
         )));
     }
     let par = faer::get_global_parallelism();
@@ -577,26 +576,26 @@ fn block_lanczos_sized(op: &dyn LinOp<f64>, count: usize, max_basis: usize) -> R
     let mut h = Mat::<f64>::zeros(kmax, kmax);
     // A deterministic start block with components along every eigenvector.
     let mut rng = SplitMix64(0x853c_49e6_748f_ea9b);
-    let mut w = Mat::<f64>::from_fn(n, bs, |_, _| rng.next_f64() + 0.5);
+    let mut w = Mat::<f64>::from_fn(n, BLOCK, |_, _| rng.next_f64() + 0.5);
     extend_basis(&mut v, 0, &mut w, &mut rng)?;
-    let mut mem = MemBuffer::try_new(op.apply_scratch(bs, par))
+    let mut mem = MemBuffer::try_new(op.apply_scratch(BLOCK, par))
         .map_err(|_| Error::Solver("out of memory for the operator".into()))?;
-    let mut used = bs;
+    let mut used = BLOCK;
     let mut restarts = 0;
     loop {
-        let start = used - bs;
+        let start = used - BLOCK;
         {
             let (vb, mut ob) = (
-                v.as_ref().subcols(start, bs),
-                opv.as_mut().subcols_mut(start, bs),
+                v.as_ref().subcols(start, BLOCK),
+                opv.as_mut().subcols_mut(start, BLOCK),
             );
             op.apply(ob.rb_mut(), vb, par, MemStack::new(&mut mem));
         }
         // The new block column of H (mirrored into the new block row: H is symmetric), and the
         // first Gram–Schmidt pass of the next block with the same coefficients.
         let basis = v.as_ref().subcols(0, used);
-        let coeff = basis.transpose() * opv.as_ref().subcols(start, bs);
-        for j in 0..bs {
+        let coeff = basis.transpose() * opv.as_ref().subcols(start, BLOCK);
+        for j in 0..BLOCK {
             for i in 0..used {
                 let c = if i >= start {
                     0.5 * (coeff[(i, j)] + coeff[(start + j, i - start)])
@@ -607,8 +606,8 @@ fn block_lanczos_sized(op: &dyn LinOp<f64>, count: usize, max_basis: usize) -> R
                 h[(start + j, i)] = c;
             }
         }
-        let mut w = opv.as_ref().subcols(start, bs) - basis * &coeff;
-        let full = used + bs > kmax;
+        let mut w = opv.as_ref().subcols(start, BLOCK) - basis * &coeff;
+        let full = used + BLOCK > kmax;
         if used >= keep {
             let hk = h.as_ref().submatrix(0, 0, used, used);
             let evd = hk
@@ -618,7 +617,7 @@ fn block_lanczos_sized(op: &dyn LinOp<f64>, count: usize, max_basis: usize) -> R
             let top = evd.S()[used - 1].abs().max(f64::MIN_POSITIVE);
             let gram = w.transpose() * &w;
             let estimate = |j: usize| {
-                let s_last = evd.U().col(j).subrows(start, bs);
+                let s_last = evd.U().col(j).subrows(start, BLOCK);
                 let e = s_last.transpose() * &gram * s_last;
                 e.max(0.0).sqrt()
             };
@@ -657,13 +656,13 @@ fn block_lanczos_sized(op: &dyn LinOp<f64>, count: usize, max_basis: usize) -> R
                         }
                     }
                     extend_basis(&mut v, m, &mut w, &mut rng)?;
-                    used = m + bs;
+                    used = m + BLOCK;
                     continue;
                 }
             }
         }
         extend_basis(&mut v, used, &mut w, &mut rng)?;
-        used += bs;
+        used += BLOCK;
     }
 }
 
@@ -742,7 +741,7 @@ pub fn smallest_eigenpairs(problem: &EigenProblem<'_>) -> Result<EigenPairs> {
             "must have one row per degree of freedom",
         ));
     }
-    // Krylov–Schur needs a subspace at least twice the wanted count.
+    // The Krylov space must hold at least twice the wanted count.
     if count * 2 + q > n {
         return Err(Error::param(
             "modes",

@@ -23,19 +23,16 @@ pub fn shared_data(rel: &str) -> Option<PathBuf> {
     }
 }
 
-/// A small deterministic PRNG (SplitMix64) so tests need no extra crates and are reproducible.
+/// The crate's deterministic SplitMix64 with the state as a plain seed, so tests are
+/// reproducible and need no extra crates.
 pub struct Rng(pub u64);
 impl Rng {
-    pub fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
     /// Uniform in [-1, 1).
     pub fn sym(&mut self) -> f64 {
-        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
+        let mut g = romflex::rng::SplitMix64(self.0);
+        let x = g.next_f64();
+        self.0 = g.0;
+        2.0 * x - 1.0
     }
 }
 
