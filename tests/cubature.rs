@@ -7,8 +7,11 @@ use nalgebra::Matrix3;
 use romflex::cubature::{Clusters, KMeansOptions, cluster_tets};
 use romflex::fem::ElementGeometry;
 use romflex::fem::operators::arap_laplacian;
-use romflex::linalg::small::{polar_rotation, polar_rotation_near, signed_svd};
+use romflex::linalg::small::{
+    modal_coordinates, polar_rotation, polar_rotation_near, range_inverse, signed_svd,
+};
 use romflex::mesh::generate;
+use romflex::sim::gradient_map::GradientMap;
 use romflex::subspace::{DenseBasis, SkinningBasis, Subspace};
 use std::sync::Arc;
 
@@ -32,10 +35,12 @@ fn polar_rotations_match_the_svd() {
             (got - want).norm()
         );
         assert!((got.determinant() - 1.0).abs() < 1e-12);
-        // From a nearby and from a far guess (the far one falls back).
+        // From a very near guess (one Newton step, stopped by its error estimate), a nearby
+        // and a far guess (the far one falls back).
+        let very_near = common::rotation([0.3, 1.0, 0.2], 1e-5) * want;
         let near = common::rotation([1.0, 0.0, 0.0], 0.01) * want;
         let far = common::rotation([0.0, 1.0, 0.0], 3.0) * want;
-        for guess in [near, far, Matrix3::identity()] {
+        for guess in [very_near, near, far, Matrix3::identity()] {
             let r = polar_rotation_near(&f, &guess).unwrap();
             assert!(
                 (r - want).norm() <= 1e-9,
@@ -151,4 +156,132 @@ fn clusters_are_connected_cover_every_tet_and_average_to_one() {
         ..opts
     };
     assert!(cluster_tets(&mesh, &volumes, &feats, 2, &too_many).is_err());
+}
+
+/// A random `rows × cols` matrix.
+fn random_mat(rng: &mut Rng, rows: usize, cols: usize) -> faer::Mat<f64> {
+    faer::Mat::<f64>::from_fn(rows, cols, |_, _| rng.sym())
+}
+
+#[test]
+fn modal_coordinates_diagonalize_the_pencil_on_the_metric_range() {
+    let mut rng = Rng(11);
+    let k = 9;
+    // A metric with two null directions (seven independent columns) and an SPD A.
+    let b = random_mat(&mut rng, 7, k);
+    let metric = b.transpose() * &b;
+    let g = random_mat(&mut rng, k, k);
+    let a = g.transpose() * &g + faer::Mat::<f64>::identity(k, k) * 0.5 + &metric * 30.0;
+    let (t, sigma) = modal_coordinates(a.as_ref(), metric.as_ref(), 1e-8).unwrap();
+    assert_eq!(t.ncols(), 7, "two null directions dropped");
+    let tmt = t.transpose() * &metric * &t;
+    let tat = t.transpose() * &a * &t;
+    for i in 0..7 {
+        for j in 0..7 {
+            let id = f64::from(u8::from(i == j));
+            assert!(
+                (tmt[(i, j)] - id).abs() < 1e-10,
+                "TᵀMT[{i},{j}] = {}",
+                tmt[(i, j)]
+            );
+            assert!(
+                (tat[(i, j)] - id * sigma[i]).abs() < 1e-9 * sigma[6],
+                "TᵀAT not diagonal"
+            );
+        }
+    }
+    // T Σ⁻¹ Tᵀ is the inverse of A on the metric's range, computed independently.
+    let (a_plus, dropped) = range_inverse(a.as_ref(), metric.as_ref(), 1e-8).unwrap();
+    assert_eq!(dropped, 2);
+    let inv_sigma =
+        faer::Mat::<f64>::from_fn(7, 7, |i, j| if i == j { 1.0 / sigma[i] } else { 0.0 });
+    let via_modes = &t * &inv_sigma * t.transpose();
+    let err = (&via_modes - &a_plus).norm_max() / a_plus.norm_max();
+    assert!(
+        err < 1e-10,
+        "T Σ⁻¹ Tᵀ differs from the range inverse by {err:e}"
+    );
+    // Bad input is refused, not returned as garbage.
+    let mut nan = a.clone();
+    nan[(0, 0)] = f64::NAN;
+    assert!(modal_coordinates(nan.as_ref(), metric.as_ref(), 1e-8).is_none());
+    let zero = faer::Mat::<f64>::zeros(k, k);
+    assert!(modal_coordinates(a.as_ref(), zero.as_ref(), 1e-8).is_none());
+    let negative = &a * -1.0;
+    assert!(modal_coordinates(negative.as_ref(), metric.as_ref(), 1e-8).is_none());
+}
+
+#[test]
+fn skinning_gradient_map_matches_the_dense_map_of_the_same_basis() {
+    // The Kronecker-structured map and its fused kernels against the general dense map of the
+    // very same basis, in the same (random, non-square) coordinates.
+    let mesh = generate::box_mesh([1.0, 0.4, 0.3], [6, 3, 2]).unwrap();
+    let (n, nt) = (mesh.num_vertices(), mesh.num_tets());
+    let mut rng = Rng(5);
+    let m = 3; // 4m = 12: the kernels' 8-lane body and remainder both run
+    let w = random_mat(&mut rng, n, m);
+    let skin = SkinningBasis::new(mesh.vertices.clone(), &w);
+    let dense = DenseBasis {
+        columns: skin.to_dense(),
+    };
+    let geom = ElementGeometry::new(&mesh).unwrap();
+    let clusters = Clusters {
+        of_tet: (0..nt).map(|t| (t % 70) as u32).collect(),
+        count: 70,
+    };
+    let weights: Vec<f64> = (0..nt)
+        .map(|t| geom.volume[t] * (1.0 + (t % 3) as f64))
+        .collect();
+    let avg = clusters.averaging_operator(&weights).unwrap();
+    // T acts on the 4m axis (4m × 10); for the dense map it is T ⊗ I₃ with the skinning
+    // coordinates' layouts: z[3a + r] = Σ_i T[a, i] x[r·10 + i].
+    let (kh, kw) = (4 * m, 10);
+    let t = random_mat(&mut rng, kh, kw);
+    let t_dense = faer::Mat::<f64>::from_fn(3 * kh, 3 * kw, |row, col| {
+        let (a, r) = (row / 3, row % 3);
+        let (rc, i) = (col / kw, col % kw);
+        if r == rc { t[(a, i)] } else { 0.0 }
+    });
+    let map_s = GradientMap::new(&mesh, &geom, &skin, &avg).in_coordinates(t.as_ref());
+    let map_d = GradientMap::new(&mesh, &geom, &dense, &avg).in_coordinates(t_dense.as_ref());
+    assert!(map_s.is_skinning() && !map_d.is_skinning());
+    assert!(map_s.num_blocks() > 1, "several blocks are exercised");
+    let x: Vec<f64> = (0..3 * kw).map(|_| rng.sym()).collect();
+    let r = avg.num_clusters();
+    let (mut gs, mut gd) = (vec![0.0; 9 * r], vec![0.0; 9 * r]);
+    map_s.apply(&x, &mut gs);
+    map_d.apply(&x, &mut gd);
+    let scale = gd.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+    assert!(scale > 0.0);
+    for (a, b) in gs.iter().zip(&gd) {
+        assert!((a - b).abs() <= 1e-12 * scale, "gradients {a} vs {b}");
+    }
+    // Transpose and fused local step (visit: a fixed nonlinear function of the gradient).
+    for (b, &(lo, hi)) in map_s.ranges.clone().iter().enumerate() {
+        let y: Vec<f64> = (0..9 * (hi - lo)).map(|_| rng.sym()).collect();
+        let (mut ts, mut td) = (vec![0.0; 3 * kw], vec![0.0; 3 * kw]);
+        map_s.transpose_block(b, &y, &mut ts);
+        map_d.transpose_block(b, &y, &mut td);
+        for (a, v) in ts.iter().zip(&td) {
+            assert!(
+                (a - v).abs() <= 1e-12 * (1.0 + v.abs()),
+                "transpose {a} vs {v}"
+            );
+        }
+        let visit = |c: usize, g: [f64; 9]| Ok(g.map(|v| (v + c as f64).sin()));
+        let mut scratch = vec![0.0; 9 * (hi - lo)];
+        let (mut ls, mut ld) = (vec![0.0; 3 * kw], vec![0.0; 3 * kw]);
+        map_s
+            .local_block(b, &x, &mut scratch, &mut ls, &mut { visit })
+            .unwrap();
+        map_d
+            .local_block(b, &x, &mut scratch, &mut ld, &mut { visit })
+            .unwrap();
+        for (a, v) in ls.iter().zip(&ld) {
+            assert!(
+                (a - v).abs() <= 1e-11 * (1.0 + v.abs()),
+                "local step {a} vs {v}"
+            );
+        }
+    }
 }

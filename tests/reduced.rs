@@ -281,7 +281,7 @@ fn stress_long_spin_with_stiffness_contrast() {
         );
         e = en;
     }
-    assert!(sim.z.iter().all(|v| v.is_finite()));
+    assert!(sim.coordinates().iter().all(|v| v.is_finite()));
 
     // Forced (gravity, pinned end): bounded.
     let (scene, prep) = load(&stress_scene(
@@ -326,7 +326,7 @@ fn same_result_with_one_and_two_threads() {
             for _ in 0..30 {
                 sim.step().unwrap();
             }
-            (clusters, sim.z.clone(), sim.positions())
+            (clusters, sim.coordinates().to_vec(), sim.positions())
         })
     };
     let (c1, z1, x1) = run(1);

@@ -96,9 +96,11 @@ pub fn polar_rotation(f: &Matrix3<f64>) -> Option<Matrix3<f64>> {
 /// The polar rotation of F, starting from a nearby rotation `guess` (the previous iterate of a
 /// local-global solver): Newton's method for max_R tr(RᵀF) on the rotation group. With
 /// M = RᵀF, the step is ω = H⁻¹a, a = axial(M − Mᵀ), H = tr(M)I − sym(M), applied through the
-/// Cayley map (exactly orthogonal, second-order accurate, so convergence stays quadratic). Two
-/// or three steps of ~130 flops suffice once the solver settles; a guess too far away (H not
-/// positive definite, or no convergence in 6 steps) falls back to [`polar_rotation`].
+/// Cayley map (exactly orthogonal, second-order accurate, so convergence stays quadratic). The
+/// error left after a step ω is about ‖H⁻¹‖‖F‖|ω|², so the iteration stops once that estimate
+/// is below 1e-12 (rad): once the solver settles one step of ~130 flops suffices. A guess too
+/// far away (H not positive definite, or no convergence in 6 steps) falls back to
+/// [`polar_rotation`].
 pub fn polar_rotation_near(f: &Matrix3<f64>, guess: &Matrix3<f64>) -> Option<Matrix3<f64>> {
     if !f.iter().all(|x| x.is_finite()) {
         return None;
@@ -147,7 +149,7 @@ pub fn polar_rotation_near(f: &Matrix3<f64>, guess: &Matrix3<f64>) -> Option<Mat
         let cx = Matrix3::new(0.0, -c[2], c[1], c[2], 0.0, -c[0], -c[1], c[0], 0.0);
         let q = Matrix3::identity() + (cx + cx * cx) * (2.0 / (1.0 + c.norm_squared()));
         r *= q;
-        if omega.norm() < 1e-9 {
+        if omega.norm_squared() * hinv.norm() * scale < 1e-12 {
             return Some(r);
         }
     }
@@ -178,6 +180,38 @@ pub fn range_inverse(
     let full = mul_seq(vk.as_ref(), mul_seq(inv.as_ref(), vk.transpose()).as_ref());
     let sym = faer::Mat::from_fn(k, k, |i, j| 0.5 * (full[(i, j)] + full[(j, i)]));
     Some((sym, k - keep.len()))
+}
+
+/// Coordinates in which a symmetric pencil is diagonal on the range of a metric M (both k × k):
+/// with M = VΛVᵀ, V_k the eigenvectors whose eigenvalue exceeds `rel_tol` × the largest,
+/// T₀ = V_kΛ_k^{-1/2} and T₀ᵀAT₀ = QΣQᵀ, the k × k' matrix T = T₀Q has TᵀMT = I and TᵀAT = Σ.
+/// In w (z = Tw) a solve with A is a division by σ and the M-norm is Euclidean; T Σ⁻¹ Tᵀ is
+/// [`range_inverse`]'s A⁺. Returns T and σ (ascending), or None if M vanishes, something is not
+/// finite, or A is not positive definite on M's range.
+pub fn modal_coordinates(
+    a: faer::MatRef<'_, f64>,
+    metric: faer::MatRef<'_, f64>,
+    rel_tol: f64,
+) -> Option<(faer::Mat<f64>, Vec<f64>)> {
+    let k = a.nrows();
+    let (vals, u) = symmetric_eigen_seq(metric)?;
+    let top = vals.iter().copied().fold(0.0f64, f64::max);
+    if !(top.is_finite() && top > 0.0) {
+        return None;
+    }
+    let keep: Vec<usize> = (0..k).filter(|&i| vals[i] > rel_tol * top).collect();
+    let t0 =
+        faer::Mat::<f64>::from_fn(k, keep.len(), |i, j| u[(i, keep[j])] / vals[keep[j]].sqrt());
+    let at = mul_seq(t0.transpose(), mul_seq(a, t0.as_ref()).as_ref());
+    let sym = faer::Mat::from_fn(at.nrows(), at.ncols(), |i, j| {
+        0.5 * (at[(i, j)] + at[(j, i)])
+    });
+    let (sigma, q) = symmetric_eigen_seq(sym.as_ref())?;
+    let scale = sigma.iter().fold(0.0f64, |m, s| m.max(s.abs()));
+    if !sigma.iter().all(|&s| s.is_finite() && s > 1e-14 * scale) {
+        return None;
+    }
+    Some((mul_seq(t0.as_ref(), q.as_ref()), sigma))
 }
 
 /// An orthonormal basis of the range of C (columns whose singular value exceeds `rel_tol` × the

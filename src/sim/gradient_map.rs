@@ -4,15 +4,18 @@
 //! Row block c of S is Σ_{t∈c} ŵ_t D_t B (D_t the tet's displacement gradient); it is
 //! accumulated per vertex as Σ_a g_ca ⊗ B_a with g_ca = Σ_{t∈c∋a} ŵ_t ∇N_a^t, so each vertex's basis
 //! rows are read once per cluster touching it. For a skinning basis S is Kronecker-structured:
-//! ∇u_c = Σ_j T_j C_cj with C_cj = Σ_a w_aj [X_a; 1] g_caᵀ (4×3), so only Ĉ (3r × 4m) is stored and
-//! both products are one small GEMM each (3× fewer flops and ~9× less memory than dense S, which
-//! keeps the step's data in cache).
+//! ∇u_c = Σ_j T_j C_cj with C_cj = Σ_a w_aj [X_a; 1] g_caᵀ (4×3), so only Ĉ (3r × 4m) is stored
+//! (3× fewer flops and ~9× less memory than dense S, which keeps the step's data in cache), and a
+//! local step runs cluster by cluster through one fused kernel (see [`GradientMap::local_block`]).
 
 use crate::cubature::ClusterAverage;
+use crate::error::Result;
 use crate::fem::ElementGeometry;
+use crate::linalg::small::mul_seq;
 use crate::mesh::TetMesh;
 use crate::subspace::Subspace;
 use faer::{Accum, Mat, MatMut, MatRef, Par};
+use multiversion::multiversion;
 use rayon::prelude::*;
 
 /// Most clusters per block. Blocks are the unit of parallel work in a step and small enough for
@@ -29,9 +32,10 @@ pub struct GradientMap {
 pub enum Blocks {
     /// Per block of clusters, S_b (9r_b × k).
     Dense { blocks: Vec<Mat<f64>> },
-    /// Per block, Ĉ_b (3r_b × 4m) with Ĉ[(3c + s), (4j + c')] = C_cj[c'][s]; z is read as the
-    /// 4m × 3 row-major matrix T̂[(4j + c'), r] = T_j[r][c'].
-    Skinning { blocks: Vec<Mat<f64>> },
+    /// Per block, Ĉ_b (3r_b × 4m, row-major: a cluster's three rows are contiguous) with
+    /// Ĉ[(3c + s), (4j + c')] = C_cj[c'][s]; `width` = 4m. z is the 4m × 3 row-major matrix
+    /// T̂[(4j + c'), r] = T_j[r][c'], read by columns (see [`to_columns`]).
+    Skinning { width: usize, blocks: Vec<Vec<f64>> },
 }
 
 impl GradientMap {
@@ -51,13 +55,13 @@ impl GradientMap {
             .collect();
         match basis.as_skinning() {
             Some(sk) => {
-                let m = sk.num_modes();
+                let width = 4 * sk.num_modes();
                 let blocks = ranges
                     .par_iter()
                     .map_init(
                         || VertexCoefficients::new(n),
                         |vc, &(lo, hi)| {
-                            let mut c = Mat::<f64>::zeros(3 * (hi - lo), 4 * m);
+                            let mut c = vec![0.0; 3 * (hi - lo) * width];
                             for cl in lo..hi {
                                 let row = 3 * (cl - lo);
                                 vc.gather(mesh, geom, avg, cl, |v, g| {
@@ -65,7 +69,8 @@ impl GradientMap {
                                     for (j, &w) in sk.vertex_weights(v).iter().enumerate() {
                                         for cp in 0..4 {
                                             for s in 0..3 {
-                                                c[(row + s, 4 * j + cp)] += g[s] * w * xh[cp];
+                                                c[(row + s) * width + 4 * j + cp] +=
+                                                    g[s] * w * xh[cp];
                                             }
                                         }
                                     }
@@ -77,7 +82,7 @@ impl GradientMap {
                     .collect();
                 GradientMap {
                     ranges,
-                    blocks: Blocks::Skinning { blocks },
+                    blocks: Blocks::Skinning { width, blocks },
                 }
             }
             None => {
@@ -119,42 +124,221 @@ impl GradientMap {
         self.ranges.len()
     }
 
-    /// grads_b (9 per cluster of block b, column-major 3×3) = S_b z.
-    pub fn apply_block(&self, b: usize, z: &[f64], grads: &mut [f64]) {
+    pub fn is_skinning(&self) -> bool {
+        matches!(self.blocks, Blocks::Skinning { .. })
+    }
+
+    /// The map in coordinates z = T x: S T (for skinning Ĉ T, T acting on the 4m axis).
+    pub fn in_coordinates(self, t: MatRef<'_, f64>) -> Self {
+        let blocks = match self.blocks {
+            Blocks::Dense { blocks } => Blocks::Dense {
+                blocks: blocks.iter().map(|s| mul_seq(s.as_ref(), t)).collect(),
+            },
+            Blocks::Skinning { width, blocks } => Blocks::Skinning {
+                width: t.ncols(),
+                blocks: blocks
+                    .iter()
+                    .map(|c| {
+                        let rows = c.len() / width;
+                        let mut out = vec![0.0; rows * t.ncols()];
+                        faer::linalg::matmul::matmul(
+                            MatMut::from_row_major_slice_mut(&mut out, rows, t.ncols()),
+                            Accum::Replace,
+                            MatRef::from_row_major_slice(c, rows, width),
+                            t,
+                            1.0,
+                            Par::Seq,
+                        );
+                        out
+                    })
+                    .collect(),
+            },
+        };
+        GradientMap {
+            ranges: self.ranges,
+            blocks,
+        }
+    }
+
+    /// grads_b (9 per cluster of block b, column-major 3×3) = S_b x; a skinning map reads x by
+    /// columns (see [`to_columns`]).
+    pub fn apply_block(&self, b: usize, x: &[f64], grads: &mut [f64]) {
         match &self.blocks {
             Blocks::Dense { blocks } => faer::linalg::matmul::matmul(
                 faer::ColMut::from_slice_mut(grads),
                 Accum::Replace,
                 blocks[b].as_ref(),
-                faer::ColRef::from_slice(z),
+                faer::ColRef::from_slice(x),
                 1.0,
                 Par::Seq,
             ),
-            Blocks::Skinning { blocks } => {
-                let c = &blocks[b];
-                let t = MatRef::from_row_major_slice(z, c.ncols(), 3);
-                let out = MatMut::from_row_major_slice_mut(grads, c.nrows(), 3);
-                faer::linalg::matmul::matmul(out, Accum::Replace, c.as_ref(), t, 1.0, Par::Seq);
-            }
+            Blocks::Skinning { width, blocks } => gradient_block(&blocks[b], *width, x, grads),
         }
     }
 
     /// All clusters' gradients (9r).
-    pub fn apply(&self, z: &[f64], grads: &mut [f64]) {
+    pub fn apply(&self, x: &[f64], grads: &mut [f64]) {
         for (b, &(lo, hi)) in self.ranges.iter().enumerate() {
-            self.apply_block(b, z, &mut grads[9 * lo..9 * hi]);
+            self.apply_block(b, x, &mut grads[9 * lo..9 * hi]);
         }
     }
 
-    /// Skinning only: out (4m × 3 row-major, i.e. the z layout) = Ĉ_bᵀ Ŷ_b.
-    pub fn skinning_transpose_block(&self, b: usize, y: &[f64], out: &mut [f64]) {
-        if let Blocks::Skinning { blocks } = &self.blocks {
-            let c = &blocks[b];
-            let yr = MatRef::from_row_major_slice(y, c.nrows(), 3);
-            let o = MatMut::from_row_major_slice_mut(out, c.ncols(), 3);
-            faer::linalg::matmul::matmul(o, Accum::Replace, c.transpose(), yr, 1.0, Par::Seq);
+    /// out = S_bᵀ y_b, with y_b the block's 9 values per cluster (column-major 3×3, the layout
+    /// of its gradients); a skinning map writes out by columns.
+    pub fn transpose_block(&self, b: usize, y: &[f64], out: &mut [f64]) {
+        match &self.blocks {
+            Blocks::Dense { blocks } => faer::linalg::matmul::matmul(
+                faer::ColMut::from_slice_mut(out),
+                Accum::Replace,
+                blocks[b].transpose(),
+                faer::ColRef::from_slice(y),
+                1.0,
+                Par::Seq,
+            ),
+            Blocks::Skinning { width, blocks } => {
+                out.fill(0.0);
+                transpose_block(&blocks[b], *width, y, out);
+            }
         }
     }
+
+    /// The local step of block b: for each cluster c its gradient g_c = S_c x, then
+    /// y_c = `visit`(c, g_c) (the weighted rotation residual), and `out` = S_bᵀ y_b. `scratch`
+    /// holds 9 values per cluster of the block. A skinning map runs it fused, cluster by
+    /// cluster, so that a cluster's rows of Ĉ are read from memory once per iteration, not
+    /// twice.
+    pub fn local_block(
+        &self,
+        b: usize,
+        x: &[f64],
+        scratch: &mut [f64],
+        out: &mut [f64],
+        visit: &mut dyn FnMut(usize, [f64; 9]) -> Result<[f64; 9]>,
+    ) -> Result<()> {
+        match &self.blocks {
+            Blocks::Dense { .. } => {
+                self.apply_block(b, x, scratch);
+                for (c, g) in scratch.chunks_exact_mut(9).enumerate() {
+                    let y = visit(c, g.try_into().unwrap())?;
+                    g.copy_from_slice(&y);
+                }
+                self.transpose_block(b, scratch, out);
+                Ok(())
+            }
+            Blocks::Skinning { width, blocks } => {
+                out.fill(0.0);
+                local_block(&blocks[b], *width, x, out, visit)
+            }
+        }
+    }
+}
+
+/// The 4m × 3 row-major z of a skinning basis, column by column (out[r·4m + j] = z[3j + r]): the
+/// kernels below then run along contiguous rows of Ĉ and columns of T̂.
+pub fn to_columns(z: &[f64], out: &mut [f64]) {
+    let width = z.len() / 3;
+    for (j, zj) in z.chunks_exact(3).enumerate() {
+        for r in 0..3 {
+            out[r * width + j] = zj[r];
+        }
+    }
+}
+
+// The skinning kernels are written by hand: these products have three columns, a shape on which
+// a general GEMM spends most of its time in dispatch and packing, and fusing them with the
+// per-cluster rotation (which no BLAS can do) halves the memory traffic. They are compiled for
+// AVX-512, AVX2 and NEON besides the baseline and picked at run time (`multiversion`). No fused
+// multiply-add is used, so every target computes bit-identical results.
+
+/// Lanes of the independent partial sums in [`cluster_gradient`] (one AVX-512 register).
+const LANES: usize = 8;
+
+/// A cluster's gradient g[3s + r] = Ĉ_c row s · T̂ column r (`rows`: its 3 rows of `width`).
+/// Nine sums of LANES independent lanes each, written out so that the compiler keeps them in
+/// vector registers (no float reassociation is needed for that).
+#[inline(always)]
+fn cluster_gradient(rows: &[f64], width: usize, t: &[f64]) -> [f64; 9] {
+    let (c0, c) = rows.split_at(width);
+    let (c1, c2) = c.split_at(width);
+    let (t0, t) = t.split_at(width);
+    let (t1, t2) = t.split_at(width);
+    let (x0, _) = c0.as_chunks::<LANES>();
+    let (x1, _) = c1.as_chunks::<LANES>();
+    let (x2, _) = c2.as_chunks::<LANES>();
+    let (y0, _) = t0.as_chunks::<LANES>();
+    let (y1, _) = t1.as_chunks::<LANES>();
+    let (y2, _) = t2.as_chunks::<LANES>();
+    let mut acc = [[0.0f64; LANES]; 9];
+    for q in 0..x0.len() {
+        let (a0, a1, a2) = (&x0[q], &x1[q], &x2[q]);
+        let (b0, b1, b2) = (&y0[q], &y1[q], &y2[q]);
+        for l in 0..LANES {
+            acc[0][l] += a0[l] * b0[l];
+            acc[1][l] += a0[l] * b1[l];
+            acc[2][l] += a0[l] * b2[l];
+            acc[3][l] += a1[l] * b0[l];
+            acc[4][l] += a1[l] * b1[l];
+            acc[5][l] += a1[l] * b2[l];
+            acc[6][l] += a2[l] * b0[l];
+            acc[7][l] += a2[l] * b1[l];
+            acc[8][l] += a2[l] * b2[l];
+        }
+    }
+    let full = x0.len() * LANES;
+    let (c, t) = ([c0, c1, c2], [t0, t1, t2]);
+    let mut g = [0.0; 9];
+    for s in 0..3 {
+        for r in 0..3 {
+            let mut sum: f64 = acc[3 * s + r].iter().sum();
+            for j in full..width {
+                sum += c[s][j] * t[r][j];
+            }
+            g[3 * s + r] = sum;
+        }
+    }
+    g
+}
+
+/// out column r += Σ_s y[3s + r] · Ĉ_c row s.
+#[inline(always)]
+fn accumulate_transpose(rows: &[f64], width: usize, y: &[f64; 9], out: &mut [f64]) {
+    let (c0, c) = rows.split_at(width);
+    let (c1, c2) = c.split_at(width);
+    for (r, o) in out.chunks_exact_mut(width).enumerate() {
+        let (y0, y1, y2) = (y[r], y[3 + r], y[6 + r]);
+        for (((o, a0), a1), a2) in o.iter_mut().zip(c0).zip(c1).zip(c2) {
+            *o += y0 * a0 + y1 * a1 + y2 * a2;
+        }
+    }
+}
+
+#[multiversion(targets("x86_64+avx512f+avx512vl", "x86_64+avx2", "aarch64+neon"))]
+fn gradient_block(block: &[f64], width: usize, t: &[f64], grads: &mut [f64]) {
+    for (rows, g) in block.chunks_exact(3 * width).zip(grads.chunks_exact_mut(9)) {
+        g.copy_from_slice(&cluster_gradient(rows, width, t));
+    }
+}
+
+#[multiversion(targets("x86_64+avx512f+avx512vl", "x86_64+avx2", "aarch64+neon"))]
+fn transpose_block(block: &[f64], width: usize, y: &[f64], out: &mut [f64]) {
+    for (rows, yc) in block.chunks_exact(3 * width).zip(y.chunks_exact(9)) {
+        accumulate_transpose(rows, width, yc.try_into().unwrap(), out);
+    }
+}
+
+#[multiversion(targets("x86_64+avx512f+avx512vl", "x86_64+avx2", "aarch64+neon"))]
+fn local_block(
+    block: &[f64],
+    width: usize,
+    t: &[f64],
+    out: &mut [f64],
+    visit: &mut dyn FnMut(usize, [f64; 9]) -> Result<[f64; 9]>,
+) -> Result<()> {
+    for (c, rows) in block.chunks_exact(3 * width).enumerate() {
+        let y = visit(c, cluster_gradient(rows, width, t))?;
+        accumulate_transpose(rows, width, &y, out);
+    }
+    Ok(())
 }
 
 /// Per-cluster scratch: the per-vertex coefficients g_ca, with the touched vertices listed so

@@ -6,14 +6,15 @@
 //! by local-global iterations (Fast Complementary Dynamics, Benchekroun et al. 2023, made
 //! general over any [`Subspace`]).
 //!
-//! Precomputed once: M_r = Bᵀ(M⊗I)B, the ARAP Laplacian L_r = Bᵀ(L⊗I)B, the map S (9r × k) from
-//! z to the clusters' stiffness-weighted mean deformation gradients vec(F̄_c − I), and a dense
-//! Cholesky of A = (1/h² + α/h) M_r + L_r. The global right-hand side depends on the rotations
-//! only through Sᵀ(2W)vec(R). For a dense S the product P = A⁻¹Sᵀ(2W) (k × 9r) is formed once,
-//! so a global step is one k × 9r product; for a skinning basis, whose S is Kronecker-structured
-//! (see [`GradientMap`]), the structured Sᵀ and an explicit A⁻¹ (k × k) are cheaper. Per
-//! iteration: global z = A⁻¹(b + Sᵀ(2W)vec(R − I)), local F̄ = I + S z and R_c = polar(F̄_c).
-//! Nothing in a step touches the mesh: its cost is O(k² + k·r).
+//! Precomputed once: M_r = Bᵀ(M⊗I)B, the ARAP Laplacian L_r = Bᵀ(L⊗I)B, *modal coordinates*
+//! w with z = T w, TᵀM_rT = I and TᵀA T = D diagonal for A = (1/h² + α/h) M_r + L_r (a k × k
+//! generalized eigenproblem; for a skinning basis M_r = M̂ ⊗ I₃ and L_r = L̂ ⊗ I₃, so T acts on
+//! the 4m weights alone), and the map S T (9r × k) from w to the clusters' stiffness-weighted
+//! mean deformation gradients vec(F̄_c − I) (Kronecker-structured for skinning, see
+//! [`GradientMap`]). Per iteration: global w = D⁻¹(b + (ST)ᵀ(2W)vec(R − I)), a division; local
+//! F̄ = I + S T w and R_c = polar(F̄_c). In w the mass norm of the convergence test and of
+//! Anderson's least squares is Euclidean, so an iteration does no O(k²) work: it costs
+//! O(k·r), a step O(k² + k·r), and nothing in a step touches the mesh.
 //!
 //! With R_c fixed the energy is quadratic, and min over R_c of Σ_t V_tμ_t‖F_t − R_c‖² is attained at
 //! the polar rotation of F̄_c (the V μ-weighted mean), so each iteration decreases the objective.
@@ -32,12 +33,12 @@
 
 use super::SimConfig;
 use super::anderson::Anderson;
-use super::gradient_map::{Blocks, GradientMap};
+use super::gradient_map::{GradientMap, to_columns};
 use crate::cubature::Clusters;
 use crate::error::{Error, Result};
 use crate::fem::operators::{arap_laplacian, vertex_mass_operator};
 use crate::fem::{ElementGeometry, Lame, mass};
-use crate::linalg::small::{mul_seq, polar_rotation_near, range_inverse, signed_svd};
+use crate::linalg::small::{modal_coordinates, polar_rotation_near, signed_svd};
 
 /// Relative eigenvalue of the reduced mass below which a direction counts as moving nothing
 /// (amplitude below 1e-4 of the basis's strongest direction). Kept, such directions make the
@@ -70,6 +71,7 @@ pub struct ReducedPrecompute {
     pub dropped_directions: usize,
     pub gradient_map_s: f64,
     pub reduced_matrices_s: f64,
+    /// The modal coordinates (a small generalized eigenproblem) and the map in them.
     pub factorization_s: f64,
 }
 
@@ -78,8 +80,9 @@ pub struct ReducedSim {
     basis: Arc<dyn Subspace>,
     rest: Vec<f64>,
     clusters: usize,
+    /// S T: from modal coordinates to the cluster gradients.
     map: GradientMap,
-    global: GlobalSolve,
+    modal: Modal,
     /// Per block of clusters: its gradients, weighted rotation residuals and partial Sᵀ sums.
     scratch: Vec<BlockScratch>,
     /// W_c = Σ_{t∈c} V_t μ_t.
@@ -89,9 +92,14 @@ pub struct ReducedSim {
     mass_r: Mat<f64>,
     laplacian_r: Mat<f64>,
     f_r: Vec<f64>,
-    /// Reduced coordinates, velocities and the current cluster rotations (warm start).
-    pub z: Vec<f64>,
-    pub zdot: Vec<f64>,
+    /// Tᵀ f_r.
+    f_w: Vec<f64>,
+    /// Reduced coordinates and velocities (z = T w), and the current cluster rotations (warm
+    /// start).
+    z: Vec<f64>,
+    zdot: Vec<f64>,
+    w: Vec<f64>,
+    w_dot: Vec<f64>,
     rotations: Vec<Matrix3<f64>>,
     rig: Option<RigCoupling>,
     pub time: f64,
@@ -101,11 +109,15 @@ pub struct ReducedSim {
 /// The rig's couplings and state (see the module notes).
 struct RigCoupling {
     jacobian: SkinningBasis,
-    /// BᵀMJ and BᵀLJ (k × 12b); JᵀMJ and JᵀLJ (12b × 12b) for energies.
+    /// BᵀMJ and BᵀLJ (k × 12b), and Tᵀ of them for the step; JᵀMJ and JᵀLJ (12b × 12b) for
+    /// energies.
     mass_coupling: Mat<f64>,
     stiffness_coupling: Mat<f64>,
+    mass_coupling_w: Mat<f64>,
+    stiffness_coupling_w: Mat<f64>,
     rig_mass: Mat<f64>,
     rig_laplacian: Mat<f64>,
+    /// S_J, reading p by columns.
     map: GradientMap,
     /// Drives p: p_{n+1} = the coordinates of the pose at t_{n+1}.
     animation: Animation,
@@ -115,16 +127,63 @@ struct RigCoupling {
     p_dot: Vec<f64>,
 }
 
-/// How the global step maps y = (2W) vec(R − I) to z = z_b + A⁻¹ Sᵀ y (see the module notes).
-enum GlobalSolve {
-    /// Per block, P_b = A⁻¹ S_bᵀ (k × 9r_b): the block's partial is P_b y_b.
-    Precomposed { p: Vec<Mat<f64>>, a_plus: Mat<f64> },
-    /// Skinning: A = Â ⊗ I₃ (both M_r and L_r are), so A⁻¹ is Â⁻¹ (4m × 4m) applied to the
-    /// 4m × 3 z layout; the block's partial is Ĉ_bᵀ Ŷ_b.
-    Kronecker {
-        a_hat_inv: Mat<f64>,
-        m_hat: Mat<f64>,
-    },
+/// Modal coordinates z = T w (see the module notes). For a skinning basis T (4m × m') acts on
+/// each of z's three columns (z is 4m × 3 row-major) and w is stored by columns (m' × 3
+/// column-major), the layout the skinning kernels read; otherwise T is k × k' and w a vector.
+struct Modal {
+    t: Mat<f64>,
+    /// 1/d_i, d = diag(TᵀAT) > 0.
+    inv_d: Vec<f64>,
+    columns: usize,
+}
+
+impl Modal {
+    fn dim(&self) -> usize {
+        self.columns * self.t.ncols()
+    }
+
+    /// z = T w.
+    fn to_coordinates(&self, w: &[f64], z: &mut [f64]) {
+        faer::linalg::matmul::matmul(
+            faer::MatMut::from_row_major_slice_mut(z, self.t.nrows(), self.columns),
+            Accum::Replace,
+            self.t.as_ref(),
+            faer::MatRef::from_column_major_slice(w, self.t.ncols(), self.columns),
+            1.0,
+            Par::Seq,
+        );
+    }
+
+    /// w = Tᵀ v for v in z's layout (a reduced load: Tᵀ Bᵀ f).
+    fn project(&self, v: &[f64], w: &mut [f64]) {
+        faer::linalg::matmul::matmul(
+            faer::MatMut::from_column_major_slice_mut(w, self.t.ncols(), self.columns),
+            Accum::Replace,
+            self.t.transpose(),
+            faer::MatRef::from_row_major_slice(v, self.t.nrows(), self.columns),
+            1.0,
+            Par::Seq,
+        );
+    }
+
+    /// Tᵀ applied to every column of a k-row matrix.
+    fn project_columns(&self, m: &Mat<f64>) -> Mat<f64> {
+        let mut out = Mat::<f64>::zeros(self.dim(), m.ncols());
+        let mut w = vec![0.0; self.dim()];
+        for j in 0..m.ncols() {
+            let col: Vec<f64> = m.col(j).iter().copied().collect();
+            self.project(&col, &mut w);
+            out.col_mut(j).iter_mut().zip(&w).for_each(|(o, v)| *o = *v);
+        }
+        out
+    }
+
+    /// v ← D⁻¹ v: the global solve.
+    fn solve_in_place(&self, v: &mut [f64]) {
+        for chunk in v.chunks_exact_mut(self.inv_d.len()) {
+            chunk.iter_mut().zip(&self.inv_d).for_each(|(x, d)| *x *= d);
+        }
+    }
 }
 
 #[derive(Clone)]
@@ -203,12 +262,60 @@ impl ReducedSim {
         let mass_r = basis.project_vertex_operator(mass_op.as_ref());
         let laplacian = arap_laplacian(mesh, &geom, &mu);
         let laplacian_r = basis.project_vertex_operator(laplacian.as_ref());
-        let rig = match (rig, rig_jacobian, rig_map) {
-            (Some(rig), Some(jacobian), Some(map)) => {
+        let couplings = rig_jacobian.as_ref().map(|j| {
+            (
+                basis.project_cross(mass_op.as_ref(), j),
+                basis.project_cross(laplacian.as_ref(), j),
+            )
+        });
+        let vertex_mass = mass::lumped_vertex_masses(mesh, &geom, density);
+        let f_ext = mass::external_forces(&vertex_mass, config.gravity, loads)?;
+        let f_r = basis.apply_transpose(&f_ext);
+        let reduced_matrices_s = t1.elapsed().as_secs_f64();
+
+        let t2 = Instant::now();
+        let h = config.dt;
+        let inertia = 1.0 / (h * h) + config.rayleigh_alpha / h;
+        let singular = || {
+            Error::Solver(
+                "the reduced system is singular: the basis vanishes on the mesh or is not finite"
+                    .into(),
+            )
+        };
+        // For skinning, M_r = M̂ ⊗ I₃ and L_r = L̂ ⊗ I₃ with M̂[(a, b)] =
+        // M_r[(12(a/4) + 3(a%4), 12(b/4) + 3(b%4))]: the eigenproblem is 4m × 4m.
+        let columns = if map.is_skinning() { 3 } else { 1 };
+        let at = |q: usize| {
+            if columns == 3 {
+                12 * (q / 4) + 3 * (q % 4)
+            } else {
+                q
+            }
+        };
+        let kh = k / columns;
+        let m_hat = Mat::<f64>::from_fn(kh, kh, |i, j| mass_r[(at(i), at(j))]);
+        let a_hat = Mat::<f64>::from_fn(kh, kh, |i, j| {
+            inertia * m_hat[(i, j)] + laplacian_r[(at(i), at(j))]
+        });
+        let (t, d) =
+            modal_coordinates(a_hat.as_ref(), m_hat.as_ref(), RANGE_TOL).ok_or_else(singular)?;
+        let modal = Modal {
+            inv_d: d.iter().map(|v| 1.0 / v).collect(),
+            t,
+            columns,
+        };
+        let map = map.in_coordinates(modal.t.as_ref());
+        let dropped = k - modal.dim();
+        let mut f_w = vec![0.0; modal.dim()];
+        modal.project(&f_r, &mut f_w);
+        let rig = match (rig, rig_jacobian, rig_map, couplings) {
+            (Some(rig), Some(jacobian), Some(map), Some((mass_coupling, stiffness_coupling))) => {
                 let p0 = rig.animation.coordinates_at(0.0)?;
                 Some(RigCoupling {
-                    mass_coupling: basis.project_cross(mass_op.as_ref(), &jacobian),
-                    stiffness_coupling: basis.project_cross(laplacian.as_ref(), &jacobian),
+                    mass_coupling_w: modal.project_columns(&mass_coupling),
+                    stiffness_coupling_w: modal.project_columns(&stiffness_coupling),
+                    mass_coupling,
+                    stiffness_coupling,
                     rig_mass: jacobian.project_vertex_operator(mass_op.as_ref()),
                     rig_laplacian: jacobian.project_vertex_operator(laplacian.as_ref()),
                     map,
@@ -221,43 +328,7 @@ impl ReducedSim {
             }
             _ => None,
         };
-        let vertex_mass = mass::lumped_vertex_masses(mesh, &geom, density);
-        let f_ext = mass::external_forces(&vertex_mass, config.gravity, loads)?;
-        let f_r = basis.apply_transpose(&f_ext);
-        let reduced_matrices_s = t1.elapsed().as_secs_f64();
-
-        let t2 = Instant::now();
-        let h = config.dt;
-        let inertia = 1.0 / (h * h) + config.rayleigh_alpha / h;
-        let a = Mat::<f64>::from_fn(k, k, |i, j| inertia * mass_r[(i, j)] + laplacian_r[(i, j)]);
-        let singular = || {
-            Error::Solver(
-                "the reduced system is singular: the basis vanishes on the mesh or is not finite"
-                    .into(),
-            )
-        };
         let cluster_weight = avg.totals.clone();
-        let (global, dropped) = match &map.blocks {
-            Blocks::Dense { blocks } => {
-                let (a_plus, dropped) =
-                    range_inverse(a.as_ref(), mass_r.as_ref(), RANGE_TOL).ok_or_else(singular)?;
-                let p = blocks
-                    .iter()
-                    .map(|sb| mul_seq(a_plus.as_ref(), sb.transpose()))
-                    .collect();
-                (GlobalSolve::Precomposed { p, a_plus }, dropped)
-            }
-            Blocks::Skinning { .. } => {
-                // A = Â ⊗ I₃: Â[(a, b)] = A[(12(a/4) + 3(a%4), 12(b/4) + 3(b%4))].
-                let m4 = k / 3;
-                let at = |q: usize| 12 * (q / 4) + 3 * (q % 4);
-                let a_hat = Mat::<f64>::from_fn(m4, m4, |i, j| a[(at(i), at(j))]);
-                let m_hat = Mat::<f64>::from_fn(m4, m4, |i, j| mass_r[(at(i), at(j))]);
-                let (a_hat_inv, dropped) = range_inverse(a_hat.as_ref(), m_hat.as_ref(), RANGE_TOL)
-                    .ok_or_else(singular)?;
-                (GlobalSolve::Kronecker { a_hat_inv, m_hat }, 3 * dropped)
-            }
-        };
         let scratch = map
             .ranges
             .iter()
@@ -266,7 +337,7 @@ impl ReducedSim {
                 BlockScratch {
                     grads: vec![0.0; 9 * nb],
                     y: vec![0.0; 9 * nb],
-                    partial: vec![0.0; k],
+                    partial: vec![0.0; modal.dim()],
                 }
             })
             .collect();
@@ -278,15 +349,18 @@ impl ReducedSim {
             rest: mesh.vertices.iter().flatten().copied().collect(),
             clusters: r,
             map,
-            global,
             scratch,
             cluster_weight,
             mass_op,
             mass_r,
             laplacian_r,
             f_r,
+            f_w,
             z: vec![0.0; k],
             zdot: vec![0.0; k],
+            w: vec![0.0; modal.dim()],
+            w_dot: vec![0.0; modal.dim()],
+            modal,
             rotations: vec![Matrix3::identity(); r],
             rig,
             time: 0.0,
@@ -311,8 +385,14 @@ impl ReducedSim {
         &self.basis
     }
 
+    /// Reduced coordinates z (u = B z, the secondary motion with a rig).
+    pub fn coordinates(&self) -> &[f64] {
+        &self.z
+    }
+
     /// Sets the reduced velocity to the M-orthogonal projection of a full velocity field (flat
-    /// 3n): ż = M_r⁻¹ Bᵀ M v, the subspace velocity closest in the kinetic-energy norm.
+    /// 3n): ż = M_r⁺ Bᵀ M v, the subspace velocity closest in the kinetic-energy norm (in modal
+    /// coordinates ẇ = Tᵀ Bᵀ M v, since T Tᵀ = M_r⁺).
     pub fn set_velocity(&mut self, v: &[f64]) -> Result<()> {
         if v.len() != self.rest.len() || v.iter().any(|x| !x.is_finite()) {
             return Err(Error::param(
@@ -330,11 +410,8 @@ impl ReducedSim {
             }
         }
         let rhs = self.basis.apply_transpose(&mv);
-        let (m_plus, _) = range_inverse(self.mass_r.as_ref(), self.mass_r.as_ref(), RANGE_TOL)
-            .ok_or_else(|| Error::Solver("the reduced mass matrix vanishes".into()))?;
-        let mut zdot = vec![0.0; rhs.len()];
-        gemv_mat(&m_plus, &rhs, &mut zdot);
-        self.zdot = zdot;
+        self.modal.project(&rhs, &mut self.w_dot);
+        self.modal.to_coordinates(&self.w_dot, &mut self.zdot);
         Ok(())
     }
 
@@ -351,17 +428,15 @@ impl ReducedSim {
     }
 
     fn step_on_worker(&mut self) -> Result<ReducedStepStats> {
-        let k = self.dim();
+        let kw = self.modal.dim();
         let h = self.config.dt;
-        // Right-hand side of the global step without the rotation terms.
+        // Right-hand side of the global step without the rotation terms, in modal coordinates
+        // (where M_r is the identity).
         let c1 = 1.0 / (h * h);
         let c2 = self.config.rayleigh_alpha / h;
-        let target: Vec<f64> = (0..k)
-            .map(|i| c1 * (self.z[i] + h * self.zdot[i]) + c2 * self.z[i])
+        let mut rhs: Vec<f64> = (0..kw)
+            .map(|i| c1 * (self.w[i] + h * self.w_dot[i]) + c2 * self.w[i] + self.f_w[i])
             .collect();
-        let mut rhs = vec![0.0; k];
-        gemv_mat(&self.mass_r, &target, &mut rhs);
-        rhs.iter_mut().zip(&self.f_r).for_each(|(b, f)| *b += f);
         let mut p_next = None;
         if let Some(rig) = &mut self.rig {
             let pn = rig.animation.coordinates_at(self.time + h)?;
@@ -372,16 +447,18 @@ impl ReducedSim {
                     c1 * (dp - h * rig.p_dot[i]) + c2 * dp
                 })
                 .collect();
-            let mut tmp = vec![0.0; k];
-            gemv_mat(&rig.mass_coupling, &drive, &mut tmp);
+            let mut tmp = vec![0.0; kw];
+            gemv_mat(&rig.mass_coupling_w, &drive, &mut tmp);
             rhs.iter_mut().zip(&tmp).for_each(|(b, t)| *b -= t);
-            gemv_mat(&rig.stiffness_coupling, &pn, &mut tmp);
+            gemv_mat(&rig.stiffness_coupling_w, &pn, &mut tmp);
             rhs.iter_mut().zip(&tmp).for_each(|(b, t)| *b -= t);
-            rig.map.apply(&pn, &mut rig.offsets);
+            let mut p_columns = vec![0.0; pn.len()];
+            to_columns(&pn, &mut p_columns);
+            rig.map.apply(&p_columns, &mut rig.offsets);
             p_next = Some(pn);
         }
-        let mut z_b = vec![0.0; k];
-        self.apply_inverse(&rhs, &mut z_b);
+        let mut w_b = rhs;
+        self.modal.solve_in_place(&mut w_b);
 
         // Partials of the rotations carried over from the previous step (warm start).
         for (b, sc) in self.scratch.iter_mut().enumerate() {
@@ -391,29 +468,29 @@ impl ReducedSim {
                 &self.cluster_weight[lo..],
                 &mut sc.y,
             );
-            block_partial(&self.map, &self.global, b, sc);
+            self.map.transpose_block(b, &sc.y, &mut sc.partial);
         }
 
         // x₀: the global step with the previous step's rotations (warm start; the inertial
-        // prediction z_n + h ż_n saves 1–3 iterations on smooth motion, but on fast spins, where
+        // prediction w_n + h ẇ_n saves 1–3 iterations on smooth motion, but on fast spins, where
         // neither start converges within the cap, it led to steps that gained energy). Then
         // iterate g = G(x) = global(local(x)) with Anderson extrapolation, safeguarded: an
         // extrapolated iterate whose fixed-point residual grew is replaced by the last plain
-        // iterate.
-        let mut x = vec![0.0; k];
-        self.global_step(&z_b, &mut x);
+        // iterate. In modal coordinates the Euclidean norm is the mass norm.
+        let mut x = vec![0.0; kw];
+        self.global_step(&w_b, &mut x);
         let mut stats = ReducedStepStats {
             iterations: 1,
             ..Default::default()
         };
-        let mut z = x.clone();
-        let mut aa = Anderson::new(self.config.anderson_depth, k);
-        let mut g = vec![0.0; k];
+        let mut w = x.clone();
+        let mut aa = Anderson::new(self.config.anderson_depth, kw);
+        let mut g = vec![0.0; kw];
         let mut last_plain: Option<(Vec<f64>, f64)> = None;
         let mut extrapolated = false;
         for it in 2..=self.config.max_newton_iters {
             self.local_step(&x)?;
-            self.global_step(&z_b, &mut g);
+            self.global_step(&w_b, &mut g);
             if g.iter().any(|v| !v.is_finite()) {
                 return Err(Error::Solver(format!(
                     "reduced step at t = {:.6} produced a non-finite state",
@@ -421,10 +498,10 @@ impl ReducedSim {
                 )));
             }
             let f: Vec<f64> = g.iter().zip(&x).map(|(a, b)| a - b).collect();
-            let (res, size) = (self.mass_norm(&f), self.mass_norm(&g));
+            let (res, size) = (norm(&f), norm(&g));
             stats.iterations = it;
             stats.relative_change = if size > 0.0 { res / size } else { 0.0 };
-            z.copy_from_slice(&g);
+            w.copy_from_slice(&g);
             if res <= self.config.newton_tol * size {
                 stats.converged = true;
                 break;
@@ -445,13 +522,15 @@ impl ReducedSim {
             x = next;
         }
         if self.config.max_newton_iters == 1 {
-            let d: Vec<f64> = z.iter().zip(&self.z).map(|(a, b)| a - b).collect();
-            stats.converged = self.mass_norm(&d) <= self.config.newton_tol * self.mass_norm(&z);
+            let d: Vec<f64> = w.iter().zip(&self.w).map(|(a, b)| a - b).collect();
+            stats.converged = norm(&d) <= self.config.newton_tol * norm(&w);
         }
-        for i in 0..k {
-            self.zdot[i] = (z[i] - self.z[i]) / h;
+        for i in 0..kw {
+            self.w_dot[i] = (w[i] - self.w[i]) / h;
         }
-        self.z = z;
+        self.w = w;
+        self.modal.to_coordinates(&self.w, &mut self.z);
+        self.modal.to_coordinates(&self.w_dot, &mut self.zdot);
         if let (Some(rig), Some(pn)) = (&mut self.rig, p_next) {
             for i in 0..rig.p.len() {
                 rig.p_dot[i] = (pn[i] - rig.p[i]) / h;
@@ -462,84 +541,41 @@ impl ReducedSim {
         Ok(stats)
     }
 
-    /// ‖v‖ in the reduced mass, i.e. ‖B v‖_M: blind to directions of a (nearly) dependent basis
-    /// that move no vertex, so convergence is judged on motion, not on coordinates.
-    fn mass_norm(&self, v: &[f64]) -> f64 {
-        let k = v.len();
-        let mut mv = vec![0.0; k];
-        match &self.global {
-            GlobalSolve::Precomposed { .. } => gemv_mat(&self.mass_r, v, &mut mv),
-            GlobalSolve::Kronecker { m_hat, .. } => {
-                let vm = faer::MatRef::from_row_major_slice(v, k / 3, 3);
-                let o = faer::MatMut::from_row_major_slice_mut(&mut mv, k / 3, 3);
-                faer::linalg::matmul::matmul(o, Accum::Replace, m_hat.as_ref(), vm, 1.0, Par::Seq);
-            }
-        }
-        dot(v, &mv).max(0.0).sqrt()
-    }
-
-    /// out = A⁺ rhs.
-    fn apply_inverse(&self, rhs: &[f64], out: &mut [f64]) {
-        match &self.global {
-            GlobalSolve::Precomposed { a_plus, .. } => gemv_mat(a_plus, rhs, out),
-            GlobalSolve::Kronecker { a_hat_inv, .. } => {
-                let k = rhs.len();
-                let gm = faer::MatRef::from_row_major_slice(rhs, k / 3, 3);
-                let o = faer::MatMut::from_row_major_slice_mut(out, k / 3, 3);
-                faer::linalg::matmul::matmul(
-                    o,
-                    Accum::Replace,
-                    a_hat_inv.as_ref(),
-                    gm,
-                    1.0,
-                    Par::Seq,
-                );
-            }
-        }
-    }
-
-    /// z = z_b + A⁺ Σ_b partial_b (the partials of the current rotations; precomposed partials
-    /// already carry A⁺).
-    fn global_step(&self, z_b: &[f64], z: &mut [f64]) {
-        let k = z.len();
-        let mut g = vec![0.0; k];
+    /// w = w_b + D⁻¹ Σ_b partial_b (the partials of the current rotations).
+    fn global_step(&self, w_b: &[f64], w: &mut [f64]) {
+        w.fill(0.0);
         for sc in &self.scratch {
-            g.iter_mut().zip(&sc.partial).for_each(|(a, b)| *a += b);
+            w.iter_mut().zip(&sc.partial).for_each(|(a, b)| *a += b);
         }
-        match &self.global {
-            GlobalSolve::Precomposed { .. } => z.copy_from_slice(&g),
-            GlobalSolve::Kronecker { .. } => self.apply_inverse(&g, z),
-        }
-        z.iter_mut().zip(z_b).for_each(|(a, b)| *a += b);
+        self.modal.solve_in_place(w);
+        w.iter_mut().zip(w_b).for_each(|(a, b)| *a += b);
     }
 
-    /// Per block of clusters (in parallel when there are several): R_c = polar(I + S_c z), then
-    /// the block's partial of the global right-hand side.
-    fn local_step(&mut self, z: &[f64]) -> Result<()> {
-        let (map, global, weights) = (&self.map, &self.global, &self.cluster_weight);
+    /// Per block of clusters (in parallel when there are several): R_c = polar(I + S_c T w),
+    /// then the block's partial of the global right-hand side.
+    fn local_step(&mut self, w: &[f64]) -> Result<()> {
+        let (map, weights) = (&self.map, &self.cluster_weight);
         let offsets = self.rig.as_ref().map(|r| r.offsets.as_slice());
         let work = |(b, (sc, rots)): (usize, (&mut BlockScratch, &mut [Matrix3<f64>]))| {
-            map.apply_block(b, z, &mut sc.grads);
-            let (lo, hi) = map.ranges[b];
-            if let Some(off) = offsets {
-                sc.grads
-                    .iter_mut()
-                    .zip(&off[9 * lo..9 * hi])
-                    .for_each(|(g, o)| *g += o);
-            }
-            for (c, rot) in rots.iter_mut().enumerate() {
-                let g = &sc.grads[9 * c..9 * c + 9];
-                let f = Matrix3::from_column_slice(g) + Matrix3::identity();
+            let lo = map.ranges[b].0;
+            // Cluster c of the block: F = I + S_c T w (+ S_J p), R = polar(F), y = 2W vec(R − I).
+            let mut rotate = |c: usize, mut g: [f64; 9]| -> Result<[f64; 9]> {
+                if let Some(off) = offsets {
+                    g.iter_mut()
+                        .zip(&off[9 * (lo + c)..9 * (lo + c) + 9])
+                        .for_each(|(g, o)| *g += o);
+                }
+                let f = Matrix3::from_column_slice(&g) + Matrix3::identity();
+                let rot = &mut rots[c];
                 *rot = polar_rotation_near(&f, rot).ok_or_else(|| {
                     Error::Solver(format!(
                         "cluster {}: deformation gradient is not finite",
                         lo + c
                     ))
                 })?;
-            }
-            weighted_residuals(rots, &weights[lo..], &mut sc.y);
-            block_partial(map, global, b, sc);
-            Ok::<(), Error>(())
+                Ok(weighted_residual(rot, weights[lo + c]))
+            };
+            map.local_block(b, w, &mut sc.grads, &mut sc.partial, &mut rotate)
         };
         let mut chunks: Vec<&mut [Matrix3<f64>]> = Vec::with_capacity(map.ranges.len());
         let mut rest = self.rotations.as_mut_slice();
@@ -614,14 +650,16 @@ impl ReducedSim {
     /// Clustered ARAP energy of the current state, from reduced quantities only.
     pub fn elastic_energy(&self) -> Result<f64> {
         let mut grads = vec![0.0; 9 * self.clusters];
-        self.map.apply(&self.z, &mut grads);
+        self.map.apply(&self.w, &mut grads);
         let mut lz = vec![0.0; self.z.len()];
         gemv_mat(&self.laplacian_r, &self.z, &mut lz);
         let mut quad = 0.5 * dot(&self.z, &lz);
         if let Some(rig) = &self.rig {
             // ½ uᵀLu with u = Jp + Bz, and the rig's share of the cluster gradients.
             let mut rig_grads = vec![0.0; 9 * self.clusters];
-            rig.map.apply(&rig.p, &mut rig_grads);
+            let mut p_columns = vec![0.0; rig.p.len()];
+            to_columns(&rig.p, &mut p_columns);
+            rig.map.apply(&p_columns, &mut rig_grads);
             add_into(&mut grads, &rig_grads);
             quad += dot(&self.z, &mul_vec(&rig.stiffness_coupling, &rig.p))
                 + 0.5 * dot(&rig.p, &mul_vec(&rig.rig_laplacian, &rig.p));
@@ -679,6 +717,10 @@ fn dot(a: &[f64], b: &[f64]) -> f64 {
     a.iter().zip(b).map(|(x, y)| x * y).sum()
 }
 
+fn norm(a: &[f64]) -> f64 {
+    dot(a, a).sqrt()
+}
+
 /// The basis must vanish at pinned vertices (pins live in the subspace).
 fn check_pins(basis: &dyn Subspace, pinned: &[bool]) -> Result<()> {
     if pinned.len() != basis.num_vertices() {
@@ -707,30 +749,18 @@ fn check_pins(basis: &dyn Subspace, pinned: &[bool]) -> Result<()> {
     Ok(())
 }
 
-/// y_c = 2 W_c vec(R_c − I) for a block's clusters.
-fn weighted_residuals(rots: &[Matrix3<f64>], weights: &[f64], y: &mut [f64]) {
-    for (c, rot) in rots.iter().enumerate() {
-        let w = 2.0 * weights[c];
-        let yc = &mut y[9 * c..9 * c + 9];
-        yc.copy_from_slice(rot.as_slice());
-        yc[0] -= 1.0;
-        yc[4] -= 1.0;
-        yc[8] -= 1.0;
-        yc.iter_mut().for_each(|v| *v *= w);
-    }
+/// y_c = 2 W_c vec(R_c − I) (column-major, the layout of the gradients).
+fn weighted_residual(rot: &Matrix3<f64>, weight: f64) -> [f64; 9] {
+    let mut y: [f64; 9] = rot.as_slice().try_into().unwrap();
+    y[0] -= 1.0;
+    y[4] -= 1.0;
+    y[8] -= 1.0;
+    y.map(|v| 2.0 * weight * v)
 }
 
-/// The block's contribution to the global step: P_b y_b, or Ĉ_bᵀ Ŷ_b for skinning.
-fn block_partial(map: &GradientMap, global: &GlobalSolve, b: usize, sc: &mut BlockScratch) {
-    match global {
-        GlobalSolve::Precomposed { p, .. } => faer::linalg::matmul::matmul(
-            faer::ColMut::from_slice_mut(&mut sc.partial),
-            Accum::Replace,
-            p[b].as_ref(),
-            faer::ColRef::from_slice(&sc.y),
-            1.0,
-            Par::Seq,
-        ),
-        GlobalSolve::Kronecker { .. } => map.skinning_transpose_block(b, &sc.y, &mut sc.partial),
+/// [`weighted_residual`] for a block's clusters.
+fn weighted_residuals(rots: &[Matrix3<f64>], weights: &[f64], y: &mut [f64]) {
+    for (c, (rot, yc)) in rots.iter().zip(y.chunks_exact_mut(9)).enumerate() {
+        yc.copy_from_slice(&weighted_residual(rot, weights[c]));
     }
 }
