@@ -123,33 +123,43 @@ pub fn polar_rotation_near(f: &Matrix3<f64>, guess: &Matrix3<f64>) -> Option<Mat
             0.5 * (m[(0, 2)] + m[(2, 0)]),
             0.5 * (m[(1, 2)] + m[(2, 1)]),
         );
-        let h = Matrix3::new(
-            tr - m[(0, 0)],
-            -s01,
-            -s02,
-            -s01,
-            tr - m[(1, 1)],
-            -s12,
-            -s02,
-            -s12,
-            tr - m[(2, 2)],
-        );
-        // Positive definiteness by leading minors (H is symmetric); relative to ‖F‖.
+        let (h00, h11, h22) = (tr - m[(0, 0)], tr - m[(1, 1)], tr - m[(2, 2)]);
+        // H = [[h00, −s01, −s02], [−s01, h11, −s12], [−s02, −s12, h22]]: its adjugate (H is
+        // symmetric, so six cofactors), determinant and inverse in closed form.
+        let adj00 = h11 * h22 - s12 * s12;
+        let adj11 = h00 * h22 - s02 * s02;
+        let adj22 = h00 * h11 - s01 * s01;
+        let adj01 = s01 * h22 + s02 * s12;
+        let adj02 = s01 * s12 + s02 * h11;
+        let adj12 = h00 * s12 + s01 * s02;
+        let det = h00 * adj00 - s01 * adj01 - s02 * adj02;
+        // Positive definiteness by leading minors; relative to ‖F‖.
         let tiny = 1e-8 * scale;
-        let d1 = h[(0, 0)];
-        let d2 = h[(0, 0)] * h[(1, 1)] - s01 * s01;
-        let d3 = h.determinant();
-        if !(d1 > tiny && d2 > tiny * tiny && d3 > tiny * tiny * tiny) {
+        if !(h00 > tiny && adj22 > tiny * tiny && det > tiny * tiny * tiny) {
             break;
         }
-        let Some(hinv) = h.try_inverse() else { break };
-        let omega = hinv * a;
-        // Cayley map of c = ω/2: Q = I + 2/(1 + |c|²) ([c]× + [c]×²).
+        let adj = Matrix3::new(
+            adj00, adj01, adj02, adj01, adj11, adj12, adj02, adj12, adj22,
+        );
+        let omega = adj * a / det;
+        // Cayley map of c = ω/2: Q = I + 2/(1 + |c|²) ([c]× + [c]×²), [c]×² = ccᵀ − |c|²I.
         let c = omega * 0.5;
-        let cx = Matrix3::new(0.0, -c[2], c[1], c[2], 0.0, -c[0], -c[1], c[0], 0.0);
-        let q = Matrix3::identity() + (cx + cx * cx) * (2.0 / (1.0 + c.norm_squared()));
+        let c2 = c.norm_squared();
+        let k = 2.0 / (1.0 + c2);
+        let q = Matrix3::new(
+            1.0 + k * (c[0] * c[0] - c2),
+            k * (c[0] * c[1] - c[2]),
+            k * (c[0] * c[2] + c[1]),
+            k * (c[1] * c[0] + c[2]),
+            1.0 + k * (c[1] * c[1] - c2),
+            k * (c[1] * c[2] - c[0]),
+            k * (c[2] * c[0] - c[1]),
+            k * (c[2] * c[1] + c[0]),
+            1.0 + k * (c[2] * c[2] - c2),
+        );
         r *= q;
-        if omega.norm_squared() * hinv.norm() * scale < 1e-12 {
+        // Error left ≈ ‖H⁻¹‖‖F‖|ω|².
+        if omega.norm_squared() * adj.norm() * scale < 1e-12 * det {
             return Some(r);
         }
     }

@@ -247,8 +247,10 @@ pub fn to_columns(z: &[f64], out: &mut [f64]) {
 // The skinning kernels are written by hand: these products have three columns, a shape on which
 // a general GEMM spends most of its time in dispatch and packing, and fusing them with the
 // per-cluster rotation (which no BLAS can do) halves the memory traffic. They are compiled for
-// AVX-512, AVX2 and NEON besides the baseline and picked at run time (`multiversion`). No fused
-// multiply-add is used, so every target computes bit-identical results.
+// AVX-512, AVX2 + FMA and NEON besides the baseline and picked at run time (`multiversion`);
+// fused multiply-adds are used where the target has them (they halve the instruction count of
+// these throughput-bound loops), so the last bits may differ between CPUs, never between runs
+// or thread counts on one machine.
 
 /// Lanes of the independent partial sums in [`cluster_gradient`] (one AVX-512 register).
 const LANES: usize = 8;
@@ -257,7 +259,7 @@ const LANES: usize = 8;
 /// Nine sums of LANES independent lanes each, written out so that the compiler keeps them in
 /// vector registers (no float reassociation is needed for that).
 #[inline(always)]
-fn cluster_gradient(rows: &[f64], width: usize, t: &[f64]) -> [f64; 9] {
+fn cluster_gradient<const FMA: bool>(rows: &[f64], width: usize, t: &[f64]) -> [f64; 9] {
     let (c0, c) = rows.split_at(width);
     let (c1, c2) = c.split_at(width);
     let (t0, t) = t.split_at(width);
@@ -273,15 +275,15 @@ fn cluster_gradient(rows: &[f64], width: usize, t: &[f64]) -> [f64; 9] {
         let (a0, a1, a2) = (&x0[q], &x1[q], &x2[q]);
         let (b0, b1, b2) = (&y0[q], &y1[q], &y2[q]);
         for l in 0..LANES {
-            acc[0][l] += a0[l] * b0[l];
-            acc[1][l] += a0[l] * b1[l];
-            acc[2][l] += a0[l] * b2[l];
-            acc[3][l] += a1[l] * b0[l];
-            acc[4][l] += a1[l] * b1[l];
-            acc[5][l] += a1[l] * b2[l];
-            acc[6][l] += a2[l] * b0[l];
-            acc[7][l] += a2[l] * b1[l];
-            acc[8][l] += a2[l] * b2[l];
+            acc[0][l] = madd::<FMA>(a0[l], b0[l], acc[0][l]);
+            acc[1][l] = madd::<FMA>(a0[l], b1[l], acc[1][l]);
+            acc[2][l] = madd::<FMA>(a0[l], b2[l], acc[2][l]);
+            acc[3][l] = madd::<FMA>(a1[l], b0[l], acc[3][l]);
+            acc[4][l] = madd::<FMA>(a1[l], b1[l], acc[4][l]);
+            acc[5][l] = madd::<FMA>(a1[l], b2[l], acc[5][l]);
+            acc[6][l] = madd::<FMA>(a2[l], b0[l], acc[6][l]);
+            acc[7][l] = madd::<FMA>(a2[l], b1[l], acc[7][l]);
+            acc[8][l] = madd::<FMA>(a2[l], b2[l], acc[8][l]);
         }
     }
     let full = x0.len() * LANES;
@@ -291,7 +293,7 @@ fn cluster_gradient(rows: &[f64], width: usize, t: &[f64]) -> [f64; 9] {
         for r in 0..3 {
             let mut sum: f64 = acc[3 * s + r].iter().sum();
             for j in full..width {
-                sum += c[s][j] * t[r][j];
+                sum = madd::<FMA>(c[s][j], t[r][j], sum);
             }
             g[3 * s + r] = sum;
         }
@@ -301,32 +303,45 @@ fn cluster_gradient(rows: &[f64], width: usize, t: &[f64]) -> [f64; 9] {
 
 /// out column r += Σ_s y[3s + r] · Ĉ_c row s.
 #[inline(always)]
-fn accumulate_transpose(rows: &[f64], width: usize, y: &[f64; 9], out: &mut [f64]) {
+fn accumulate_transpose<const FMA: bool>(
+    rows: &[f64],
+    width: usize,
+    y: &[f64; 9],
+    out: &mut [f64],
+) {
     let (c0, c) = rows.split_at(width);
     let (c1, c2) = c.split_at(width);
     for (r, o) in out.chunks_exact_mut(width).enumerate() {
         let (y0, y1, y2) = (y[r], y[3 + r], y[6 + r]);
         for (((o, a0), a1), a2) in o.iter_mut().zip(c0).zip(c1).zip(c2) {
-            *o += y0 * a0 + y1 * a1 + y2 * a2;
+            *o = madd::<FMA>(y2, *a2, madd::<FMA>(y1, *a1, madd::<FMA>(y0, *a0, *o)));
         }
     }
 }
 
-#[multiversion(targets("x86_64+avx512f+avx512vl", "x86_64+avx2", "aarch64+neon"))]
+/// a·b + c, fused where the target has FMA.
+#[inline(always)]
+fn madd<const FMA: bool>(a: f64, b: f64, c: f64) -> f64 {
+    if FMA { a.mul_add(b, c) } else { a * b + c }
+}
+
+#[multiversion(targets("x86_64+avx512f+avx512vl+fma", "x86_64+avx2+fma", "aarch64+neon"))]
 fn gradient_block(block: &[f64], width: usize, t: &[f64], grads: &mut [f64]) {
+    const FMA: bool = multiversion::target::target_cfg_f!(target_feature = "fma");
     for (rows, g) in block.chunks_exact(3 * width).zip(grads.chunks_exact_mut(9)) {
-        g.copy_from_slice(&cluster_gradient(rows, width, t));
+        g.copy_from_slice(&cluster_gradient::<FMA>(rows, width, t));
     }
 }
 
-#[multiversion(targets("x86_64+avx512f+avx512vl", "x86_64+avx2", "aarch64+neon"))]
+#[multiversion(targets("x86_64+avx512f+avx512vl+fma", "x86_64+avx2+fma", "aarch64+neon"))]
 fn transpose_block(block: &[f64], width: usize, y: &[f64], out: &mut [f64]) {
+    const FMA: bool = multiversion::target::target_cfg_f!(target_feature = "fma");
     for (rows, yc) in block.chunks_exact(3 * width).zip(y.chunks_exact(9)) {
-        accumulate_transpose(rows, width, yc.try_into().unwrap(), out);
+        accumulate_transpose::<FMA>(rows, width, yc.try_into().unwrap(), out);
     }
 }
 
-#[multiversion(targets("x86_64+avx512f+avx512vl", "x86_64+avx2", "aarch64+neon"))]
+#[multiversion(targets("x86_64+avx512f+avx512vl+fma", "x86_64+avx2+fma", "aarch64+neon"))]
 fn local_block(
     block: &[f64],
     width: usize,
@@ -334,9 +349,10 @@ fn local_block(
     out: &mut [f64],
     visit: &mut dyn FnMut(usize, [f64; 9]) -> Result<[f64; 9]>,
 ) -> Result<()> {
+    const FMA: bool = multiversion::target::target_cfg_f!(target_feature = "fma");
     for (c, rows) in block.chunks_exact(3 * width).enumerate() {
-        let y = visit(c, cluster_gradient(rows, width, t))?;
-        accumulate_transpose(rows, width, &y, out);
+        let y = visit(c, cluster_gradient::<FMA>(rows, width, t))?;
+        accumulate_transpose::<FMA>(rows, width, &y, out);
     }
     Ok(())
 }
