@@ -178,18 +178,27 @@ pub fn range_inverse(
 ) -> Option<(faer::Mat<f64>, usize)> {
     use faer::linalg::solvers::DenseSolveCore;
     let k = a.nrows();
+    let (_, vk) = metric_range(metric, rel_tol)?;
+    let ay = mul_seq(vk.transpose(), mul_seq(a, vk.as_ref()).as_ref());
+    let inv = ay.llt(faer::Side::Lower).ok()?.inverse();
+    let full = mul_seq(vk.as_ref(), mul_seq(inv.as_ref(), vk.transpose()).as_ref());
+    let sym = faer::Mat::from_fn(k, k, |i, j| 0.5 * (full[(i, j)] + full[(j, i)]));
+    Some((sym, k - vk.ncols()))
+}
+
+/// The eigenpairs of a symmetric positive semi-definite metric whose eigenvalue exceeds
+/// `rel_tol` × the largest (None if it vanishes or is not finite).
+fn metric_range(metric: faer::MatRef<'_, f64>, rel_tol: f64) -> Option<(Vec<f64>, faer::Mat<f64>)> {
     let (vals, u) = symmetric_eigen_seq(metric)?;
     let top = vals.iter().copied().fold(0.0f64, f64::max);
     if !(top.is_finite() && top > 0.0) {
         return None;
     }
-    let keep: Vec<usize> = (0..k).filter(|&i| vals[i] > rel_tol * top).collect();
-    let vk = faer::Mat::<f64>::from_fn(k, keep.len(), |i, j| u[(i, keep[j])]);
-    let ay = mul_seq(vk.transpose(), mul_seq(a, vk.as_ref()).as_ref());
-    let inv = ay.llt(faer::Side::Lower).ok()?.inverse();
-    let full = mul_seq(vk.as_ref(), mul_seq(inv.as_ref(), vk.transpose()).as_ref());
-    let sym = faer::Mat::from_fn(k, k, |i, j| 0.5 * (full[(i, j)] + full[(j, i)]));
-    Some((sym, k - keep.len()))
+    let keep: Vec<usize> = (0..vals.len())
+        .filter(|&i| vals[i] > rel_tol * top)
+        .collect();
+    let vk = faer::Mat::<f64>::from_fn(u.nrows(), keep.len(), |i, j| u[(i, keep[j])]);
+    Some((keep.iter().map(|&i| vals[i]).collect(), vk))
 }
 
 /// Coordinates in which a symmetric pencil is diagonal on the range of a metric M (both k × k):
@@ -203,15 +212,8 @@ pub fn modal_coordinates(
     metric: faer::MatRef<'_, f64>,
     rel_tol: f64,
 ) -> Option<(faer::Mat<f64>, Vec<f64>)> {
-    let k = a.nrows();
-    let (vals, u) = symmetric_eigen_seq(metric)?;
-    let top = vals.iter().copied().fold(0.0f64, f64::max);
-    if !(top.is_finite() && top > 0.0) {
-        return None;
-    }
-    let keep: Vec<usize> = (0..k).filter(|&i| vals[i] > rel_tol * top).collect();
-    let t0 =
-        faer::Mat::<f64>::from_fn(k, keep.len(), |i, j| u[(i, keep[j])] / vals[keep[j]].sqrt());
+    let (vals, vk) = metric_range(metric, rel_tol)?;
+    let t0 = faer::Mat::<f64>::from_fn(vk.nrows(), vk.ncols(), |i, j| vk[(i, j)] / vals[j].sqrt());
     let at = mul_seq(t0.transpose(), mul_seq(a, t0.as_ref()).as_ref());
     let sym = faer::Mat::from_fn(at.nrows(), at.ncols(), |i, j| {
         0.5 * (at[(i, j)] + at[(j, i)])
@@ -243,6 +245,18 @@ pub fn orthonormal_range(c: &faer::Mat<f64>, rel_tol: f64) -> Option<faer::Mat<f
     Some(faer::Mat::from_fn(c.nrows(), keep.len(), |i, j| {
         u[(i, keep[j])]
     }))
+}
+
+/// y = A x on one thread (see [`mul_seq`]).
+pub fn gemv_seq(a: faer::MatRef<'_, f64>, x: &[f64], y: &mut [f64]) {
+    faer::linalg::matmul::matmul(
+        faer::ColMut::from_slice_mut(y),
+        faer::Accum::Replace,
+        a,
+        faer::ColRef::from_slice(x),
+        1.0,
+        faer::Par::Seq,
+    );
 }
 
 /// A B on one thread: small dense products whose result must not depend on the thread count.

@@ -11,7 +11,7 @@
 use crate::cubature::ClusterAverage;
 use crate::error::Result;
 use crate::fem::ElementGeometry;
-use crate::linalg::small::mul_seq;
+use crate::linalg::small::{gemv_seq, mul_seq};
 use crate::mesh::TetMesh;
 use crate::subspace::Subspace;
 use faer::{Accum, Mat, MatMut, MatRef, Par};
@@ -164,14 +164,7 @@ impl GradientMap {
     /// columns (see [`to_columns`]).
     pub fn apply_block(&self, b: usize, x: &[f64], grads: &mut [f64]) {
         match &self.blocks {
-            Blocks::Dense { blocks } => faer::linalg::matmul::matmul(
-                faer::ColMut::from_slice_mut(grads),
-                Accum::Replace,
-                blocks[b].as_ref(),
-                faer::ColRef::from_slice(x),
-                1.0,
-                Par::Seq,
-            ),
+            Blocks::Dense { blocks } => gemv_seq(blocks[b].as_ref(), x, grads),
             Blocks::Skinning { width, blocks } => gradient_block(&blocks[b], *width, x, grads),
         }
     }
@@ -187,14 +180,7 @@ impl GradientMap {
     /// of its gradients); a skinning map writes out by columns.
     pub fn transpose_block(&self, b: usize, y: &[f64], out: &mut [f64]) {
         match &self.blocks {
-            Blocks::Dense { blocks } => faer::linalg::matmul::matmul(
-                faer::ColMut::from_slice_mut(out),
-                Accum::Replace,
-                blocks[b].transpose(),
-                faer::ColRef::from_slice(y),
-                1.0,
-                Par::Seq,
-            ),
+            Blocks::Dense { blocks } => gemv_seq(blocks[b].transpose(), y, out),
             Blocks::Skinning { width, blocks } => {
                 out.fill(0.0);
                 transpose_block(&blocks[b], *width, y, out);

@@ -38,7 +38,7 @@ use crate::cubature::Clusters;
 use crate::error::{Error, Result};
 use crate::fem::operators::{arap_laplacian, vertex_mass_operator};
 use crate::fem::{ElementGeometry, Lame, mass};
-use crate::linalg::small::{modal_coordinates, polar_rotation_near, signed_svd};
+use crate::linalg::small::{gemv_seq, modal_coordinates, polar_rotation_near, signed_svd};
 
 /// Relative eigenvalue of the reduced mass below which a direction counts as moving nothing
 /// (amplitude below 1e-4 of the basis's strongest direction). Kept, such directions make the
@@ -693,14 +693,7 @@ impl ReducedSim {
 }
 
 fn gemv_mat(a: &Mat<f64>, x: &[f64], y: &mut [f64]) {
-    faer::linalg::matmul::matmul(
-        faer::ColMut::from_slice_mut(y),
-        Accum::Replace,
-        a.as_ref(),
-        faer::ColRef::from_slice(x),
-        1.0,
-        Par::Seq,
-    );
+    gemv_seq(a.as_ref(), x, y);
 }
 
 fn mul_vec(a: &Mat<f64>, x: &[f64]) -> Vec<f64> {
