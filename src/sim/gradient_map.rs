@@ -33,7 +33,8 @@ pub enum Blocks {
     /// Per block of clusters, S_b (9r_b × k).
     Dense { blocks: Vec<Mat<f64>> },
     /// Per block, Ĉ_b (3r_b × 4m, row-major: a cluster's three rows are contiguous) with
-    /// Ĉ[(3c + s), (4j + c')] = C_cj[c'][s]; `width` = 4m. z is the 4m × 3 row-major matrix
+    /// Ĉ[(3c + s), (4j + c')] = C_cj[c'][s]; `width` = 4m (Ĉ T's column count after
+    /// [`GradientMap::in_coordinates`]). z is the 4m × 3 row-major matrix
     /// T̂[(4j + c'), r] = T_j[r][c'], read by columns (see [`to_columns`]).
     Skinning { width: usize, blocks: Vec<Vec<f64>> },
 }
