@@ -91,8 +91,7 @@ pub struct ReducedSim {
     mass_op: SparseColMat<usize, f64>,
     mass_r: Mat<f64>,
     laplacian_r: Mat<f64>,
-    f_r: Vec<f64>,
-    /// Tᵀ f_r.
+    /// Tᵀ f_r, f_r = Bᵀ f the constant load.
     f_w: Vec<f64>,
     /// Reduced coordinates and velocities (z = T w), and the current cluster rotations (warm
     /// start).
@@ -109,10 +108,7 @@ pub struct ReducedSim {
 /// The rig's couplings and state (see the module notes).
 struct RigCoupling {
     jacobian: SkinningBasis,
-    /// BᵀMJ and BᵀLJ (k × 12b), and Tᵀ of them for the step; JᵀMJ and JᵀLJ (12b × 12b) for
-    /// energies.
-    mass_coupling: Mat<f64>,
-    stiffness_coupling: Mat<f64>,
+    /// TᵀBᵀMJ and TᵀBᵀLJ (k' × 12b, modal rows); JᵀMJ and JᵀLJ (12b × 12b) for energies.
     mass_coupling_w: Mat<f64>,
     stiffness_coupling_w: Mat<f64>,
     rig_mass: Mat<f64>,
@@ -314,8 +310,6 @@ impl ReducedSim {
                 Some(RigCoupling {
                     mass_coupling_w: modal.project_columns(&mass_coupling),
                     stiffness_coupling_w: modal.project_columns(&stiffness_coupling),
-                    mass_coupling,
-                    stiffness_coupling,
                     rig_mass: jacobian.project_vertex_operator(mass_op.as_ref()),
                     rig_laplacian: jacobian.project_vertex_operator(laplacian.as_ref()),
                     map,
@@ -354,7 +348,6 @@ impl ReducedSim {
             mass_op,
             mass_r,
             laplacian_r,
-            f_r,
             f_w,
             z: vec![0.0; k],
             zdot: vec![0.0; k],
@@ -452,9 +445,7 @@ impl ReducedSim {
             rhs.iter_mut().zip(&tmp).for_each(|(b, t)| *b -= t);
             gemv_mat(&rig.stiffness_coupling_w, &pn, &mut tmp);
             rhs.iter_mut().zip(&tmp).for_each(|(b, t)| *b -= t);
-            let mut p_columns = vec![0.0; pn.len()];
-            to_columns(&pn, &mut p_columns);
-            rig.map.apply(&p_columns, &mut rig.offsets);
+            rig_gradients(&rig.map, &pn, &mut rig.offsets);
             p_next = Some(pn);
         }
         let mut w_b = rhs;
@@ -657,11 +648,9 @@ impl ReducedSim {
         if let Some(rig) = &self.rig {
             // ½ uᵀLu with u = Jp + Bz, and the rig's share of the cluster gradients.
             let mut rig_grads = vec![0.0; 9 * self.clusters];
-            let mut p_columns = vec![0.0; rig.p.len()];
-            to_columns(&rig.p, &mut p_columns);
-            rig.map.apply(&p_columns, &mut rig_grads);
+            rig_gradients(&rig.map, &rig.p, &mut rig_grads);
             add_into(&mut grads, &rig_grads);
-            quad += dot(&self.z, &mul_vec(&rig.stiffness_coupling, &rig.p))
+            quad += dot(&self.w, &mul_vec(&rig.stiffness_coupling_w, &rig.p))
                 + 0.5 * dot(&rig.p, &mul_vec(&rig.rig_laplacian, &rig.p));
         }
         let mut rot_part = 0.0;
@@ -676,14 +665,15 @@ impl ReducedSim {
     }
 
     /// Kinetic + elastic − work of the constant external force (conserved by exact dynamics
-    /// without damping; implicit Euler may only dissipate it).
+    /// without damping; implicit Euler may only dissipate it). In modal coordinates
+    /// ½żᵀM_rż = ½‖ẇ‖² and the couplings are the step's own.
     pub fn total_energy(&self) -> Result<f64> {
-        let mut kinetic = 0.5 * dot(&self.zdot, &mul_vec(&self.mass_r, &self.zdot));
+        let mut kinetic = 0.5 * dot(&self.w_dot, &self.w_dot);
         if let Some(rig) = &self.rig {
-            kinetic += dot(&self.zdot, &mul_vec(&rig.mass_coupling, &rig.p_dot))
+            kinetic += dot(&self.w_dot, &mul_vec(&rig.mass_coupling_w, &rig.p_dot))
                 + 0.5 * dot(&rig.p_dot, &mul_vec(&rig.rig_mass, &rig.p_dot));
         }
-        Ok(kinetic + self.elastic_energy()? - dot(&self.f_r, &self.z))
+        Ok(kinetic + self.elastic_energy()? - dot(&self.f_w, &self.w))
     }
 
     /// ‖v‖²_{M_r} style reduced mass (for error norms on reduced quantities).
@@ -694,6 +684,14 @@ impl ReducedSim {
 
 fn gemv_mat(a: &Mat<f64>, x: &[f64], y: &mut [f64]) {
     gemv_seq(a.as_ref(), x, y);
+}
+
+/// The rig's share S_J p of every cluster gradient (p in z's 4b × 3 row-major layout; the map
+/// reads it by columns).
+fn rig_gradients(map: &GradientMap, p: &[f64], out: &mut [f64]) {
+    let mut columns = vec![0.0; p.len()];
+    to_columns(p, &mut columns);
+    map.apply(&columns, out);
 }
 
 fn mul_vec(a: &Mat<f64>, x: &[f64]) -> Vec<f64> {
