@@ -241,19 +241,25 @@ pub fn compute_modes(
         soft.materials.iter_mut().for_each(|m| m.youngs = e_min);
         soft.lame()
     };
+    if opts.kind == ModeKind::Displacement && opts.rig.is_some() {
+        return Err(Error::param(
+            "rig",
+            "rig orthogonality applies to skinning eigenmodes",
+        ));
+    }
+    // Pinned vertices are left out (Dirichlet): every mode then vanishes there.
+    let dofs = match &opts.pinned {
+        Some(p) => DofMap::from_pinned(p),
+        None => DofMap::all_free(n),
+    };
+    let pattern = Pattern::new(mesh, dofs.clone());
+    let free_rest: Vec<[f64; 3]> = dofs
+        .free_vertices
+        .iter()
+        .map(|&v| mesh.vertices[v as usize])
+        .collect();
     match opts.kind {
         ModeKind::Displacement => {
-            if opts.rig.is_some() {
-                return Err(Error::param(
-                    "rig",
-                    "rig orthogonality applies to skinning eigenmodes",
-                ));
-            }
-            let dofs = match &opts.pinned {
-                Some(p) => DofMap::from_pinned(p),
-                None => DofMap::all_free(n),
-            };
-            let pattern = Pattern::new(mesh, dofs.clone());
             let (ordering, k, soft) = assemble_with_ordering(
                 &pattern,
                 3,
@@ -266,11 +272,6 @@ pub fn compute_modes(
                 .iter()
                 .flat_map(|&v| [masses[v as usize]; 3])
                 .collect();
-            let rest: Vec<[f64; 3]> = dofs
-                .free_vertices
-                .iter()
-                .map(|&v| mesh.vertices[v as usize])
-                .collect();
             let assembly_s = t0.elapsed().as_secs_f64();
             let consistent = (opts.mass == MassKind::Consistent)
                 .then(|| mass::consistent_mass(&pattern, &geom, &materials.density()));
@@ -281,7 +282,7 @@ pub fn compute_modes(
                     None => Mass::Diagonal(&b),
                 },
                 count: opts.count,
-                trial: &polynomial_trial(&rest, 3),
+                trial: &polynomial_trial(&free_rest, 3),
                 estimate_on: soft.as_ref().map(|s| s.as_faer()),
                 constraint: None,
                 ordering: ordering.as_ref(),
@@ -294,11 +295,6 @@ pub fn compute_modes(
             })
         }
         ModeKind::Skinning => {
-            // Pinned vertices get weight 0 (Dirichlet): every mode then vanishes there.
-            let dofs = match &opts.pinned {
-                Some(p) => DofMap::from_pinned(p),
-                None => DofMap::all_free(n),
-            };
             let free = |v: &u32| *v as usize;
             let constraint = opts
                 .rig
@@ -312,12 +308,6 @@ pub fn compute_modes(
                 });
             let free_masses: Vec<f64> =
                 dofs.free_vertices.iter().map(|v| masses[free(v)]).collect();
-            let free_rest: Vec<[f64; 3]> = dofs
-                .free_vertices
-                .iter()
-                .map(|v| mesh.vertices[free(v)])
-                .collect();
-            let pattern = Pattern::new(mesh, dofs.clone());
             let (ordering, hw, soft) = assemble_with_ordering(
                 &pattern,
                 1,
