@@ -2,10 +2,13 @@
 //! reduced integrator over a sweep of mode and cluster counts, each measured against the
 //! reference frame by frame: e_t = ‖u_red − u_full‖_M / ‖u_full‖_M, reported as its maximum.
 
+use crate::cubature::Clusters;
 use crate::error::{Error, Result};
 use crate::fem::operators::vertex_mass_operator;
 use crate::fem::{ElementGeometry, mass};
-use crate::scene::reduced::{build_clusters, build_subspace, full_space_run};
+use crate::scene::reduced::{
+    build_clusters, build_subspace, full_space_run_cached, training_snapshots,
+};
 use crate::scene::{Integrator, Scene, SubspaceKind, prepare};
 use crate::sim::MassKind;
 use faer::Mat;
@@ -31,6 +34,113 @@ pub struct SweepRun {
     /// clusters and the integrator do.
     pub projection_rel_error: f64,
     pub mean_iterations: f64,
+    /// POD built from the reference run itself (no `snapshot_scenes`): its errors are in
+    /// sample, a best case rather than a prediction.
+    pub in_sample: bool,
+    /// Steps that stopped at the iteration cap before meeting the tolerance.
+    pub unconverged_steps: usize,
+    /// Where the error comes from (`--budget`, on by default).
+    #[serde(skip_serializing_if = "Option::is_none", flatten)]
+    pub budget: Option<ErrorBudget>,
+}
+
+/// The error budget of one run, each part the space-time M-norm of a difference between two
+/// runs relative to the reference's (so they bound the trajectory error by the triangle
+/// inequality; they need not add up). Read with `projection_rel_error`, the floor below which
+/// no run in this subspace can go:
+/// - `galerkin_rel_error`: the same subspace with exact per-tet integration (one cluster per
+///   tet), every step solved to [`BUDGET_TOL`]: what the subspace itself costs (buy modes);
+/// - `cubature_rel_error`: the clustered run solved to [`BUDGET_TOL`] against that exact
+///   run: what the clusters cost (buy clusters);
+/// - `convergence_rel_error`: the run as configured against the same clusters solved to
+///   [`BUDGET_TOL`]: what stopping at `solve.tol` / `solve.max_iters` costs (buy iterations).
+#[derive(Debug, Clone, Serialize)]
+pub struct ErrorBudget {
+    pub galerkin_rel_error: f64,
+    pub cubature_rel_error: f64,
+    pub convergence_rel_error: f64,
+    /// Steps of the two tightly solved runs that still stopped at [`BUDGET_MAX_ITERS`].
+    pub galerkin_unconverged_steps: usize,
+    pub converged_unconverged_steps: usize,
+}
+
+/// Stopping tolerance of the error budget's runs (relative to each step's own change).
+pub const BUDGET_TOL: f64 = 1e-11;
+/// Iteration cap of the error budget's runs.
+pub const BUDGET_MAX_ITERS: usize = 500;
+
+/// What `sweep` does besides the sweep itself.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct SweepOptions<'a> {
+    /// Store the full-space reference here and reuse it while the scene is unchanged.
+    pub reference: Option<&'a std::path::Path>,
+    /// Measure the error budget (two more runs per cluster count, one per mode count).
+    pub budget: bool,
+}
+
+/// A reduced run's frames (secondary motion with a rig), timings and convergence.
+struct ReducedRun {
+    frames: Mat<f64>,
+    step_seconds: Vec<f64>,
+    setup_s: f64,
+    iterations: usize,
+    unconverged_steps: usize,
+    dim: usize,
+    clusters_used: usize,
+}
+
+fn run_reduced(
+    prep: &crate::scene::Prepared,
+    spec: &crate::scene::SceneSpec,
+    built: &crate::scene::reduced::BuiltSubspace,
+    clusters: &Clusters,
+    steps: usize,
+) -> Result<ReducedRun> {
+    let t = Instant::now();
+    let mut sim = prep.reduced_sim(spec, built.basis.clone(), clusters)?;
+    let setup_s = t.elapsed().as_secs_f64();
+    let mut frames = Mat::<f64>::zeros(3 * prep.mesh.num_vertices(), steps);
+    let mut step_seconds = Vec::with_capacity(steps);
+    let (mut iterations, mut unconverged_steps) = (0usize, 0usize);
+    for s in 0..steps {
+        let t = Instant::now();
+        let stats = sim.step()?;
+        step_seconds.push(t.elapsed().as_secs_f64());
+        iterations += stats.iterations;
+        unconverged_steps += usize::from(!stats.converged);
+        let u = sim.secondary_displacement();
+        frames
+            .col_mut(s)
+            .iter_mut()
+            .zip(&u)
+            .for_each(|(f, v)| *f = *v);
+    }
+    Ok(ReducedRun {
+        frames,
+        step_seconds,
+        setup_s,
+        iterations,
+        unconverged_steps,
+        dim: sim.dim(),
+        clusters_used: sim.num_clusters(),
+    })
+}
+
+/// (Σ_t ‖a_t − b_t‖²_M / Σ_t ‖ref_t‖²_M)^½.
+pub fn space_time_difference(
+    a: &Mat<f64>,
+    b: &Mat<f64>,
+    reference: &Mat<f64>,
+    dof_mass: &[f64],
+) -> f64 {
+    let (mut d, mut size) = (0.0, 0.0);
+    for s in 0..reference.ncols() {
+        for i in 0..reference.nrows() {
+            d += dof_mass[i] * (a[(i, s)] - b[(i, s)]).powi(2);
+            size += dof_mass[i] * reference[(i, s)].powi(2);
+        }
+    }
+    if size > 0.0 { (d / size).sqrt() } else { 0.0 }
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -45,6 +155,9 @@ pub struct SweepReport {
     pub runs: Vec<SweepRun>,
     pub full_ms_per_step: f64,
     pub full_precompute_s: f64,
+    /// Reference steps whose Newton solve did not meet its tolerance: errors measured against
+    /// such a reference are measured against an approximation.
+    pub reference_unconverged_steps: usize,
 }
 
 fn median_ms(mut v: Vec<f64>) -> f64 {
@@ -77,14 +190,7 @@ pub fn max_relative_error(full: &Mat<f64>, reduced: &Mat<f64>, dof_mass: &[f64])
 
 /// The space-time relative M-norm error of `reduced` frames against `full` frames.
 pub fn trajectory_relative_error(full: &Mat<f64>, reduced: &Mat<f64>, dof_mass: &[f64]) -> f64 {
-    let (mut err, mut size) = (0.0, 0.0);
-    for s in 0..full.ncols() {
-        for i in 0..full.nrows() {
-            err += dof_mass[i] * (reduced[(i, s)] - full[(i, s)]).powi(2);
-            size += dof_mass[i] * full[(i, s)].powi(2);
-        }
-    }
-    if size > 0.0 { (err / size).sqrt() } else { 0.0 }
+    space_time_difference(reduced, full, full, dof_mass)
 }
 
 /// The space-time relative M-norm error of the M-orthogonal projection of `full`'s frames onto
@@ -97,7 +203,7 @@ pub fn projection_relative_error(
     dof_mass: &[f64],
 ) -> Result<f64> {
     let mass_r = basis.project_vertex_operator(mass_op);
-    let (m_plus, _) = crate::linalg::small::range_inverse(mass_r.as_ref(), mass_r.as_ref(), 1e-8)
+    let (m_plus, _) = crate::linalg::dense::range_inverse(mass_r.as_ref(), mass_r.as_ref(), 1e-8)
         .ok_or_else(|| Error::Solver("the reduced mass vanishes".into()))?;
     let (mut err, mut size) = (0.0, 0.0);
     for s in 0..full.ncols() {
@@ -134,8 +240,10 @@ pub fn sweep(
     kinds: &[SubspaceKind],
     modes: &[usize],
     clusters: &[usize],
+    options: &SweepOptions<'_>,
     mut progress: impl FnMut(&str),
 ) -> Result<SweepReport> {
+    let (reference_cache, budget) = (options.reference, options.budget);
     let spec = &scene.spec;
     let sub = spec.subspace.as_ref().ok_or_else(|| Error::Scene {
         file: scene.file.clone(),
@@ -159,10 +267,16 @@ pub fn sweep(
         kinds.to_vec()
     };
     let compare = kinds.len() > 1;
-    if spec.rig.is_some() && kinds.iter().any(|&k| k != SubspaceKind::Skinning) {
+    // POD of complementary motion satisfies the rig constraint (its snapshots do); displacement
+    // modes and neural fields do not.
+    if spec.rig.is_some()
+        && kinds
+            .iter()
+            .any(|&k| !matches!(k, SubspaceKind::Skinning | SubspaceKind::Pod))
+    {
         return Err(Error::param(
             "kinds",
-            "a rigged scene's secondary motion needs skinning eigenmodes",
+            "a rigged scene's secondary motion needs skinning eigenmodes or POD",
         ));
     }
     if kinds.contains(&SubspaceKind::Neural) && sub.model.is_none() {
@@ -186,10 +300,14 @@ pub fn sweep(
             .collect();
     progress("full-space reference");
     let steps = spec.solve.steps;
-    let reference = full_space_run(&prep, spec, steps)?;
+    let reference = full_space_run_cached(&prep, spec, steps, reference_cache)?;
     let full = &reference.frames;
     let cache = sub.cache.as_ref().map(|c| scene.resolve(c));
+    let mut tight = spec.clone();
+    tight.solve.tol = BUDGET_TOL;
+    tight.solve.max_iters = BUDGET_MAX_ITERS;
     let mut runs = Vec::new();
+    let mut training: Option<Mat<f64>> = None;
     for (&kind, &dim) in kinds.iter().flat_map(|k| modes.iter().map(move |m| (k, m))) {
         let m = match (compare, kind) {
             (_, SubspaceKind::Neural) => 0,
@@ -197,27 +315,61 @@ pub fn sweep(
             (false, _) => dim,
         };
         progress(&format!("{kind:?}, {m} modes"));
-        let built = build_subspace(&prep, spec, kind, m, cache.as_deref(), Some(full), steps)?;
+        // POD's snapshots: the training scenes' runs when the scene names any (out of sample),
+        // else the reference itself (in sample: a best case).
+        if kind == SubspaceKind::Pod && training.is_none() && !sub.snapshot_scenes.is_empty() {
+            progress("POD training runs");
+            training = Some(training_snapshots(
+                &prep,
+                &sub.snapshot_scenes,
+                cache.as_deref(),
+            )?);
+        }
+        let snapshots = training.as_ref().unwrap_or(full);
+        let built = build_subspace(
+            &prep,
+            spec,
+            kind,
+            m,
+            cache.as_deref(),
+            Some(snapshots),
+            steps,
+        )?;
         let projection =
             projection_relative_error(built.basis.as_ref(), mass_op.as_ref(), full, &dof_mass)?;
+        // The Galerkin solution of this subspace: exact per-tet integration, solved tightly.
+        let galerkin = match budget {
+            true => {
+                progress(&format!("{m} modes, exact integration (error budget)"));
+                let per_tet = Clusters::per_tet(prep.mesh.num_tets());
+                Some(run_reduced(&prep, &tight, &built, &per_tet, steps)?)
+            }
+            false => None,
+        };
         for &r in clusters {
             progress(&format!("{m} modes, {r} clusters"));
             let t = Instant::now();
             let cl = build_clusters(&prep, &built, r, sub.seed)?;
-            let mut sim = prep.reduced_sim(spec, built.basis.clone(), &cl)?;
-            let precompute_s = built.seconds + t.elapsed().as_secs_f64();
-            let mut frames = Mat::<f64>::zeros(full.nrows(), steps);
-            let mut times = Vec::with_capacity(steps);
-            let mut iters = 0usize;
-            for s in 0..steps {
-                let t = Instant::now();
-                iters += sim.step()?.iterations;
-                times.push(t.elapsed().as_secs_f64());
-                let u = sim.secondary_displacement();
-                for i in 0..u.len() {
-                    frames[(i, s)] = u[i];
+            let clustering_s = t.elapsed().as_secs_f64();
+            let run = run_reduced(&prep, spec, &built, &cl, steps)?;
+            let budget_errors = match &galerkin {
+                Some(g) => {
+                    progress(&format!(
+                        "{m} modes, {r} clusters, converged (error budget)"
+                    ));
+                    let converged = run_reduced(&prep, &tight, &built, &cl, steps)?;
+                    let of =
+                        |a: &Mat<f64>, b: &Mat<f64>| space_time_difference(a, b, full, &dof_mass);
+                    Some(ErrorBudget {
+                        galerkin_rel_error: of(&g.frames, full),
+                        cubature_rel_error: of(&converged.frames, &g.frames),
+                        convergence_rel_error: of(&run.frames, &converged.frames),
+                        galerkin_unconverged_steps: g.unconverged_steps,
+                        converged_unconverged_steps: converged.unconverged_steps,
+                    })
                 }
-            }
+                None => None,
+            };
             runs.push(SweepRun {
                 kind,
                 // A neural field brings its own k.
@@ -227,14 +379,17 @@ pub fn sweep(
                     m
                 },
                 clusters: r,
-                dim: sim.dim(),
-                clusters_used: sim.num_clusters(),
-                precompute_s,
-                ms_per_step: median_ms(times),
-                max_rel_error: max_relative_error(full, &frames, &dof_mass),
-                trajectory_rel_error: trajectory_relative_error(full, &frames, &dof_mass),
+                dim: run.dim,
+                clusters_used: run.clusters_used,
+                precompute_s: built.seconds + clustering_s + run.setup_s,
+                ms_per_step: median_ms(run.step_seconds),
+                max_rel_error: max_relative_error(full, &run.frames, &dof_mass),
+                trajectory_rel_error: trajectory_relative_error(full, &run.frames, &dof_mass),
                 projection_rel_error: projection,
-                mean_iterations: iters as f64 / steps as f64,
+                mean_iterations: run.iterations as f64 / steps as f64,
+                unconverged_steps: run.unconverged_steps,
+                in_sample: kind == SubspaceKind::Pod && sub.snapshot_scenes.is_empty(),
+                budget: budget_errors,
             });
         }
     }
@@ -247,6 +402,7 @@ pub fn sweep(
         runs,
         full_ms_per_step: median_ms(reference.step_seconds),
         full_precompute_s: reference.setup_s,
+        reference_unconverged_steps: reference.unconverged_steps,
     })
 }
 

@@ -98,6 +98,14 @@ enum Command {
         /// Where to write the error-against-time plot.
         #[arg(long, default_value = "bench_pareto.png")]
         plot: PathBuf,
+        /// Store the full-space reference run here (a native snapshot file and FILE.json) and
+        /// reuse it while the scene is unchanged.
+        #[arg(long)]
+        reference: Option<PathBuf>,
+        /// Skip the error budget (Galerkin, cubature and convergence errors: one exact-
+        /// integration run per mode count and one tightly solved run per cluster count).
+        #[arg(long)]
+        no_budget: bool,
         #[arg(long)]
         json: bool,
     },
@@ -255,12 +263,13 @@ fn bench(
     modes: &[usize],
     clusters: &[usize],
     plot: &Path,
+    options: romflex::bench::SweepOptions<'_>,
     json: bool,
 ) -> Result<()> {
     let scene = Scene::load(path)?;
     let spinner = progress_bar(json);
     let kinds: Vec<_> = kinds.iter().map(|&k| k.into()).collect();
-    let report = romflex::bench::sweep(&scene, &kinds, modes, clusters, |m| {
+    let report = romflex::bench::sweep(&scene, &kinds, modes, clusters, &options, |m| {
         spinner.set_message(m.to_string());
         spinner.tick();
     })?;
@@ -272,28 +281,39 @@ fn bench(
         println!("{v}");
     } else {
         println!(
-            "{:?} subspace, {} vertices / {} tets, {} steps; full space: {:.3} ms per step",
-            report.kinds, report.vertices, report.tets, report.steps, report.full_ms_per_step
+            "{:?} subspace, {} vertices / {} tets, {} steps; full space: {:.3} ms per step, \
+             {} of its steps unconverged",
+            report.kinds,
+            report.vertices,
+            report.tets,
+            report.steps,
+            report.full_ms_per_step,
+            report.reference_unconverged_steps
         );
         if report.rigged {
             println!("rigged scene: errors are those of the secondary motion");
         }
         println!(
-            "{:>13} {:>6} {:>9} {:>6} {:>14} {:>12} {:>14} {:>14} {:>14} {:>11}",
+            "{:>9} {:>5} {:>8} {:>5} {:>10} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>6} {:>5}",
             "kind",
             "modes",
             "clusters",
             "dim",
-            "precompute s",
-            "ms per step",
-            "max rel error",
-            "traj rel error",
-            "proj rel error",
-            "iterations"
+            "precomp s",
+            "ms/step",
+            "max err",
+            "traj err",
+            "floor",
+            "galerkin",
+            "cubature",
+            "converge",
+            "iters",
+            "unconv"
         );
+        let budget = |v: Option<f64>| v.map_or("-".to_string(), |e| format!("{e:.3e}"));
         for r in &report.runs {
             println!(
-                "{:>13} {:>6} {:>9} {:>6} {:>14.3} {:>12.4} {:>14.3e} {:>14.3e} {:>14.3e} {:>11.1}",
+                "{:>9} {:>5} {:>8} {:>5} {:>10.3} {:>9.4} {:>9.3e} {:>9.3e} {:>9.3e} {:>9} {:>9} {:>9} {:>6.1} {:>5}",
                 format!("{:?}", r.kind),
                 r.modes,
                 r.clusters_used,
@@ -303,7 +323,11 @@ fn bench(
                 r.max_rel_error,
                 r.trajectory_rel_error,
                 r.projection_rel_error,
-                r.mean_iterations
+                budget(r.budget.as_ref().map(|b| b.galerkin_rel_error)),
+                budget(r.budget.as_ref().map(|b| b.cubature_rel_error)),
+                budget(r.budget.as_ref().map(|b| b.convergence_rel_error)),
+                r.mean_iterations,
+                r.unconverged_steps
             );
         }
         println!("plot: {}", plot.display());
@@ -670,8 +694,21 @@ fn main() {
             kinds,
             clusters,
             plot,
+            reference,
+            no_budget,
             json,
-        } => bench(&scene, &kinds, &modes, &clusters, &plot, json),
+        } => bench(
+            &scene,
+            &kinds,
+            &modes,
+            &clusters,
+            &plot,
+            romflex::bench::SweepOptions {
+                reference: reference.as_deref(),
+                budget: !no_budget,
+            },
+            json,
+        ),
         Command::Train {
             config,
             json,

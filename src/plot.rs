@@ -73,11 +73,18 @@ pub fn line_plot(
             y1 = y1.max(y);
         }
     }
-    if x0.partial_cmp(&x1) != Some(std::cmp::Ordering::Less) {
+    if x0 > x1 {
         return Err(fail("no finite data to plot".into()));
     }
-    let pad = ((y1 - y0) * 0.05).max(1e-12);
-    let (y0, y1) = (y0 - pad, y1 + pad);
+    // A single point (one run of a sweep) or a flat line still gets a drawable range.
+    let widen = |lo: f64, hi: f64| {
+        let pad = ((hi - lo) * 0.05)
+            .max(1e-3 * lo.abs().max(hi.abs()))
+            .max(1e-12);
+        (lo - pad, hi + pad)
+    };
+    let (x0, x1) = if x1 > x0 { (x0, x1) } else { widen(x0, x1) };
+    let (y0, y1) = widen(y0, y1);
     let bounds = (x0, x1, y0, y1);
     if ensure_font() && draw(path, title, x_label, y_label, series, bounds, true).is_ok() {
         return Ok(());
@@ -133,6 +140,12 @@ fn draw(
     }
     for (i, s) in series.iter().enumerate() {
         let c = COLORS[i % COLORS.len()];
+        // Markers too: a one-point series draws no line.
+        if s.points.len() < 50 {
+            chart
+                .draw_series(s.points.iter().map(|&p| Circle::new(p, 3, c.filled())))
+                .map_err(|e| e.to_string())?;
+        }
         let line = chart
             .draw_series(LineSeries::new(s.points.iter().copied(), c.stroke_width(2)))
             .map_err(|e| e.to_string())?;

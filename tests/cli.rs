@@ -72,11 +72,14 @@ every = 2
     );
     let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
     assert_eq!(v["steps"], 6);
-    for k in ["precompute", "total", "per_step_median"] {
-        assert!(v["seconds"][k].as_f64().unwrap() >= 0.0, "{k}");
-    }
+    let sec = |k: &str| v["seconds"][k].as_f64().unwrap();
+    // At least half of the 6 steps took the median time or longer, and they are inside total.
     assert!(
-        v["seconds"]["total"].as_f64().unwrap() >= v["seconds"]["precompute"].as_f64().unwrap()
+        sec("precompute") > 0.0
+            && sec("per_step_median") > 0.0
+            && sec("total") >= sec("precompute") + 3.0 * sec("per_step_median"),
+        "{}",
+        v["seconds"]
     );
     assert_eq!(v["output_dir"], "frames");
     let frames = dir.join("frames");
@@ -206,8 +209,11 @@ fn modes_json_reports_eigenvalues_residuals_and_timings() {
                 .iter()
                 .all(|r| r.as_f64().unwrap() < 1e-10)
         );
-        for k in ["assembly", "factorization", "eigensolve", "total"] {
-            assert!(v["seconds"][k].as_f64().unwrap() >= 0.0, "{k}");
+        // Every phase was timed and lies inside the total.
+        let total = v["seconds"]["total"].as_f64().unwrap();
+        for k in ["assembly", "factorization", "eigensolve"] {
+            let t = v["seconds"][k].as_f64().unwrap();
+            assert!(t > 0.0 && t <= total, "{k}: {t} of {total}");
         }
     }
     for want in [false, true] {
@@ -244,6 +250,9 @@ below = 0.0
 [solve]
 integrator = "reduced"
 steps = 8
+# This stiff pinned beam needs up to ~60 local-global iterations per step (judged on each
+# step's own change).
+max_iters = 200
 [subspace]
 kind = "skinning"
 modes = 3
@@ -305,8 +314,55 @@ fn bench_json_has_the_sweep_and_writes_a_plot() {
             );
         }
     }
-    assert!(v["full_ms_per_step"].as_f64().unwrap() > 0.0);
+    for r in runs {
+        // The error budget: each part a difference of two runs, so together they bound the
+        // trajectory error (triangle inequality), and no run beats the projection floor.
+        let f = |k: &str| r[k].as_f64().unwrap();
+        let parts = f("galerkin_rel_error") + f("cubature_rel_error") + f("convergence_rel_error");
+        assert!(f("trajectory_rel_error") <= parts * (1.0 + 1e-9), "{r}");
+        assert!(
+            f("galerkin_rel_error") >= f("projection_rel_error") * (1.0 - 1e-9),
+            "{r}"
+        );
+        assert_eq!(r["unconverged_steps"], 0, "{r}");
+    }
+    assert_eq!(v["reference_unconverged_steps"], 0);
     assert!(std::fs::metadata(dir.join("p.png")).unwrap().len() > 1000);
+
+    // A sweep of one setting is one point per line: it plots (it failed with "no finite data
+    // to plot" before), and a stored reference is reused (same errors, bit for bit).
+    let one = |extra: &[&str]| {
+        let mut args = vec![
+            "bench",
+            "b.toml",
+            "--modes",
+            "3",
+            "--clusters",
+            "12",
+            "--json",
+            "--plot",
+            "one.png",
+            "--reference",
+            "ref/b.rfsnap",
+        ];
+        args.extend_from_slice(extra);
+        let (code, out, err) = romflex(&args, &dir);
+        assert_eq!(code, 0, "{err}");
+        serde_json::from_str::<serde_json::Value>(&out).unwrap()
+    };
+    let first = one(&[]);
+    assert!(std::fs::metadata(dir.join("one.png")).unwrap().len() > 1000);
+    assert!(dir.join("ref/b.rfsnap").exists() && dir.join("ref/b.json").exists());
+    let again = one(&["--no-budget"]);
+    assert_eq!(
+        first["runs"][0]["trajectory_rel_error"],
+        again["runs"][0]["trajectory_rel_error"]
+    );
+    assert!(again["runs"][0].get("galerkin_rel_error").is_none());
+    assert_eq!(
+        first["full_ms_per_step"], again["full_ms_per_step"],
+        "read back, not re-run"
+    );
 }
 
 #[test]

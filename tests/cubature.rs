@@ -7,9 +7,8 @@ use nalgebra::Matrix3;
 use romflex::cubature::{Clusters, KMeansOptions, cluster_tets};
 use romflex::fem::ElementGeometry;
 use romflex::fem::operators::arap_laplacian;
-use romflex::linalg::small::{
-    modal_coordinates, polar_rotation, polar_rotation_near, range_inverse, signed_svd,
-};
+use romflex::linalg::dense::{modal_coordinates, range_inverse};
+use romflex::linalg::small::{polar_rotation, polar_rotation_near, signed_svd};
 use romflex::mesh::generate;
 use romflex::sim::gradient_map::GradientMap;
 use romflex::subspace::{DenseBasis, SkinningBasis, Subspace};

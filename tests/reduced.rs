@@ -108,8 +108,11 @@ max_iters = 200
 fn error_falls_as_modes_and_clusters_grow() {
     let text = sweep_scene("[subspace]\nkind = \"skinning\"\nmodes = 4\n");
     let scene = Scene::from_str(&text, Path::new("sweep.toml")).unwrap();
-    let by_modes = romflex::bench::sweep(&scene, &[], &[1, 3, 6], &[48], |_| {}).unwrap();
-    let by_clusters = romflex::bench::sweep(&scene, &[], &[6], &[3, 12, 48], |_| {}).unwrap();
+    let by_modes =
+        romflex::bench::sweep(&scene, &[], &[1, 3, 6], &[48], &Default::default(), |_| {}).unwrap();
+    let by_clusters =
+        romflex::bench::sweep(&scene, &[], &[6], &[3, 12, 48], &Default::default(), |_| {})
+            .unwrap();
     for (what, report) in [("modes", &by_modes), ("clusters", &by_clusters)] {
         let errs: Vec<f64> = report.runs.iter().map(|r| r.max_rel_error).collect();
         eprintln!("{what}: {errs:?}");
@@ -117,27 +120,79 @@ fn error_falls_as_modes_and_clusters_grow() {
         for w in errs.windows(2) {
             assert!(w[1] < w[0], "error must fall as {what} grow: {errs:?}");
         }
+        // About twice the 0.143 measured (2026-12-15) at 6 modes / 48 clusters against the
+        // full-space run.
+        assert!(errs[2] < 0.3, "{what}: {errs:?}");
     }
-    assert!(by_modes.full_ms_per_step > 0.0);
 }
 
 #[test]
 fn displacement_and_pod_subspaces_run_and_converge_to_the_reference() {
     // Linear displacement modes cannot bend without spurious ARAP stretch at large deflection
-    // (they lock, stiffening the beam), so they are checked where deflections are small; POD
-    // is built from the reference run itself and must reproduce it at moderate deflection.
+    // (they lock, stiffening the beam), so they are checked where deflections are small.
     // Clusters as fine as the mesh for the linear modes: coarse clusters stiffen them (the
     // rotation variation inside a cluster counts as strain), which the skinning test covers.
-    for (kind, youngs, clusters) in [("displacement", "5e8", 648), ("pod", "5e6", 648)] {
-        let text = sweep_scene(&format!("[subspace]\nkind = \"{kind}\"\nmodes = 4\n"))
-            .replace("youngs = 5e6", &format!("youngs = {youngs}"));
+    // POD is trained out of sample: on the same beam pushed at its tip and sagging sideways,
+    // then tested on its sag under gravity, which neither training run contains.
+    let dir = std::env::temp_dir().join(format!("romflex-pod-oos-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let training = [
+        (
+            "tip.toml",
+            "gravity = [0.0, 0.0, 0.0]\n[[force]]\naxis = \"x\"\nabove = 1.0\ntotal = [0.0, 30.0, -60.0]",
+        ),
+        ("side.toml", "gravity = [0.0, -9.81, 3.0]"),
+    ];
+    for (name, extra) in training {
+        // (Its [subspace] is never built: only its full-space run is read.)
+        let text = sweep_scene(&format!(
+            "{extra}\n[subspace]\nkind = \"skinning\"\nmodes = 4"
+        ));
+        std::fs::write(dir.join(name), text).unwrap();
+    }
+    let snapshots = format!(
+        "snapshot_scenes = [{:?}, {:?}]",
+        dir.join("tip.toml"),
+        dir.join("side.toml")
+    );
+    for (kind, youngs, clusters, bound) in [
+        // About three times what was measured on 2026-12-15 at 12 modes against the full-space
+        // run (displacement 3.2e-4; POD out of sample 2.7e-2, in sample it was 2.9e-6).
+        ("displacement", "5e8", 648, 1e-3),
+        ("pod", "5e6", 648, 8e-2),
+    ] {
+        let sub = format!(
+            "[subspace]\nkind = \"{kind}\"\nmodes = 4\n{}",
+            if kind == "pod" {
+                snapshots.as_str()
+            } else {
+                ""
+            }
+        );
+        let text = sweep_scene(&sub).replace("youngs = 5e6", &format!("youngs = {youngs}"));
         let scene = Scene::from_str(&text, Path::new("sweep.toml")).unwrap();
-        let report = romflex::bench::sweep(&scene, &[], &[4, 12], &[clusters], |_| {}).unwrap();
+        let report = romflex::bench::sweep(
+            &scene,
+            &[],
+            &[4, 12],
+            &[clusters],
+            &Default::default(),
+            |_| {},
+        )
+        .unwrap();
         let errs: Vec<f64> = report.runs.iter().map(|r| r.max_rel_error).collect();
         eprintln!("{kind}: {errs:?}");
+        assert!(
+            report.runs.iter().all(|r| !r.in_sample),
+            "{kind}: out of sample"
+        );
         assert!(errs[1] < errs[0], "{kind}: {errs:?}");
-        assert!(errs[1] < 0.05, "{kind}: 12 modes should be close: {errs:?}");
+        assert!(
+            errs[1] < bound,
+            "{kind}: 12 modes should be close: {errs:?}"
+        );
     }
+    std::fs::remove_dir_all(&dir).ok();
 }
 
 fn rotate_flat(q: &nalgebra::Matrix3<f64>, v: &[f64]) -> Vec<f64> {
@@ -204,7 +259,8 @@ fn simulation_is_rotation_equivariant() {
     let weights = faer::Mat::<f64>::from_fn(prep.mesh.num_vertices(), 5, |i, j| {
         sub.basis.as_skinning().unwrap().vertex_weights(i)[j]
     });
-    let rot_basis: Arc<dyn Subspace> = Arc::new(romflex::subspace::SkinningBasis::new(
+    // In the rotated mesh's own centred, scaled frame, as eigenmode bases are built.
+    let rot_basis: Arc<dyn Subspace> = Arc::new(romflex::subspace::SkinningBasis::normalized(
         rot.mesh.vertices.clone(),
         &weights,
     ));
@@ -283,7 +339,10 @@ fn stress_long_spin_with_stiffness_contrast() {
     }
     assert!(sim.coordinates().iter().all(|v| v.is_finite()));
 
-    // Forced (gravity, pinned end): bounded.
+    // Forced (gravity, pinned end). Gravity is conservative, so the total energy (kinetic +
+    // elastic − gravity's work) may only fall too; and implicit Euler damps the spin out, so
+    // the beam comes to rest at its sag: the final state is the minimizer of the static
+    // energy, where one more step with zero velocity moves nothing.
     let (scene, prep) = load(&stress_scene(
         "gravity = [0.0, 0.0, -9.81]\n[[pin]]\naxis = \"x\"\nbelow = 0.0",
     ));
@@ -292,15 +351,47 @@ fn stress_long_spin_with_stiffness_contrast() {
     let mut sim = prep
         .reduced_sim(&scene.spec, sub.basis.clone(), &clusters)
         .unwrap();
-    for _ in 0..10_000 {
+    let (e0, k0) = (sim.total_energy().unwrap(), kinetic(&sim, &prep));
+    let mut e = e0;
+    for step in 0..10_000 {
         sim.step().unwrap();
+        let en = sim.total_energy().unwrap();
+        assert!(
+            en.is_finite() && en <= e + 1e-9 * e0.abs(),
+            "energy grew at step {step}: {e} -> {en}"
+        );
+        e = en;
     }
-    let u = sim.displacement();
-    let worst = u.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+    let k = kinetic(&sim, &prep);
     assert!(
-        worst.is_finite() && worst < 3.0,
-        "pinned beam drifted: {worst}"
+        k < 1e-12 * k0,
+        "the spin must have died out: kinetic {k:e} of {k0:e}"
     );
+    let u0 = sim.displacement();
+    sim.set_velocity(&vec![0.0; u0.len()]).unwrap();
+    sim.step().unwrap();
+    let u1 = sim.displacement();
+    let moved = u0
+        .iter()
+        .zip(&u1)
+        .fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
+    let sag = u0.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+    assert!(
+        sag > 1e-3 && moved < 1e-9 * sag,
+        "not at rest: moved {moved:e} of {sag:e}"
+    );
+}
+
+/// ½ vᵀ M v of the full-resolution velocity (lumped mass).
+fn kinetic(sim: &romflex::sim::ReducedSim, prep: &romflex::scene::Prepared) -> f64 {
+    let geom = romflex::fem::ElementGeometry::new(&prep.mesh).unwrap();
+    let m = romflex::fem::mass::lumped_vertex_masses(&prep.mesh, &geom, &prep.materials.density());
+    let v = sim.velocities();
+    0.5 * v
+        .chunks_exact(3)
+        .zip(&m)
+        .map(|(vi, mi)| mi * (vi[0] * vi[0] + vi[1] * vi[1] + vi[2] * vi[2]))
+        .sum::<f64>()
 }
 
 #[test]
@@ -390,4 +481,37 @@ fn reduced_scene_errors_are_clear() {
         .err()
         .expect("pinned vertices must be fixed by the basis");
     assert!(err.to_string().contains("pinned vertex"), "{err}");
+}
+
+#[test]
+fn steps_stopped_at_the_iteration_cap_never_gain_energy() {
+    // The Anderson safeguard tests the fixed-point residual, not the objective, so a step cut
+    // off by max_iters could in principle end on an extrapolated iterate of higher energy.
+    // This is a measured bound, not a proof: on the 10 rad/s spin with the 1e5 stiffness
+    // contrast no step gains energy for caps from 2 to 8 iterations over 2000 steps (83 s),
+    // most of them stopped at the cap (the safeguard keeps an extrapolated iterate only while
+    // the residual falls).
+    for cap in [2usize, 3, 5, 8] {
+        let text = stress_scene("gravity = [0.0, 0.0, 0.0]")
+            .replace("max_iters = 100", &format!("max_iters = {cap}"));
+        let (scene, prep) = load(&text);
+        let sub =
+            build_subspace(&prep, &scene.spec, SubspaceKind::Skinning, 6, None, None, 0).unwrap();
+        let clusters = build_clusters(&prep, &sub, 20, 0).unwrap();
+        let mut sim = prep
+            .reduced_sim(&scene.spec, sub.basis.clone(), &clusters)
+            .unwrap();
+        let e0 = sim.total_energy().unwrap();
+        let (mut e, mut capped) = (e0, 0);
+        for step in 0..2000 {
+            capped += usize::from(!sim.step().unwrap().converged);
+            let en = sim.total_energy().unwrap();
+            assert!(
+                en <= e + 1e-9 * e0,
+                "cap {cap}, step {step}: energy {e} -> {en}"
+            );
+            e = en;
+        }
+        assert!(capped > 100, "cap {cap}: only {capped} steps reached it");
+    }
 }

@@ -298,8 +298,24 @@ fn reduced_error_falls_as_modes_and_clusters_grow() {
         "integrator = \"reduced\"\nsteps = 30\nmax_iters = 60\ntol = 1e-10\n[subspace]\nkind = \"skinning\"\nmodes = 4\nclusters = 20",
     );
     let scene = Scene::from_str(&text, Path::new("test.toml")).unwrap();
-    let by_modes = romflex::bench::sweep(&scene, &[], &[2, 8, 32], &[400], |_| {}).unwrap();
-    let by_clusters = romflex::bench::sweep(&scene, &[], &[16], &[4, 24, 400], |_| {}).unwrap();
+    let by_modes = romflex::bench::sweep(
+        &scene,
+        &[],
+        &[2, 8, 32],
+        &[400],
+        &Default::default(),
+        |_| {},
+    )
+    .unwrap();
+    let by_clusters = romflex::bench::sweep(
+        &scene,
+        &[],
+        &[16],
+        &[4, 24, 400],
+        &Default::default(),
+        |_| {},
+    )
+    .unwrap();
     for report in [&by_modes, &by_clusters] {
         assert!(report.rigged);
         let errs: Vec<f64> = report.runs.iter().map(|r| r.trajectory_rel_error).collect();
@@ -314,6 +330,18 @@ fn reduced_error_falls_as_modes_and_clusters_grow() {
         }
         assert!(errs.windows(2).all(|w| w[1] < w[0]), "{errs:?}");
     }
+    // Absolute bounds at about twice what was measured on 2026-12-15 (32 modes / 400
+    // clusters: 0.104; 16 modes / 400: 0.314) against the full-space reference.
+    assert!(
+        by_modes.runs[2].trajectory_rel_error < 0.2,
+        "{:?}",
+        by_modes.runs[2]
+    );
+    assert!(
+        by_clusters.runs[2].trajectory_rel_error < 0.6,
+        "{:?}",
+        by_clusters.runs[2]
+    );
 }
 
 /// A temporary directory with a box scene whose rig is a fast_cody JSON pair.
@@ -510,7 +538,7 @@ fn cd_fish_rig_and_swim_animation() {
     assert_eq!(sub.unwrap().dim, 192);
     for _ in 0..20 {
         let st = sim.step(romflex::scene::SolveKind::Dynamic).unwrap();
-        assert!(st.iterations >= 1);
+        assert!(st.converged, "{st:?}");
     }
     let u = sim.secondary_displacement();
     assert!(u.iter().all(|v| v.is_finite()) && norm(&u) > 0.0);
@@ -534,4 +562,342 @@ fn nearest_vertices_match_brute_force() {
         let best = points.iter().map(d).fold(f64::INFINITY, f64::min);
         assert_eq!(d(&points[g]), best);
     }
+}
+
+/// The scene moved by `offset` and measured in units `units` times smaller (lengths × units,
+/// E / units, ρ / units³: the same physics), built from the same prepared rig.
+fn moved_and_rescaled(prep: &Prepared, offset: [f64; 3], units: f64) -> Prepared {
+    use romflex::rig::{Affine, compose};
+    let mut out = prepare(
+        &Scene::from_str(&bar([10, 3, 3], "leak = true", ""), Path::new("t.toml")).unwrap(),
+    )
+    .unwrap();
+    let map = |p: [f64; 3]| -> [f64; 3] { std::array::from_fn(|d| (p[d] + offset[d]) * units) };
+    out.mesh.vertices = prep.mesh.vertices.iter().map(|&p| map(p)).collect();
+    for (m, m0) in out
+        .materials
+        .materials
+        .iter_mut()
+        .zip(&prep.materials.materials)
+    {
+        m.youngs = m0.youngs / units;
+        m.density = m0.density / units.powi(3);
+    }
+    let rig = out.rig.as_mut().unwrap();
+    let src = prep.rig.as_ref().unwrap();
+    rig.rig.weights = src.rig.weights.clone();
+    rig.leak = src.leak.clone();
+    // T' = S T S⁻¹ with S(x) = units (x + offset).
+    let s: Affine = std::array::from_fn(|r| {
+        let mut row = [0.0; 4];
+        row[r] = units;
+        row[3] = units * offset[r];
+        row
+    });
+    let s_inv = romflex::rig::invert(&s).unwrap();
+    for (track, t0) in rig
+        .rig
+        .animation
+        .tracks
+        .iter_mut()
+        .zip(&src.rig.animation.tracks)
+    {
+        track.pivot = map(t0.pivot);
+        track.poses = t0
+            .poses
+            .iter()
+            .map(|p| compose(&s, &compose(p, &s_inv)))
+            .collect();
+    }
+    out
+}
+
+#[test]
+fn motion_does_not_depend_on_where_the_scene_sits_or_its_units() {
+    // Skinning bases act on centred, scaled coordinates and the rig constraint is built in
+    // them, so moving the scene by 1e3 and measuring it in centimetres changes nothing but the
+    // units of the answer (before, raw [X; 1] and absolute rank cut-offs made both depend on
+    // where the mesh sat).
+    let reduced = bar(
+        [10, 3, 3],
+        "leak = true",
+        "integrator = \"reduced\"\nsteps = 30\n[subspace]\nkind = \"skinning\"\nmodes = 6\nclusters = 30",
+    );
+    let scene = Scene::from_str(&reduced, Path::new("t.toml")).unwrap();
+    let spec = &scene.spec;
+    let base = prepare(&scene).unwrap();
+    let built = romflex::scene::reduced::build_subspace(
+        &base,
+        spec,
+        romflex::scene::SubspaceKind::Skinning,
+        6,
+        None,
+        None,
+        0,
+    )
+    .unwrap();
+    let clusters = romflex::scene::reduced::build_clusters(&base, &built, 30, 0).unwrap();
+    let run = |prep: &Prepared, units: f64| -> (Vec<f64>, Vec<f64>) {
+        let b = romflex::scene::reduced::build_subspace(
+            prep,
+            spec,
+            romflex::scene::SubspaceKind::Skinning,
+            6,
+            None,
+            None,
+            0,
+        )
+        .unwrap();
+        let mut red = prep.reduced_sim(spec, b.basis.clone(), &clusters).unwrap();
+        let mut full = prep.full_space_sim(spec).unwrap();
+        let (mut ur, mut uf) = (Vec::new(), Vec::new());
+        for _ in 0..spec.solve.steps {
+            assert!(red.step().unwrap().converged);
+            assert!(full.step().unwrap().converged);
+            ur.extend(red.secondary_displacement().iter().map(|v| v / units));
+            uf.extend(full.secondary_displacement().iter().map(|v| v / units));
+        }
+        (ur, uf)
+    };
+    let (ur0, uf0) = run(&base, 1.0);
+    for (offset, units) in [
+        ([1e3, -2e3, 5e2], 1.0),
+        ([0.0; 3], 100.0),
+        ([1e3, 1e3, -1e3], 100.0),
+    ] {
+        let moved = moved_and_rescaled(&base, offset, units);
+        let (ur, uf) = run(&moved, units);
+        let rel = |a: &[f64], b: &[f64]| {
+            let d: Vec<f64> = a.iter().zip(b).map(|(x, y)| x - y).collect();
+            norm(&d) / norm(b)
+        };
+        let (er, ef) = (rel(&ur, &ur0), rel(&uf, &uf0));
+        println!("offset {offset:?}, units {units}: reduced {er:.1e}, full {ef:.1e}");
+        assert!(norm(&ur0) > 1e-3 && norm(&uf0) > 1e-3, "the bar must move");
+        // The reduced state is z (offset-free), so 1e-9 holds everywhere. The full-space
+        // state is absolute positions: 2e3 away from the origin their roundoff (ε·|x|) and so
+        // Newton's roundoff floor grow 2e3-fold, which costs it three digits (measured 1.2e-9
+        // with an offset, 8e-15 for units alone).
+        let full_bound = if offset == [0.0; 3] { 1e-12 } else { 1e-8 };
+        assert!(
+            er < 1e-9 && ef < full_bound,
+            "reduced {er:.1e}, full {ef:.1e}"
+        );
+    }
+}
+
+#[test]
+fn keys_turn_about_their_pivot_between_keys() {
+    // A bone turned by 1.2 rad about a pivot far from the origin: between its keys the pivot
+    // stays put and every point keeps its distance to it (a blend of the translations instead
+    // would move the pivot by ≈ |pivot| θ²/8 = 0.18 m midway).
+    use romflex::rig::animation::{Animation, Track, pivot_rotation};
+    let pivot = [3.0, -4.0, 0.5];
+    let track = Track {
+        times: vec![0.0, 1.0],
+        poses: vec![
+            pivot_rotation([0.0; 3], [0.0; 3], pivot),
+            pivot_rotation([0.0, 0.0, 1.2], [0.0; 3], pivot),
+        ],
+        pivot,
+    };
+    let anim = Animation::new(vec![track], false).unwrap();
+    let x = [4.0, -4.0, 1.0];
+    let r0: f64 = (0..3)
+        .map(|d| (x[d] - pivot[d]).powi(2))
+        .sum::<f64>()
+        .sqrt();
+    for s in [0.1, 0.25, 0.5, 0.9] {
+        let t = anim.pose_at(s)[0];
+        let moved_pivot = transform_point(&t, pivot);
+        let y = transform_point(&t, x);
+        let r: f64 = (0..3)
+            .map(|d| (y[d] - pivot[d]).powi(2))
+            .sum::<f64>()
+            .sqrt();
+        let drift: f64 = (0..3)
+            .map(|d| (moved_pivot[d] - pivot[d]).powi(2))
+            .sum::<f64>()
+            .sqrt();
+        assert!(drift < 1e-12, "pivot moved by {drift:e} at s = {s}");
+        assert!(
+            (r - r0).abs() < 1e-12,
+            "distance {r} instead of {r0} at s = {s}"
+        );
+        // The angle turned is the slerp's: s · 1.2 rad.
+        let angle = (y[1] - pivot[1]).atan2(y[0] - pivot[0]);
+        assert!((angle - 1.2 * s).abs() < 1e-12, "angle {angle} at s = {s}");
+    }
+}
+
+#[test]
+fn a_moving_rig_gives_the_body_its_velocity_at_the_start() {
+    // A rig translating at constant speed from t = 0: the body moves with it from the first
+    // step on, with no secondary motion (ṗ(0) from the animation, not 0: before, the first step
+    // took an impulse that set the body jiggling).
+    let text = r#"
+[mesh]
+box = { size = [1.0, 0.25, 0.25], cells = [8, 2, 2] }
+[material]
+model = "arap"
+youngs = 2e4
+poisson = 0.0
+density = 1000.0
+[rig]
+leak = false
+[[rig.bone]]
+region = { min = [0.0, 0.0, 0.0], max = [0.2, 0.25, 0.25] }
+key = [{ time = 0.0 }, { time = 1.0, translation = [0.5, 0.0, 0.0] }]
+[[rig.bone]]
+region = { min = [0.8, 0.0, 0.0], max = [1.0, 0.25, 0.25] }
+key = [{ time = 0.0 }, { time = 1.0, translation = [0.5, 0.0, 0.0] }]
+[solve]
+dt = 0.01
+steps = 20
+gravity = [0.0, 0.0, 0.0]
+max_iters = 100
+tol = 1e-12
+integrator = "reduced"
+[subspace]
+kind = "skinning"
+modes = 4
+clusters = 10
+"#;
+    let scene = Scene::from_str(text, Path::new("t.toml")).unwrap();
+    let prep = prepare(&scene).unwrap();
+    let mut full = prep.full_space_sim(&scene.spec).unwrap();
+    let built = romflex::scene::reduced::build_subspace(
+        &prep,
+        &scene.spec,
+        romflex::scene::SubspaceKind::Skinning,
+        4,
+        None,
+        None,
+        0,
+    )
+    .unwrap();
+    let cl = romflex::scene::reduced::build_clusters(&prep, &built, 10, 0).unwrap();
+    let mut red = prep
+        .reduced_sim(&scene.spec, built.basis.clone(), &cl)
+        .unwrap();
+    for _ in 0..20 {
+        full.step().unwrap();
+        red.step().unwrap();
+        for u in [full.secondary_displacement(), red.secondary_displacement()] {
+            let peak = u.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+            assert!(
+                peak < 1e-9,
+                "secondary motion {peak:e} under a uniform translation"
+            );
+        }
+    }
+    let v = red.velocities();
+    assert!((v[0] - 0.5).abs() < 1e-9, "body velocity {}", v[0]);
+}
+
+#[test]
+fn error_budget_bounds_the_error_and_isolates_each_cause() {
+    // bench's budget: galerkin (exact per-tet integration, tight solve), cubature (clusters
+    // against that) and convergence (the configured tolerance against a tight solve). Each is a
+    // difference of two runs, so their sum bounds the trajectory error (triangle inequality);
+    // with one cluster per tet the cubature part vanishes, and a loose tolerance shows up in
+    // the convergence part alone.
+    let text = bar(
+        [10, 3, 3],
+        "leak = true",
+        "integrator = \"reduced\"\nsteps = 30\n[subspace]\nkind = \"skinning\"\nmodes = 4\nclusters = 10",
+    );
+    let tets = 6 * 10 * 3 * 3;
+    let sweep = |tol: &str| {
+        let scene =
+            Scene::from_str(&text.replace("tol = 1e-12", tol), Path::new("t.toml")).unwrap();
+        let options = romflex::bench::SweepOptions {
+            reference: None,
+            budget: true,
+        };
+        romflex::bench::sweep(&scene, &[], &[4], &[10, tets], &options, |_| {}).unwrap()
+    };
+    let tight = sweep("tol = 1e-12");
+    for r in &tight.runs {
+        let b = r.budget.as_ref().unwrap();
+        println!("{r:?}");
+        let parts = b.galerkin_rel_error + b.cubature_rel_error + b.convergence_rel_error;
+        assert!(r.trajectory_rel_error <= parts * (1.0 + 1e-9), "{r:?}");
+        assert!(
+            b.galerkin_rel_error >= r.projection_rel_error * (1.0 - 1e-9),
+            "{r:?}"
+        );
+        assert!(
+            b.convergence_rel_error < 1e-8,
+            "tol 1e-12 is converged: {r:?}"
+        );
+        assert_eq!(
+            r.unconverged_steps + b.galerkin_unconverged_steps,
+            0,
+            "{r:?}"
+        );
+    }
+    let (coarse, per_tet) = (&tight.runs[0], &tight.runs[1]);
+    assert_eq!(per_tet.clusters_used, tets);
+    let (bc, bp) = (
+        coarse.budget.as_ref().unwrap(),
+        per_tet.budget.as_ref().unwrap(),
+    );
+    assert!(bp.cubature_rel_error < 1e-8, "{bp:?}");
+    assert!(
+        bc.cubature_rel_error > 1e3 * bp.cubature_rel_error,
+        "{bc:?}"
+    );
+    // The Galerkin error is the subspace's: the same for both cluster counts.
+    assert_eq!(bc.galerkin_rel_error, bp.galerkin_rel_error);
+    // A loose tolerance costs convergence error, and barely changes the rest (the reference's
+    // Newton solve is loosened too, which moves the other parts by ~1e-5 of themselves).
+    let loose = sweep("tol = 1e-3");
+    let bl = loose.runs[0].budget.as_ref().unwrap();
+    assert!(
+        bl.convergence_rel_error > 1e3 * bc.convergence_rel_error,
+        "{bl:?}"
+    );
+    assert!(
+        (bl.cubature_rel_error - bc.cubature_rel_error).abs() < 1e-4 * bc.cubature_rel_error,
+        "{bl:?} vs {bc:?}"
+    );
+}
+
+#[test]
+fn leak_time_sets_the_diffusion_of_the_momentum_leak() {
+    // leak_time is the diffusion time itself: (leak_length × diameter)² reproduces the default
+    // D exactly, a shorter time makes the surface layer where D < 1 thinner (D changes, larger
+    // on average), and a non-positive time is refused naming the parameter.
+    let base = bar([10, 3, 3], "leak = true", "");
+    let default = prepare(&Scene::from_str(&base, Path::new("t.toml")).unwrap()).unwrap();
+    let diameter = default.mesh.diameter();
+    let with = |time: f64| {
+        let text = bar(
+            [10, 3, 3],
+            &format!("leak = true\nleak_time = {time:e}"),
+            "",
+        );
+        prepare(&Scene::from_str(&text, Path::new("t.toml")).unwrap()).map(|p| p.rig.unwrap().leak)
+    };
+    let d0 = &default.rig.as_ref().unwrap().leak;
+    assert_eq!(&with((0.05 * diameter).powi(2)).unwrap(), d0);
+    let mean = |d: &[f64]| d.iter().sum::<f64>() / d.len() as f64;
+    let thin = with(1e-4 * diameter * diameter).unwrap();
+    let change = thin
+        .iter()
+        .zip(d0)
+        .fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
+    assert!(
+        change > 1e-2 && mean(&thin) > mean(d0),
+        "{change} {} {}",
+        mean(&thin),
+        mean(d0)
+    );
+    let err = Scene::from_str(
+        &bar([10, 3, 3], "leak = true\nleak_time = -1.0", ""),
+        Path::new("t.toml"),
+    )
+    .unwrap_err();
+    assert!(err.to_string().contains("leak_time"), "{err}");
 }

@@ -1,5 +1,15 @@
 //! Mass matrices: lumped (ρ·vol/4 to each corner) and consistent (ρ·vol/20·(1 + δ_ab)).
 
+/// Which mass matrix: lumped (diagonal; what complementary dynamics and the rig-orthogonal modes
+/// use) or consistent (sparse). Here, beside the matrices, because the element code, the
+/// eigenmodes and both integrators all choose by it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum MassKind {
+    Lumped,
+    Consistent,
+}
+
 use super::ElementGeometry;
 use crate::linalg::{BlockMatrix, Pattern, assembly::ElementMatrix};
 use crate::mesh::TetMesh;

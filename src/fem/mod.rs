@@ -10,5 +10,6 @@ pub mod operators;
 
 pub use element::ElementGeometry;
 pub use energy::EnergyModel;
+pub use mass::MassKind;
 pub use material::{Lame, Material, MaterialField};
 pub use model::{ElasticModel, stiffness_block_traces, stiffness_matrix};

@@ -3,9 +3,9 @@
 
 use super::ElementGeometry;
 use super::mass;
+use crate::fem::MassKind;
 use crate::linalg::{DofMap, Pattern};
 use crate::mesh::TetMesh;
-use crate::sim::MassKind;
 use faer::sparse::{SparseColMat, Triplet};
 use std::sync::Arc;
 

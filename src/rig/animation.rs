@@ -1,7 +1,10 @@
 //! Keyframed bone transforms. Each bone has its own track of (time, transform) keys; between
 //! keys the transform is interpolated as A = R S (polar decomposition): the rotation R by
-//! quaternion slerp, the stretch S and the translation linearly, so a rotating bone keeps its
-//! length instead of shrinking through the chord as a linear blend of matrices would.
+//! quaternion slerp, the stretch S linearly, so a rotating bone keeps its length instead of
+//! shrinking through the chord as a linear blend of matrices would. What moves linearly is the
+//! image of the bone's *pivot* (the point its keys rotate about); the translation follows from
+//! it. Blending the translation itself would move the pivot off its path between keys, by
+//! ≈ |pivot| θ²/8 for a turn θ, so a bone far from the origin would wobble.
 
 use super::Affine;
 use crate::error::{Error, Result};
@@ -13,6 +16,9 @@ use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
 pub struct Track {
     pub times: Vec<f64>,
     pub poses: Vec<Affine>,
+    /// The point the bone turns about (scene bones: their `pivot`; fast_cody bones: the bone's
+    /// rest origin), in mesh coordinates.
+    pub pivot: [f64; 3],
 }
 
 /// Per-bone tracks. With `looping`, time wraps with period (last − first key time) plus the
@@ -77,6 +83,14 @@ impl Animation {
             .collect()
     }
 
+    /// The rig velocity the integrators start from: (p(h) − p(0)) / h, the same difference
+    /// every later step uses for ṗ, so a rig that is already moving at t = 0 gives the body
+    /// that velocity instead of an impulse on the first step.
+    pub fn initial_velocity(&self, h: f64) -> Result<Vec<f64>> {
+        let (p0, p1) = (self.coordinates_at(0.0)?, self.coordinates_at(h)?);
+        Ok(p0.iter().zip(&p1).map(|(a, b)| (b - a) / h).collect())
+    }
+
     /// Rig coordinates p(t) (12 per bone, the layout of [`super::pose_to_coordinates`]),
     /// checked finite: what both integrators drive their rig with.
     pub fn coordinates_at(&self, t: f64) -> Result<Vec<f64>> {
@@ -108,6 +122,7 @@ impl Track {
                     &poses[n - 1],
                     &poses[0],
                     (s - last) / (period - (last - first)),
+                    self.pivot,
                 );
             }
             return self.between(s);
@@ -128,13 +143,19 @@ impl Track {
             .partition_point(|&k| k <= t)
             .clamp(1, self.times.len() - 1);
         let (t0, t1) = (self.times[i - 1], self.times[i]);
-        interpolate(&self.poses[i - 1], &self.poses[i], (t - t0) / (t1 - t0))
+        interpolate(
+            &self.poses[i - 1],
+            &self.poses[i],
+            (t - t0) / (t1 - t0),
+            self.pivot,
+        )
     }
 }
 
-/// Blend of two affine maps at parameter s ∈ [0, 1] (rotation slerp, stretch and translation
-/// linear). Falls back to the linear blend where a polar factor does not exist.
-pub fn interpolate(a: &Affine, b: &Affine, s: f64) -> Affine {
+/// Blend of two affine maps at parameter s ∈ [0, 1]: rotation slerp, stretch linear, and the
+/// image of `pivot` linear (so a pure turn about the pivot keeps the pivot fixed and every point
+/// at its distance). Falls back to the linear blend where a polar factor does not exist.
+pub fn interpolate(a: &Affine, b: &Affine, s: f64, pivot: [f64; 3]) -> Affine {
     if s <= 0.0 {
         return *a;
     }
@@ -154,9 +175,11 @@ pub fn interpolate(a: &Affine, b: &Affine, s: f64) -> Affine {
         }
         _ => la * (1.0 - s) + lb * s,
     };
-    let ta = Vector3::new(a[0][3], a[1][3], a[2][3]);
-    let tb = Vector3::new(b[0][3], b[1][3], b[2][3]);
-    let t = ta * (1.0 - s) + tb * s;
+    let c = Vector3::from(pivot);
+    let image =
+        |m: &Matrix3<f64>, key: &Affine| m * c + Vector3::new(key[0][3], key[1][3], key[2][3]);
+    let moved = image(&la, a) * (1.0 - s) + image(&lb, b) * s;
+    let t = moved - blended * c;
     std::array::from_fn(|r| [blended[(r, 0)], blended[(r, 1)], blended[(r, 2)], t[r]])
 }
 

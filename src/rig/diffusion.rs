@@ -115,14 +115,14 @@ impl Diffusion {
     }
 
     /// The momentum-leak weight D of complementary dynamics: 1 − (the boundary indicator
-    /// diffused over a length `length`), rescaled to [0, 1], so D = 0 on the surface — where the
-    /// rig's momentum may leak into the secondary motion — and → 1 deep inside. `mesh` is the
-    /// mesh the operators were built on.
-    pub fn momentum_leak(&self, mesh: &TetMesh, length: f64) -> Result<Vec<f64>> {
-        if !(length.is_finite() && length > 0.0) {
+    /// diffused for a time `time`, i.e. over a length √time), rescaled to [0, 1], so D = 0 on
+    /// the surface — where the rig's momentum may leak into the secondary motion — and → 1
+    /// deep inside. `mesh` is the mesh the operators were built on.
+    pub fn momentum_leak(&self, mesh: &TetMesh, time: f64) -> Result<Vec<f64>> {
+        if !(time.is_finite() && time > 0.0) {
             return Err(Error::param(
-                "rig.leak_length",
-                format!("must be positive, got {length}"),
+                "rig.leak_time",
+                format!("the diffusion time must be positive, got {time}"),
             ));
         }
         let on = &boundary_vertices(mesh);
@@ -134,7 +134,7 @@ impl Diffusion {
             ));
         }
         let indicator = Mat::<f64>::from_fn(on.len(), 1, |i, _| f64::from(on[i] as u8));
-        let mut phi = self.diffuse(on, &indicator, Some(length * length))?;
+        let mut phi = self.diffuse(on, &indicator, Some(time))?;
         for i in 0..phi.nrows() {
             phi[(i, 0)] = 1.0 - phi[(i, 0)];
         }

@@ -159,10 +159,14 @@ pub fn read_animation(
             })
         })
         .collect::<Result<Vec<_>>>()?;
-    let mut tracks: Vec<Track> = (0..b)
-        .map(|_| Track {
+    // Each bone turns about its rest origin (the translation of its rest transform).
+    let mut tracks: Vec<Track> = rig
+        .rest
+        .iter()
+        .map(|p0| Track {
             times: Vec::with_capacity(f.p.len()),
             poses: Vec::with_capacity(f.p.len()),
+            pivot: [p0[0][3] * scale, p0[1][3] * scale, p0[2][3] * scale],
         })
         .collect();
     for (fr, frame) in f.p.iter().enumerate() {

@@ -261,6 +261,7 @@ fn prepare_rig(scene: &Scene, mesh: &TetMesh, spec: &RigSpec) -> Result<Prepared
                     .iter()
                     .map(|k| pivot_rotation(k.rotation, k.translation, bone.pivot))
                     .collect(),
+                pivot: bone.pivot,
             });
         }
         let weights = diffusion.diffuse(&fixed, &values, None)?;
@@ -269,7 +270,10 @@ fn prepare_rig(scene: &Scene, mesh: &TetMesh, spec: &RigSpec) -> Result<Prepared
     let leak = if !spec.secondary || !spec.leak {
         vec![1.0; mesh.num_vertices()]
     } else {
-        diffusion.momentum_leak(mesh, spec.leak_length * mesh.diameter())?
+        let time = spec
+            .leak_time
+            .unwrap_or((spec.leak_length * mesh.diameter()).powi(2));
+        diffusion.momentum_leak(mesh, time)?
     };
     Ok(PreparedRig {
         rig,

@@ -42,8 +42,13 @@ impl Scene {
         })?;
         let base_dir = path.parent().map(Path::to_path_buf).unwrap_or_default();
         // The model path is resolved now, so that whoever builds the subspace needs no scene.
-        if let Some(m) = spec.subspace.as_mut().and_then(|s| s.model.as_mut()) {
-            *m = resolve_against(&base_dir, m);
+        if let Some(sub) = spec.subspace.as_mut() {
+            if let Some(m) = sub.model.as_mut() {
+                *m = resolve_against(&base_dir, m);
+            }
+            for s in &mut sub.snapshot_scenes {
+                *s = resolve_against(&base_dir, s);
+            }
         }
         let scene = Scene {
             spec,

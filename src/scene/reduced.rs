@@ -4,13 +4,14 @@
 
 use super::{Prepared, SceneSpec, SubspaceKind};
 use crate::cubature::{Clusters, KMeansOptions, basis_features, cluster_tets};
-use crate::error::Result;
+use crate::error::{Error, Result};
 use crate::fem::{ElementGeometry, mass};
+use crate::neural::snapshots::{Sequence, SnapshotSet};
 use crate::sim::ReducedSim;
 use crate::subspace::cache::compute_modes_cached;
 use crate::subspace::{ModeKind, ModeOptions, RigOrthogonality, Subspace, compute_modes, pod::pod};
 use faer::Mat;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Instant;
 
@@ -26,10 +27,13 @@ pub struct BuiltSubspace {
 
 /// A full-space run of a scene: per-step displacements (3n × steps; with a rig, the secondary
 /// motion, the rig's part being prescribed), step times, setup time.
+#[derive(Debug, Clone)]
 pub struct FullRun {
     pub frames: Mat<f64>,
     pub step_seconds: Vec<f64>,
     pub setup_s: f64,
+    /// Steps whose Newton solve did not meet its tolerance (a failed line search included).
+    pub unconverged_steps: usize,
 }
 
 /// Runs the scene's full-space integrator for `steps` steps, keeping every displacement: the
@@ -41,9 +45,10 @@ pub fn full_space_run(prep: &Prepared, spec: &SceneSpec, steps: usize) -> Result
     let n3 = 3 * prep.mesh.num_vertices();
     let mut frames = Mat::<f64>::zeros(n3, steps);
     let mut step_seconds = Vec::with_capacity(steps);
+    let mut unconverged_steps = 0;
     for s in 0..steps {
         let t = Instant::now();
-        sim.step()?;
+        unconverged_steps += usize::from(!sim.step()?.converged);
         step_seconds.push(t.elapsed().as_secs_f64());
         let u = sim.secondary_displacement();
         for i in 0..n3 {
@@ -54,11 +59,156 @@ pub fn full_space_run(prep: &Prepared, spec: &SceneSpec, steps: usize) -> Result
         frames,
         step_seconds,
         setup_s,
+        unconverged_steps,
     })
 }
 
+/// [`full_space_run`], stored in `cache` (a native snapshot file, with a JSON sidecar
+/// `<cache>.json` holding the run's key, step times and convergence) and read back from it
+/// when the key matches: the key hashes everything that determines the run (the scene without
+/// its subspace and output sections, the mesh's vertices and tets, the step count), so a
+/// changed scene runs again instead of being compared against a stale reference.
+pub fn full_space_run_cached(
+    prep: &Prepared,
+    spec: &SceneSpec,
+    steps: usize,
+    cache: Option<&Path>,
+) -> Result<FullRun> {
+    let Some(path) = cache else {
+        return full_space_run(prep, spec, steps);
+    };
+    let key = reference_key(prep, spec, steps)?;
+    let sidecar = path.with_extension("json");
+    if let Some(run) = read_reference(path, &sidecar, &key, prep, steps)? {
+        return Ok(run);
+    }
+    let run = full_space_run(prep, spec, steps)?;
+    let dt = spec.solve.dt;
+    let set = SnapshotSet {
+        sequences: vec![Sequence {
+            name: "reference".into(),
+            points: prep.mesh.vertices.clone(),
+            times: (1..=steps).map(|s| s as f64 * dt).collect(),
+            frames: (0..steps)
+                .map(|s| run.frames.col(s).iter().copied().collect())
+                .collect(),
+        }],
+    };
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+    }
+    set.save(path)?;
+    let meta = ReferenceMeta {
+        key,
+        step_seconds: run.step_seconds.clone(),
+        setup_s: run.setup_s,
+        unconverged_steps: run.unconverged_steps,
+    };
+    let json = serde_json::to_string(&meta).expect("metadata serializes");
+    std::fs::write(&sidecar, json).map_err(|e| Error::io(&sidecar, e))?;
+    Ok(run)
+}
+
+#[derive(serde::Serialize, serde::Deserialize)]
+struct ReferenceMeta {
+    key: String,
+    step_seconds: Vec<f64>,
+    setup_s: f64,
+    unconverged_steps: usize,
+}
+
+/// Hashes what determines a full-space run, by content (so a scene moved to another folder, or
+/// naming its files by other paths, finds its stored run, and a changed file does not): the mesh,
+/// per-tet materials and energy, pins, loads, initial velocity, the rig's weights, leak and
+/// pose at every step, and the solver settings.
+fn reference_key(prep: &Prepared, spec: &SceneSpec, steps: usize) -> Result<String> {
+    let mut b: Vec<u8> = Vec::new();
+    let mut f = |v: f64| b.extend_from_slice(&v.to_le_bytes());
+    prep.mesh.vertices.iter().flatten().for_each(|&c| f(c));
+    prep.mesh.tets.iter().flatten().for_each(|&v| f(v as f64));
+    for m in &prep.materials.materials {
+        [m.youngs, m.poisson, m.density]
+            .into_iter()
+            .for_each(&mut f);
+    }
+    prep.pinned.iter().for_each(|&p| f(f64::from(u8::from(p))));
+    prep.loads.iter().chain(&prep.velocity).for_each(|&v| f(v));
+    let s = &spec.solve;
+    [
+        s.dt,
+        s.tol,
+        s.rayleigh_alpha,
+        s.rayleigh_beta,
+        s.max_iters as f64,
+        steps as f64,
+    ]
+    .into_iter()
+    .chain(s.gravity)
+    .for_each(&mut f);
+    if let Some(r) = &prep.rig {
+        r.rig
+            .weights
+            .col_iter()
+            .for_each(|c| c.iter().for_each(|&w| f(w)));
+        r.leak.iter().for_each(|&d| f(d));
+        for step in 0..=steps {
+            r.rig
+                .animation
+                .coordinates_at(step as f64 * s.dt)?
+                .into_iter()
+                .for_each(&mut f);
+        }
+    }
+    let settings = serde_json::to_vec(&(spec.material.model, s.mass, s.kind)).expect("serializes");
+    b.extend_from_slice(&settings);
+    Ok(crate::subspace::cache::fingerprint(&b))
+}
+
+/// The stored run when both files exist and the key matches; None when it must be run again.
+fn read_reference(
+    path: &Path,
+    sidecar: &Path,
+    key: &str,
+    prep: &Prepared,
+    steps: usize,
+) -> Result<Option<FullRun>> {
+    let Ok(text) = std::fs::read_to_string(sidecar) else {
+        return Ok(None);
+    };
+    let meta: ReferenceMeta = serde_json::from_str(&text).map_err(|e| Error::Parse {
+        file: sidecar.to_path_buf(),
+        at: crate::error::Location::Line(e.line()),
+        msg: e.to_string(),
+    })?;
+    if meta.key != key || !path.exists() {
+        return Ok(None);
+    }
+    let set = SnapshotSet::load(path)?;
+    let seq = match set.sequences.as_slice() {
+        [s] if s.frames.len() == steps && s.points.len() == prep.mesh.num_vertices() => s,
+        _ => {
+            return Err(Error::param(
+                "reference",
+                format!(
+                    "{} does not hold {steps} frames of this mesh",
+                    path.display()
+                ),
+            ));
+        }
+    };
+    let n3 = 3 * prep.mesh.num_vertices();
+    let frames = Mat::from_fn(n3, steps, |i, s| seq.frames[s][i]);
+    Ok(Some(FullRun {
+        frames,
+        step_seconds: meta.step_seconds,
+        setup_s: meta.setup_s,
+        unconverged_steps: meta.unconverged_steps,
+    }))
+}
+
 /// The subspace of kind `kind` with `modes` modes for this scene (pins included). POD uses
-/// `snapshots` when given, else runs the full-space integrator for `snapshot_steps` steps.
+/// `snapshots` when given, else the runs of `subspace.snapshot_scenes` when it lists any
+/// ([`training_snapshots`]), else this scene's own full-space run of `snapshot_steps` steps.
 pub fn build_subspace(
     prep: &Prepared,
     spec: &SceneSpec,
@@ -118,8 +268,17 @@ pub fn build_subspace(
         neural_subspace(prep, spec, modes, &dof_mass)?
     } else {
         let owned;
+        let training = spec
+            .subspace
+            .as_ref()
+            .map(|s| s.snapshot_scenes.as_slice())
+            .unwrap_or_default();
         let snaps = match snapshots {
             Some(s) => s,
+            None if !training.is_empty() => {
+                owned = training_snapshots(prep, training, cache)?;
+                &owned
+            }
             None => {
                 owned = full_space_run(prep, spec, snapshot_steps)?.frames;
                 &owned
@@ -136,6 +295,53 @@ pub fn build_subspace(
         seconds: t0.elapsed().as_secs_f64(),
         from_cache: false,
     })
+}
+
+/// The full-space runs of POD's training scenes, their frames side by side. Each must be on
+/// this scene's mesh and, with a rig, have its weights and leak (so that every snapshot
+/// satisfies this scene's rig constraint). With `cache`, each run is stored there
+/// (`snapshots-<scene>.rfsnap`) and reused while its scene is unchanged.
+pub fn training_snapshots(
+    prep: &Prepared,
+    scenes: &[PathBuf],
+    cache: Option<&Path>,
+) -> Result<Mat<f64>> {
+    let mut runs = Vec::with_capacity(scenes.len());
+    for path in scenes {
+        let scene = super::Scene::load(path)?;
+        let other = super::prepare(&scene)?;
+        let mismatch = |what: &str| {
+            Error::param(
+                "subspace.snapshot_scenes",
+                format!("{}: {what} differs from this scene's", path.display()),
+            )
+        };
+        if other.mesh.vertices != prep.mesh.vertices || other.mesh.tets != prep.mesh.tets {
+            return Err(mismatch("the mesh"));
+        }
+        match (&prep.rig, &other.rig) {
+            (None, None) => {}
+            (Some(a), Some(b)) if a.rig.weights == b.rig.weights && a.leak == b.leak => {}
+            _ => return Err(mismatch("the rig (its weights or momentum leak)")),
+        }
+        let stem = path.file_stem().unwrap_or_default().to_string_lossy();
+        let stored = cache.map(|dir| dir.join(format!("snapshots-{stem}.rfsnap")));
+        let run = full_space_run_cached(
+            &other,
+            &scene.spec,
+            scene.spec.solve.steps,
+            stored.as_deref(),
+        )?;
+        runs.push(run.frames);
+    }
+    let total = runs.iter().map(|r| r.ncols()).sum();
+    let mut frames = Mat::<f64>::zeros(3 * prep.mesh.num_vertices(), total);
+    let mut at = 0;
+    for r in &runs {
+        frames.as_mut().subcols_mut(at, r.ncols()).copy_from(r);
+        at += r.ncols();
+    }
+    Ok(frames)
 }
 
 /// The scene's trained field on its mesh; `modes`, when given (≠ 0), must be the field's k.

@@ -52,6 +52,9 @@ pub struct RigSpec {
     /// Diffusion length of D, as a fraction of the mesh diameter.
     #[serde(default = "default_leak_length")]
     pub leak_length: f64,
+    /// The diffusion time of D itself, in the mesh's units squared (fast_cody's
+    /// `1e-3` on its unit-height meshes), instead of (leak_length × diameter)².
+    pub leak_time: Option<f64>,
     /// false: play the rig alone (no secondary motion, nothing else is built).
     #[serde(default = "yes")]
     pub secondary: bool,
@@ -121,6 +124,11 @@ pub struct SubspaceSpec {
     /// POD: steps of the full-space run on this scene whose displacements are the snapshots
     /// (default: `solve.steps`).
     pub snapshot_steps: Option<usize>,
+    /// POD: training scenes on the same mesh (and rig) whose full-space runs are the snapshots,
+    /// instead of this scene's own run, so that the subspace is tested out of sample (relative
+    /// to this scene file; each runs for its own `solve.steps`).
+    #[serde(default)]
+    pub snapshot_scenes: Vec<PathBuf>,
 }
 
 fn default_clusters() -> usize {
@@ -555,6 +563,9 @@ impl SceneSpec {
             require_positive("rig.frame_dt", f)?;
         }
         require_positive("rig.leak_length", rig.leak_length)?;
+        if let Some(t) = rig.leak_time {
+            require_positive("rig.leak_time", t)?;
+        }
         for (i, b) in rig.bone.iter().enumerate() {
             let ctx = format!("rig.bone[{i}]");
             for d in 0..3 {
@@ -598,11 +609,12 @@ impl SceneSpec {
             && self
                 .subspace
                 .as_ref()
-                .is_some_and(|s| s.kind != SubspaceKind::Skinning)
+                .is_some_and(|s| !matches!(s.kind, SubspaceKind::Skinning | SubspaceKind::Pod))
         {
             return Err(Error::param(
                 "subspace.kind",
-                "a rig's secondary motion lives in rig-orthogonal skinning eigenmodes (kind = \"skinning\")",
+                "a rig's secondary motion lives in rig-orthogonal skinning eigenmodes \
+                 (kind = \"skinning\") or in POD of complementary motion (kind = \"pod\")",
             ));
         }
         Ok(())

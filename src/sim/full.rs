@@ -15,9 +15,10 @@
 //! on the constraint set, so the line search and the decrement work unchanged.
 
 use crate::error::{Error, Result};
+pub use crate::fem::MassKind;
 use crate::fem::{ElasticModel, ElementGeometry, EnergyModel, Lame, mass, stiffness_matrix};
 use crate::linalg::assembly::ElementMatrix;
-use crate::linalg::small::orthonormal_range;
+use crate::linalg::dense::orthonormal_range;
 use crate::linalg::{BlockMatrix, DofMap, Pattern, SparseCholesky};
 use crate::mesh::TetMesh;
 use crate::rig::{Animation, Rig};
@@ -25,13 +26,6 @@ use crate::subspace::{SkinningBasis, Subspace};
 use faer::Mat;
 use rayon::prelude::*;
 use std::sync::Arc;
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum MassKind {
-    Lumped,
-    Consistent,
-}
 
 #[derive(Debug, Clone, PartialEq)]
 pub struct SimConfig {
@@ -140,6 +134,8 @@ struct FullRig {
     constraint: Mat<f64>,
     animation: Animation,
     p: Vec<f64>,
+    /// J ṗ(0): the body's velocity at t = 0 before any secondary motion.
+    rig_velocity: Vec<f64>,
 }
 
 impl FullSpaceSim {
@@ -247,12 +243,15 @@ impl FullSpaceSim {
         }
         let p = rig.animation.coordinates_at(0.0)?;
         let b12 = jacobian.dim();
+        // range(D M J) from J's columns in the mesh's centred, scaled frame: the same span, of
+        // one size wherever the mesh sits and in any units (so the rank cut-off is relative).
+        let spanning = SkinningBasis::normalized(mesh.vertices.clone(), &rig.weights);
         let mut dmj = Mat::<f64>::zeros(3 * n, b12);
         let mut unit = vec![0.0; b12];
         for j in 0..b12 {
             unit.fill(0.0);
             unit[j] = 1.0;
-            let mj = self.mass_times(&jacobian.apply(&unit));
+            let mj = self.mass_times(&spanning.apply(&unit));
             for i in 0..3 * n {
                 dmj[(i, j)] = leak[i / 3] * mj[i];
             }
@@ -268,12 +267,15 @@ impl FullSpaceSim {
         for i in 0..self.x.len() {
             self.x[i] = self.rest[i] + ur[i];
         }
-        self.v.fill(0.0);
+        // The body starts moving with the rig (its secondary motion at rest).
+        let rig_velocity = jacobian.apply(&rig.animation.initial_velocity(self.config.dt)?);
+        self.v.copy_from_slice(&rig_velocity);
         self.rig = Some(FullRig {
             jacobian,
             constraint,
             animation: rig.animation.clone(),
             p,
+            rig_velocity,
         });
         Ok(())
     }
@@ -297,7 +299,8 @@ impl FullSpaceSim {
         &self.pattern.dofs
     }
 
-    /// Sets initial velocities (flat 3n); pinned vertices keep zero velocity.
+    /// Sets initial velocities (flat 3n); pinned vertices keep zero velocity. With a rig, `v`
+    /// is added to the rig's own velocity J ṗ(0).
     pub fn set_velocity(&mut self, v: &[f64]) -> Result<()> {
         if v.len() != self.v.len() || v.iter().any(|x| !x.is_finite()) {
             return Err(Error::param(
@@ -305,10 +308,15 @@ impl FullSpaceSim {
                 "must be finite, 3 per vertex",
             ));
         }
-        self.v.fill(0.0);
+        match &self.rig {
+            Some(rig) => self.v.copy_from_slice(&rig.rig_velocity),
+            None => self.v.fill(0.0),
+        }
         for &fv in &self.pattern.dofs.free_vertices {
             let i = 3 * fv as usize;
-            self.v[i..i + 3].copy_from_slice(&v[i..i + 3]);
+            for d in 0..3 {
+                self.v[i + d] += v[i + d];
+            }
         }
         Ok(())
     }
@@ -541,8 +549,9 @@ impl FullSpaceSim {
                 alpha *= 0.5;
                 stats.line_search_halvings += 1;
                 if alpha < 1e-12 {
-                    // No decrease possible at working precision: accept the current iterate.
-                    stats.converged = decrement <= 1e3 * self.config.newton_tol * first;
+                    // No decrease possible at working precision: the current iterate is kept,
+                    // and the step is reported unconverged (the decrement test was not met).
+                    stats.converged = false;
                     return Ok(stats);
                 }
             }
@@ -563,7 +572,7 @@ impl FullSpaceSim {
         let cols = c.ncols();
         let mut y = c.clone();
         chol.solve_columns_in_place(y.as_mut())?;
-        let s = crate::linalg::small::mul_seq(c.transpose(), y.as_ref());
+        let s = crate::linalg::dense::mul_seq(c.transpose(), y.as_ref());
         let ctd = Mat::<f64>::from_fn(cols, 1, |j, _| {
             c.col(j).iter().zip(dir.iter()).map(|(a, b)| a * b).sum()
         });
@@ -576,7 +585,7 @@ impl FullSpaceSim {
                 )
             })?
             .solve(&ctd);
-        let corr = crate::linalg::small::mul_seq(y.as_ref(), lambda.as_ref());
+        let corr = crate::linalg::dense::mul_seq(y.as_ref(), lambda.as_ref());
         dir.iter_mut()
             .zip(corr.col(0).iter())
             .for_each(|(d, c)| *d -= c);

@@ -11,7 +11,7 @@
 use crate::cubature::ClusterAverage;
 use crate::error::Result;
 use crate::fem::ElementGeometry;
-use crate::linalg::small::{gemv_seq, mul_seq};
+use crate::linalg::dense::{gemv_seq, mul_seq};
 use crate::mesh::TetMesh;
 use crate::subspace::Subspace;
 use faer::{Accum, Mat, MatMut, MatRef, Par};

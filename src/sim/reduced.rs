@@ -38,7 +38,8 @@ use crate::cubature::Clusters;
 use crate::error::{Error, Result};
 use crate::fem::operators::{arap_laplacian, vertex_mass_operator};
 use crate::fem::{ElementGeometry, Lame, mass};
-use crate::linalg::small::{gemv_seq, modal_coordinates, polar_rotation_near, signed_svd};
+use crate::linalg::dense::{gemv_seq, modal_coordinates};
+use crate::linalg::small::{polar_rotation_near, signed_svd};
 
 /// Relative eigenvalue of the reduced mass below which a direction counts as moving nothing
 /// (amplitude below 1e-4 of the basis's strongest direction). Kept, such directions make the
@@ -54,13 +55,28 @@ use rayon::prelude::*;
 use std::sync::Arc;
 use std::time::Instant;
 
+/// Fixed-point residuals below this fraction of ‖w‖ are roundoff: a step whose motion has
+/// stopped (so that its own change is ~0) converges there instead of never.
+const ROUNDOFF_FLOOR: f64 = 1e3 * f64::EPSILON;
+
+/// ‖w_{n+1} − w_n‖ in modal coordinates (the mass norm of the step's displacement change): the
+/// scale the stopping test is relative to. Relative to ‖w‖ instead, a large steady sag stopped
+/// early (its change is a small part of it) and motion near rest never converged.
+fn step_change(next: &[f64], prev: &[f64]) -> f64 {
+    next.iter()
+        .zip(prev)
+        .map(|(a, b)| (a - b) * (a - b))
+        .sum::<f64>()
+        .sqrt()
+}
+
 /// What one reduced step did.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct ReducedStepStats {
     pub iterations: usize,
     pub converged: bool,
-    /// ‖G(z) − z‖_M / ‖G(z)‖_M at the last iteration (for plain local-global: the relative
-    /// change of the displacement between iterates, in the mass norm).
+    /// ‖G(w) − w‖_M / ‖w_{n+1} − w_n‖_M at the last iteration: the fixed-point residual
+    /// relative to the step's own change of the displacement (mass norm).
     pub relative_change: f64,
 }
 
@@ -314,7 +330,7 @@ impl ReducedSim {
                     rig_laplacian: jacobian.project_vertex_operator(laplacian.as_ref()),
                     map,
                     offsets: vec![0.0; 9 * r],
-                    p_dot: vec![0.0; p0.len()],
+                    p_dot: rig.animation.initial_velocity(h)?,
                     p: p0,
                     animation: rig.animation.clone(),
                     jacobian,
@@ -489,11 +505,12 @@ impl ReducedSim {
                 )));
             }
             let f: Vec<f64> = g.iter().zip(&x).map(|(a, b)| a - b).collect();
-            let (res, size) = (norm(&f), norm(&g));
+            let res = norm(&f);
+            let (size, roundoff) = (step_change(&g, &self.w), ROUNDOFF_FLOOR * norm(&g));
             stats.iterations = it;
             stats.relative_change = if size > 0.0 { res / size } else { 0.0 };
             w.copy_from_slice(&g);
-            if res <= self.config.newton_tol * size {
+            if res <= self.config.newton_tol * size || res <= roundoff {
                 stats.converged = true;
                 break;
             }
@@ -513,8 +530,8 @@ impl ReducedSim {
             x = next;
         }
         if self.config.max_newton_iters == 1 {
-            let d: Vec<f64> = w.iter().zip(&self.w).map(|(a, b)| a - b).collect();
-            stats.converged = norm(&d) <= self.config.newton_tol * norm(&w);
+            // One global step with the previous rotations: nothing measured its residual.
+            stats.converged = false;
         }
         for i in 0..kw {
             self.w_dot[i] = (w[i] - self.w[i]) / h;

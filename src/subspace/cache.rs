@@ -33,6 +33,13 @@ impl Fnv {
     }
 }
 
+/// A stable 64-bit FNV-1a fingerprint of `bytes`, as 16 hex digits (keys of stored results).
+pub fn fingerprint(bytes: &[u8]) -> String {
+    let mut h = Fnv(0xcbf2_9ce4_8422_2325);
+    h.bytes(bytes);
+    format!("{:016x}", h.0)
+}
+
 /// The cache key of a mode computation.
 pub fn cache_key(mesh: &TetMesh, materials: &MaterialField, opts: &ModeOptions) -> String {
     let mut h = Fnv(0xcbf2_9ce4_8422_2325);
@@ -51,7 +58,7 @@ pub fn cache_key(mesh: &TetMesh, materials: &MaterialField, opts: &ModeOptions) 
     }
     h.u64(opts.kind as u64);
     h.u64(opts.count as u64);
-    if opts.mass == crate::sim::MassKind::Consistent {
+    if opts.mass == crate::fem::MassKind::Consistent {
         h.bytes(b"consistent mass");
     }
     if let Some(p) = &opts.pinned {

@@ -242,20 +242,84 @@ impl Subspace for DenseBasis {
     }
 }
 
+/// Where a skinning basis's affine maps act: X̄ = [(X − c)/s; 1]. The span of w ⊗ X̄ does not
+/// depend on (c, s), but its conditioning does: with raw coordinates a mesh far from the origin
+/// or in small units makes the constant and linear parts of X̄ nearly parallel, and the reduced
+/// matrices lose digits to that.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Frame {
+    pub center: [f64; 3],
+    /// 1/s.
+    pub inv_scale: f64,
+}
+
+impl Frame {
+    /// Raw coordinates (a rig's p is written in them).
+    pub const IDENTITY: Frame = Frame {
+        center: [0.0; 3],
+        inv_scale: 1.0,
+    };
+
+    /// Centred at the points' mean, scaled by their largest distance from it.
+    pub fn fit(points: &[[f64; 3]]) -> Self {
+        let n = points.len().max(1) as f64;
+        let center: [f64; 3] =
+            std::array::from_fn(|d| points.iter().map(|p| p[d]).sum::<f64>() / n);
+        let radius = points
+            .iter()
+            .map(|p| (0..3).map(|d| (p[d] - center[d]).powi(2)).sum::<f64>())
+            .fold(0.0f64, f64::max)
+            .sqrt();
+        Frame {
+            center,
+            inv_scale: if radius > 0.0 && radius.is_finite() {
+                1.0 / radius
+            } else {
+                1.0
+            },
+        }
+    }
+
+    /// [(X − c)/s; 1].
+    #[inline]
+    pub fn homogeneous(&self, p: [f64; 3]) -> [f64; 4] {
+        let s = self.inv_scale;
+        [
+            (p[0] - self.center[0]) * s,
+            (p[1] - self.center[1]) * s,
+            (p[2] - self.center[2]) * s,
+            1.0,
+        ]
+    }
+}
+
 /// Skinning-eigenmode subspace: per-vertex weights W (n × m) lifted by linear blend skinning,
-/// u_i = Σ_j w_ij T_j [X_i; 1] with T_j a 3×4 affine matrix: 12 DOFs per mode. Stores only W
-/// (row-major, so one vertex's weights are contiguous) and the rest positions; z holds the T_j
-/// column-major, T_j[r][c] = z[12 j + 3 c + r].
+/// u_i = Σ_j w_ij T_j X̄_i with T_j a 3×4 affine matrix acting on X̄ = [(X − c)/s; 1] (see
+/// [`Frame`]): 12 DOFs per mode. Stores only W (row-major, so one vertex's weights are
+/// contiguous) and the rest positions; z holds the T_j column-major, T_j[r][c] = z[12 j + 3 c + r].
 #[derive(Debug, Clone)]
 pub struct SkinningBasis {
     rest: Vec<[f64; 3]>,
     weights: Vec<f64>,
     modes: usize,
+    frame: Frame,
 }
 
 impl SkinningBasis {
-    /// `weights`: n × m, one row per rest vertex.
+    /// A basis whose modes act in the mesh's own centred, scaled frame ([`Frame::fit`]): what
+    /// eigenmode subspaces use.
+    pub fn normalized(rest: Vec<[f64; 3]>, weights: &Mat<f64>) -> Self {
+        let frame = Frame::fit(&rest);
+        Self::with_frame(rest, weights, frame)
+    }
+
+    /// `weights`: n × m, one row per rest vertex; raw coordinates X̄ = [X; 1] (a rig, whose p
+    /// are the bones' world transforms minus the identity).
     pub fn new(rest: Vec<[f64; 3]>, weights: &Mat<f64>) -> Self {
+        Self::with_frame(rest, weights, Frame::IDENTITY)
+    }
+
+    pub fn with_frame(rest: Vec<[f64; 3]>, weights: &Mat<f64>, frame: Frame) -> Self {
         assert_eq!(rest.len(), weights.nrows(), "one weight row per vertex");
         let m = weights.ncols();
         let mut w = vec![0.0; rest.len() * m];
@@ -268,7 +332,12 @@ impl SkinningBasis {
             rest,
             weights: w,
             modes: m,
+            frame,
         }
+    }
+
+    pub fn frame(&self) -> Frame {
+        self.frame
     }
 
     pub fn num_modes(&self) -> usize {
@@ -280,10 +349,10 @@ impl SkinningBasis {
         &self.weights[i * self.modes..(i + 1) * self.modes]
     }
 
-    /// [X_i; 1].
+    /// X̄_i = [(X_i − c)/s; 1].
+    #[inline]
     pub fn homogeneous(&self, i: usize) -> [f64; 4] {
-        let p = self.rest[i];
-        [p[0], p[1], p[2], 1.0]
+        self.frame.homogeneous(self.rest[i])
     }
 }
 

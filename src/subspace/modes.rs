@@ -3,14 +3,14 @@
 
 use super::{DenseBasis, SkinningBasis};
 use crate::error::{Error, Result};
+use crate::fem::MassKind;
 use crate::fem::{
     ElementGeometry, Lame, MaterialField, mass, stiffness_block_traces, stiffness_matrix,
 };
+use crate::linalg::dense::orthonormal_range;
 use crate::linalg::eigen::{EigenPairs, EigenProblem, Mass, polynomial_trial, smallest_eigenpairs};
 use crate::linalg::ordering::FillOrdering;
-use crate::linalg::small::orthonormal_range;
 use crate::linalg::{DofMap, Pattern};
-use crate::sim::MassKind;
 
 /// Singular values of the rig constraint below this fraction of the largest count as
 /// dependent.
@@ -76,9 +76,12 @@ impl RigOrthogonality {
         }
         let b = self.handle_weights.ncols();
         let mut c = Mat::<f64>::zeros(n, 10 * b);
+        // The quadratic monomials span the same space in any affine frame; in the mesh's centred,
+        // scaled one they are of one size, so the rank cut-off below is relative to geometry,
+        // not to where the mesh sits or its units.
+        let frame = crate::subspace::Frame::fit(&mesh.vertices);
         for i in 0..n {
-            let p = mesh.vertices[i];
-            let xh = [p[0], p[1], p[2], 1.0];
+            let xh = frame.homogeneous(mesh.vertices[i]);
             for k in 0..b {
                 let s = masses[i] * self.leak_weight[i] * self.handle_weights[(i, k)];
                 let mut col = 10 * k;
@@ -156,7 +159,7 @@ impl Modes {
 
     /// The skinning basis (weights = the scalar eigenvectors; zero at pinned vertices).
     pub fn skinning_basis(&self, mesh: &TetMesh) -> SkinningBasis {
-        SkinningBasis::new(
+        SkinningBasis::normalized(
             mesh.vertices.clone(),
             &self.vertex_weights(mesh.num_vertices()),
         )

@@ -10,17 +10,28 @@ pub fn load(text: &str) -> (romflex::scene::Scene, romflex::scene::Prepared) {
     (scene, prep)
 }
 
-/// `../shared/data/<rel>` if present; tests that need it print a skip note otherwise.
+/// Set (to anything but `0`) where `../shared/data` must be present, as in CI (`.ci/run`): a
+/// test that needs it then fails instead of skipping, so a missing data set cannot pass
+/// silently.
+pub const REQUIRE_SHARED_DATA: &str = "ROMFLEX_REQUIRE_SHARED_DATA";
+
+/// `../shared/data/<rel>` if present; tests that need it print a skip note otherwise, or fail
+/// when [`REQUIRE_SHARED_DATA`] is set.
 pub fn shared_data(rel: &str) -> Option<PathBuf> {
     let p = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
         .join("../shared/data")
         .join(rel);
     if p.exists() {
-        Some(p)
-    } else {
-        eprintln!("SKIP: {} not present", p.display());
-        None
+        return Some(p);
     }
+    let required = std::env::var(REQUIRE_SHARED_DATA).is_ok_and(|v| v != "0");
+    assert!(
+        !required,
+        "{} not present, and {REQUIRE_SHARED_DATA} says it must be",
+        p.display()
+    );
+    eprintln!("SKIP: {} not present", p.display());
+    None
 }
 
 /// The crate's deterministic SplitMix64 with the state as a plain seed, so tests are
