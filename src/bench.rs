@@ -158,6 +158,9 @@ pub struct SweepReport {
     /// Reference steps whose Newton solve did not meet its tolerance: errors measured against
     /// such a reference are measured against an approximation.
     pub reference_unconverged_steps: usize,
+    /// Seconds of the full-space runs POD trained on (`subspace.snapshot_scenes`; 0 without):
+    /// an offline cost, not in any run's `precompute_s`.
+    pub pod_training_s: f64,
 }
 
 fn median_ms(mut v: Vec<f64>) -> f64 {
@@ -308,6 +311,7 @@ pub fn sweep(
     tight.solve.max_iters = BUDGET_MAX_ITERS;
     let mut runs = Vec::new();
     let mut training: Option<Mat<f64>> = None;
+    let mut pod_training_s = 0.0;
     for (&kind, &dim) in kinds.iter().flat_map(|k| modes.iter().map(move |m| (k, m))) {
         let m = match (compare, kind) {
             (_, SubspaceKind::Neural) => 0,
@@ -319,11 +323,9 @@ pub fn sweep(
         // else the reference itself (in sample: a best case).
         if kind == SubspaceKind::Pod && training.is_none() && !sub.snapshot_scenes.is_empty() {
             progress("POD training runs");
-            training = Some(training_snapshots(
-                &prep,
-                &sub.snapshot_scenes,
-                cache.as_deref(),
-            )?);
+            let runs = training_snapshots(&prep, &sub.snapshot_scenes, cache.as_deref())?;
+            pod_training_s = runs.seconds;
+            training = Some(runs.frames);
         }
         let snapshots = training.as_ref().unwrap_or(full);
         let built = build_subspace(
@@ -403,6 +405,7 @@ pub fn sweep(
         full_ms_per_step: median_ms(reference.step_seconds),
         full_precompute_s: reference.setup_s,
         reference_unconverged_steps: reference.unconverged_steps,
+        pod_training_s,
     })
 }
 

@@ -901,3 +901,42 @@ fn leak_time_sets_the_diffusion_of_the_momentum_leak() {
     .unwrap_err();
     assert!(err.to_string().contains("leak_time"), "{err}");
 }
+
+#[test]
+fn quadruped_scene_runs_with_its_five_bones() {
+    // The second rig of the benchmarks (data/quadruped, generated mesh: no shared data): five
+    // bones, thin legs, every reduced step converged and rig-orthogonal.
+    let scene =
+        Scene::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("data/quadruped/trot.toml"))
+            .unwrap();
+    let prep = prepare(&scene).unwrap();
+    assert_eq!(prep.rig.as_ref().unwrap().rig.num_bones(), 5);
+    assert_eq!(
+        (prep.mesh.num_vertices(), prep.mesh.num_tets()),
+        (1443, 5568)
+    );
+    let (mut sim, _) = romflex::run::build_simulator(&scene, &prep).unwrap();
+    for _ in 0..30 {
+        let st = sim.step(romflex::scene::SolveKind::Dynamic).unwrap();
+        assert!(st.converged, "{st:?}");
+    }
+    let u = sim.secondary_displacement();
+    assert!(norm(&u) > 1e-3, "the legs lag the rig");
+    assert!(orthogonality_defect(&prep, &u) <= 1e-10);
+    // Its exercise scenes are POD's training runs: same mesh and rig.
+    for ex in ["exercise_1.toml", "exercise_2.toml"] {
+        let other = prepare(
+            &Scene::load(
+                &Path::new(env!("CARGO_MANIFEST_DIR"))
+                    .join("data/quadruped")
+                    .join(ex),
+            )
+            .unwrap(),
+        )
+        .unwrap();
+        assert_eq!(
+            other.rig.unwrap().rig.weights,
+            prep.rig.as_ref().unwrap().rig.weights
+        );
+    }
+}

@@ -276,7 +276,7 @@ pub fn build_subspace(
         let snaps = match snapshots {
             Some(s) => s,
             None if !training.is_empty() => {
-                owned = training_snapshots(prep, training, cache)?;
+                owned = training_snapshots(prep, training, cache)?.frames;
                 &owned
             }
             None => {
@@ -305,8 +305,9 @@ pub fn training_snapshots(
     prep: &Prepared,
     scenes: &[PathBuf],
     cache: Option<&Path>,
-) -> Result<Mat<f64>> {
+) -> Result<TrainingRuns> {
     let mut runs = Vec::with_capacity(scenes.len());
+    let mut seconds = 0.0;
     for path in scenes {
         let scene = super::Scene::load(path)?;
         let other = super::prepare(&scene)?;
@@ -332,6 +333,7 @@ pub fn training_snapshots(
             scene.spec.solve.steps,
             stored.as_deref(),
         )?;
+        seconds += run.setup_s + run.step_seconds.iter().sum::<f64>();
         runs.push(run.frames);
     }
     let total = runs.iter().map(|r| r.ncols()).sum();
@@ -341,7 +343,14 @@ pub fn training_snapshots(
         frames.as_mut().subcols_mut(at, r.ncols()).copy_from(r);
         at += r.ncols();
     }
-    Ok(frames)
+    Ok(TrainingRuns { frames, seconds })
+}
+
+/// POD's training snapshots and what their full-space runs cost (as run, also when read back
+/// from the cache): an offline cost, like training a neural field, not part of a precompute.
+pub struct TrainingRuns {
+    pub frames: Mat<f64>,
+    pub seconds: f64,
 }
 
 /// The scene's trained field on its mesh; `modes`, when given (≠ 0), must be the field's k.
