@@ -54,6 +54,59 @@ gravity = [0.0, 0.0, 0.0]
     )
 }
 
+/// The scene's rig-orthogonal skinning subspace with `modes` modes.
+fn skinning(
+    prep: &Prepared,
+    spec: &romflex::scene::SceneSpec,
+    modes: usize,
+) -> romflex::scene::reduced::BuiltSubspace {
+    romflex::scene::reduced::build_subspace(
+        prep,
+        spec,
+        romflex::scene::SubspaceKind::Skinning,
+        modes,
+        None,
+        None,
+        0,
+    )
+    .unwrap()
+}
+
+/// A coarse bar whose two bones follow the same keys `bone` (its `pivot` and `key` lines): the
+/// rig moves it rigidly. No momentum leak (D = I), 40 steps solved to 1e-12.
+fn rigid_rig_bar(bone: &str) -> String {
+    format!(
+        r#"
+[mesh]
+box = {{ size = [1.0, 0.25, 0.25], cells = [8, 2, 2] }}
+[material]
+model = "arap"
+youngs = 2e4
+poisson = 0.0
+density = 1000.0
+[rig]
+leak = false
+[[rig.bone]]
+region = {{ min = [0.0, 0.0, 0.0], max = [0.2, 0.25, 0.25] }}
+{bone}
+[[rig.bone]]
+region = {{ min = [0.8, 0.0, 0.0], max = [1.0, 0.25, 0.25] }}
+{bone}
+[solve]
+dt = 0.01
+steps = 40
+gravity = [0.0, 0.0, 0.0]
+max_iters = 100
+tol = 1e-12
+integrator = "reduced"
+[subspace]
+kind = "skinning"
+modes = 6
+clusters = 20
+"#
+    )
+}
+
 /// Columns spanning {u : Cᵀu = 0}: the whole complementary space.
 fn complement(c: &Mat<f64>) -> DenseBasis {
     let n = c.nrows();
@@ -175,16 +228,7 @@ fn secondary_motion_stays_rig_orthogonal_at_every_frame() {
             "integrator = \"reduced\"\n[subspace]\nkind = \"skinning\"\nmodes = 8\nclusters = 30",
         );
         let (scene, prep) = load(&text);
-        let built = romflex::scene::reduced::build_subspace(
-            &prep,
-            &scene.spec,
-            romflex::scene::SubspaceKind::Skinning,
-            8,
-            None,
-            None,
-            0,
-        )
-        .unwrap();
+        let built = skinning(&prep, &scene.spec, 8);
         let clusters = romflex::scene::reduced::build_clusters(&prep, &built, 30, 0).unwrap();
         let mut red = prep
             .reduced_sim(&scene.spec, built.basis, &clusters)
@@ -208,37 +252,10 @@ fn secondary_motion_stays_rig_orthogonal_at_every_frame() {
 fn rigid_rig_motion_makes_no_secondary_motion() {
     // Both bones turn and move together: the rig motion is rigid, ARAP has no strain, and with
     // D = I no rig momentum reaches the secondary motion.
-    let text = r#"
-[mesh]
-box = { size = [1.0, 0.25, 0.25], cells = [8, 2, 2] }
-[material]
-model = "arap"
-youngs = 2e4
-poisson = 0.0
-density = 1000.0
-[rig]
-leak = false
-[[rig.bone]]
-region = { min = [0.0, 0.0, 0.0], max = [0.2, 0.25, 0.25] }
-pivot = [0.5, 0.1, 0.1]
-key = [{ time = 0.0 }, { time = 0.3, rotation = [0.3, -1.2, 0.5], translation = [0.2, 0.0, -0.4] }]
-[[rig.bone]]
-region = { min = [0.8, 0.0, 0.0], max = [1.0, 0.25, 0.25] }
-pivot = [0.5, 0.1, 0.1]
-key = [{ time = 0.0 }, { time = 0.3, rotation = [0.3, -1.2, 0.5], translation = [0.2, 0.0, -0.4] }]
-[solve]
-dt = 0.01
-steps = 40
-gravity = [0.0, 0.0, 0.0]
-max_iters = 100
-tol = 1e-12
-integrator = "reduced"
-[subspace]
-kind = "skinning"
-modes = 6
-clusters = 20
-"#;
-    let (scene, prep) = load(text);
+    let text = rigid_rig_bar(
+        "pivot = [0.5, 0.1, 0.1]\nkey = [{ time = 0.0 }, { time = 0.3, rotation = [0.3, -1.2, 0.5], translation = [0.2, 0.0, -0.4] }]",
+    );
+    let (scene, prep) = load(&text);
     let (sim, _) = romflex::run::build_simulator(&scene, &prep).unwrap();
     let mut red = sim;
     let mut full = prep.full_space_sim(&scene.spec).unwrap();
@@ -626,28 +643,10 @@ fn motion_does_not_depend_on_where_the_scene_sits_or_its_units() {
     let scene = Scene::from_str(&reduced, Path::new("t.toml")).unwrap();
     let spec = &scene.spec;
     let base = prepare(&scene).unwrap();
-    let built = romflex::scene::reduced::build_subspace(
-        &base,
-        spec,
-        romflex::scene::SubspaceKind::Skinning,
-        6,
-        None,
-        None,
-        0,
-    )
-    .unwrap();
+    let built = skinning(&base, spec, 6);
     let clusters = romflex::scene::reduced::build_clusters(&base, &built, 30, 0).unwrap();
     let run = |prep: &Prepared, units: f64| -> (Vec<f64>, Vec<f64>) {
-        let b = romflex::scene::reduced::build_subspace(
-            prep,
-            spec,
-            romflex::scene::SubspaceKind::Skinning,
-            6,
-            None,
-            None,
-            0,
-        )
-        .unwrap();
+        let b = skinning(prep, spec, 6);
         let mut red = prep.reduced_sim(spec, b.basis.clone(), &clusters).unwrap();
         let mut full = prep.full_space_sim(spec).unwrap();
         let (mut ur, mut uf) = (Vec::new(), Vec::new());
@@ -735,48 +734,12 @@ fn a_moving_rig_gives_the_body_its_velocity_at_the_start() {
     // A rig translating at constant speed from t = 0: the body moves with it from the first
     // step on, with no secondary motion (ṗ(0) from the animation, not 0: before, the first step
     // took an impulse that set the body jiggling).
-    let text = r#"
-[mesh]
-box = { size = [1.0, 0.25, 0.25], cells = [8, 2, 2] }
-[material]
-model = "arap"
-youngs = 2e4
-poisson = 0.0
-density = 1000.0
-[rig]
-leak = false
-[[rig.bone]]
-region = { min = [0.0, 0.0, 0.0], max = [0.2, 0.25, 0.25] }
-key = [{ time = 0.0 }, { time = 1.0, translation = [0.5, 0.0, 0.0] }]
-[[rig.bone]]
-region = { min = [0.8, 0.0, 0.0], max = [1.0, 0.25, 0.25] }
-key = [{ time = 0.0 }, { time = 1.0, translation = [0.5, 0.0, 0.0] }]
-[solve]
-dt = 0.01
-steps = 20
-gravity = [0.0, 0.0, 0.0]
-max_iters = 100
-tol = 1e-12
-integrator = "reduced"
-[subspace]
-kind = "skinning"
-modes = 4
-clusters = 10
-"#;
-    let scene = Scene::from_str(text, Path::new("t.toml")).unwrap();
-    let prep = prepare(&scene).unwrap();
+    let text =
+        rigid_rig_bar("key = [{ time = 0.0 }, { time = 1.0, translation = [0.5, 0.0, 0.0] }]");
+    let (scene, prep) = load(&text);
     let mut full = prep.full_space_sim(&scene.spec).unwrap();
-    let built = romflex::scene::reduced::build_subspace(
-        &prep,
-        &scene.spec,
-        romflex::scene::SubspaceKind::Skinning,
-        4,
-        None,
-        None,
-        0,
-    )
-    .unwrap();
-    let cl = romflex::scene::reduced::build_clusters(&prep, &built, 10, 0).unwrap();
+    let built = skinning(&prep, &scene.spec, 6);
+    let cl = romflex::scene::reduced::build_clusters(&prep, &built, 20, 0).unwrap();
     let mut red = prep
         .reduced_sim(&scene.spec, built.basis.clone(), &cl)
         .unwrap();
