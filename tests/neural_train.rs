@@ -199,10 +199,13 @@ fn neural_field_rivals_pod_and_beats_it_on_other_meshes() {
         "neural {e_neural:e} vs POD {e_pod:e}"
     );
 
-    // Other meshes of the shape: the field is evaluated there; POD is interpolated.
-    for (name, text) in [
-        ("finer remesh", scene(FINE, "", HELD_OUT)),
-        ("slot cut", scene(FINE, SLOT, HELD_OUT)),
+    // Other meshes of the shape: the field is evaluated there; POD is interpolated. Beside the
+    // comparison (a thin margin: 3.6e-3 vs 4.1e-3 and 1.07e-2 vs 1.11e-2 in projection on
+    // 2026-12-15, with deterministic training), absolute bounds at about twice the measured
+    // neural errors, projection and reduced run against the full-space run.
+    for (name, text, bounds) in [
+        ("finer remesh", scene(FINE, "", HELD_OUT), (7e-3, 5.5e-2)),
+        ("slot cut", scene(FINE, SLOT, HELD_OUT), (2.2e-2, 6e-2)),
     ] {
         let (m, truth) = frames(&text);
         let pinned = pinned_of(&m);
@@ -233,6 +236,10 @@ fn neural_field_rivals_pod_and_beats_it_on_other_meshes() {
         assert!(
             sim_neural < sim_pod,
             "{name}: reduced runs off by {sim_neural:e} (neural) vs {sim_pod:e} (POD)"
+        );
+        assert!(
+            e_neural < bounds.0 && sim_neural < bounds.1,
+            "{name}: neural projection {e_neural:e}, reduced run {sim_neural:e}, bounds {bounds:?}"
         );
     }
 }
@@ -330,10 +337,19 @@ loss_plot = "out/loss.png"
     let b: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
     let runs = b["runs"].as_array().unwrap();
     assert_eq!(runs.len(), 3);
-    for (run, kind) in runs.iter().zip(["neural", "pod", "skinning"]) {
+    // Bounds at about 2.5× what was measured on 2026-12-15 against the full-space run (neural
+    // 0.080, POD 0.031, skinning 0.143; training is deterministic). POD here is built from the
+    // reference itself, and says so.
+    for ((run, kind), bound) in runs
+        .iter()
+        .zip(["neural", "pod", "skinning"])
+        .zip([0.2, 0.08, 0.35])
+    {
         assert_eq!(run["kind"], kind);
         assert_eq!(run["dim"], 12, "{run}");
-        assert!(run["trajectory_rel_error"].as_f64().unwrap().is_finite());
+        assert_eq!(run["in_sample"], kind == "pod", "{run}");
+        let e = run["trajectory_rel_error"].as_f64().unwrap();
+        assert!(e < bound, "{kind}: trajectory error {e} (bound {bound})");
     }
     // Bad config: both a dataset and scenes.
     std::fs::write(

@@ -88,7 +88,14 @@ fn training_lowers_the_loss_deterministically() {
         last < first / 100.0,
         "loss fell only from {first:e} to {last:e}"
     );
-    assert!(a.samples_per_second > 0.0);
+    // Throughput counts every point-frame pair of every epoch once (the minibatches tile them).
+    let pairs = 300.0 * (set.points.len() * set.frames.len()) as f64;
+    assert!(
+        (a.samples_per_second * a.seconds - pairs).abs() <= 1e-9 * pairs,
+        "{} pairs/s over {} s for {pairs} pairs",
+        a.samples_per_second,
+        a.seconds
+    );
     let b = train(
         &set,
         &field(),
