@@ -37,7 +37,7 @@ fn main() {
     let geom = Arc::new(ElementGeometry::new(&mesh).unwrap());
     let geom_s = t.elapsed().as_secs_f64();
     let t = Instant::now();
-    let pattern = Pattern::new(&mesh, DofMap::all_free(mesh.num_vertices()));
+    let pattern = Pattern::new(&mesh.tets, DofMap::all_free(mesh.num_vertices()));
     // The 3n × 3n structure is built on first use; a usable K needs it, so it is timed here.
     std::hint::black_box(pattern.symbolic().row_idx().len());
     let pattern_s = t.elapsed().as_secs_f64();

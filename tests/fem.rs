@@ -43,7 +43,7 @@ struct Setup {
 fn setup(cells: [usize; 3]) -> Setup {
     let mesh = jittered_box(cells);
     let geom = Arc::new(ElementGeometry::new(&mesh).unwrap());
-    let pattern = Pattern::new(&mesh, DofMap::all_free(mesh.num_vertices()));
+    let pattern = Pattern::new(&mesh.tets, DofMap::all_free(mesh.num_vertices()));
     Setup {
         mesh,
         geom,

@@ -32,7 +32,7 @@ fn nested_dissection_factors_solve_like_amd_with_less_fill() {
         mesh.num_tets(),
     );
     let geom = Arc::new(ElementGeometry::new(&mesh).unwrap());
-    let pattern = Pattern::new(&mesh, DofMap::all_free(n));
+    let pattern = Pattern::new(&mesh.tets, DofMap::all_free(n));
     let masses = mass::lumped_vertex_masses(&mesh, &geom, &mats.density());
 
     // Vertex level: H_w + M.
@@ -110,6 +110,6 @@ fn nested_dissection_factors_solve_like_amd_with_less_fill() {
 #[test]
 fn small_problems_keep_amd() {
     let mesh = generate::box_mesh([1.0, 1.0, 1.0], [4, 4, 4]).unwrap();
-    let pattern = Pattern::new(&mesh, DofMap::all_free(mesh.num_vertices()));
+    let pattern = Pattern::new(&mesh.tets, DofMap::all_free(mesh.num_vertices()));
     assert!(pattern.fill_ordering(3).unwrap().is_none());
 }

@@ -108,7 +108,7 @@ fn check_against_dense_with(
     // The same operators, densely.
     let geom = std::sync::Arc::new(romflex::fem::ElementGeometry::new(mesh).unwrap());
     let masses = romflex::fem::mass::lumped_vertex_masses(mesh, &geom, &mats.density());
-    let pattern = romflex::linalg::Pattern::new(mesh, modes.dofs.clone());
+    let pattern = romflex::linalg::Pattern::new(&mesh.tets, modes.dofs.clone());
     let k = romflex::fem::stiffness_matrix(mesh, geom.clone(), mats.lame(), &pattern);
     let lumped: Vec<f64> = match kind {
         ModeKind::Displacement => modes
@@ -624,7 +624,8 @@ fn rig_orthogonal_skinning_modes_satisfy_the_constraint_and_match_dense() {
         assert!(ratio <= 1e-12, "‖JᵀMDB‖ / (‖JᵀMD‖‖B‖) = {ratio:e}");
 
         // Dense truth: eigenvalues of P M^{-1/2} H M^{-1/2} P, P projecting out M^{-1/2} C.
-        let pattern = romflex::linalg::Pattern::new(&mesh, romflex::linalg::DofMap::all_free(n));
+        let pattern =
+            romflex::linalg::Pattern::new(&mesh.tets, romflex::linalg::DofMap::all_free(n));
         let h = romflex::fem::stiffness_matrix(
             &mesh,
             std::sync::Arc::new(geom.clone()),

@@ -15,7 +15,7 @@ fn assemble_scalar(
     mesh: &TetMesh,
     element: impl Fn(usize) -> [[f64; 4]; 4] + Sync,
 ) -> SparseColMat<usize, f64> {
-    Pattern::new(mesh, DofMap::all_free(mesh.num_vertices()))
+    Pattern::new(&mesh.tets, DofMap::all_free(mesh.num_vertices()))
         .assemble_scalar(mesh.num_tets(), element)
 }
 

@@ -12,7 +12,6 @@
 
 use super::ordering::{FillOrdering, nested_dissection, use_nested_dissection};
 use crate::error::Result;
-use crate::mesh::TetMesh;
 use faer::sparse::{SparseColMatRef, SymbolicSparseColMat};
 use nalgebra::{SMatrix, SVector};
 use rayon::prelude::*;
@@ -106,11 +105,12 @@ struct DofStructure {
 }
 
 impl Pattern {
-    pub fn new(mesh: &TetMesh, dofs: DofMap) -> Arc<Self> {
+    /// The pattern of a tet connectivity (corner indices into `dofs`' vertices): all it needs
+    /// of a mesh, so operators on other cell sets (a submesh, cubature tets) can have one too.
+    pub fn new(tets: &[[u32; 4]], dofs: DofMap) -> Arc<Self> {
         let nf = dofs.num_free();
         // Tets with corners renumbered to free indices (u32::MAX for pinned corners).
-        let free_tets: Vec<[u32; 4]> = mesh
-            .tets
+        let free_tets: Vec<[u32; 4]> = tets
             .par_iter()
             .map(|t| t.map(|v| dofs.free_index[v as usize]))
             .collect();

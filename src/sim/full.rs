@@ -165,7 +165,7 @@ impl FullSpaceSim {
                 "every vertex is pinned: nothing to simulate",
             ));
         }
-        let pattern = Pattern::new(mesh, dofs);
+        let pattern = Pattern::new(&mesh.tets, dofs);
         let vertex_mass = mass::lumped_vertex_masses(mesh, &geometry, density);
         let inertia = match config.mass {
             MassKind::Lumped => Inertia::Lumped(vertex_mass.clone()),

@@ -255,7 +255,7 @@ pub fn compute_modes(
         Some(p) => DofMap::from_pinned(p),
         None => DofMap::all_free(n),
     };
-    let pattern = Pattern::new(mesh, dofs.clone());
+    let pattern = Pattern::new(&mesh.tets, dofs.clone());
     let free_rest: Vec<[f64; 3]> = dofs
         .free_vertices
         .iter()
