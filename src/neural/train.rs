@@ -2,7 +2,7 @@
 //! integrator, or read from a dataset), then LiCROM training in burn, then the model file, a
 //! loss-curve PNG and a report.
 
-use super::snapshots::{Sequence, SnapshotSet};
+use super::snapshots::SnapshotSet;
 use crate::error::{Error, Result};
 use crate::fem::{ElementGeometry, mass};
 use crate::scene::reduced::full_space_run;
@@ -138,21 +138,13 @@ impl TrainJob {
             }
             let steps = scene.spec.solve.steps;
             let run = full_space_run(&prep, &scene.spec, steps)?;
-            let dt = scene.spec.solve.dt;
-            let keep: Vec<usize> = (0..steps).filter(|s| (s + 1) % data.every == 0).collect();
-            set.sequences.push(Sequence {
-                name: path
-                    .file_stem()
-                    .and_then(|s| s.to_str())
-                    .unwrap_or("scene")
-                    .to_string(),
-                points: prep.mesh.vertices.clone(),
-                times: keep.iter().map(|&s| (s + 1) as f64 * dt).collect(),
-                frames: keep
-                    .iter()
-                    .map(|&s| run.frames.col(s).iter().copied().collect())
-                    .collect(),
-            });
+            let name = path.file_stem().and_then(|s| s.to_str()).unwrap_or("scene");
+            set.sequences.push(run.to_sequence(
+                name,
+                &prep.mesh.vertices,
+                scene.spec.solve.dt,
+                data.every,
+            ));
         }
         set.validate(&self.file.display().to_string())?;
         if let Some(out) = &data.save_dataset {

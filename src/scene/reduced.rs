@@ -36,6 +36,25 @@ pub struct FullRun {
     pub unconverged_steps: usize,
 }
 
+impl FullRun {
+    /// The run as a snapshot sequence over the mesh's rest `points`, keeping every `every`-th
+    /// frame (frame s is at time (s + 1)·dt): how runs are stored and trained on.
+    pub fn to_sequence(&self, name: &str, points: &[[f64; 3]], dt: f64, every: usize) -> Sequence {
+        let keep: Vec<usize> = (0..self.frames.ncols())
+            .filter(|s| (s + 1) % every.max(1) == 0)
+            .collect();
+        Sequence {
+            name: name.to_string(),
+            points: points.to_vec(),
+            times: keep.iter().map(|&s| (s + 1) as f64 * dt).collect(),
+            frames: keep
+                .iter()
+                .map(|&s| self.frames.col(s).iter().copied().collect())
+                .collect(),
+        }
+    }
+}
+
 /// Runs the scene's full-space integrator for `steps` steps, keeping every displacement: the
 /// snapshots of POD and the reference of error measurements.
 pub fn full_space_run(prep: &Prepared, spec: &SceneSpec, steps: usize) -> Result<FullRun> {
@@ -65,9 +84,9 @@ pub fn full_space_run(prep: &Prepared, spec: &SceneSpec, steps: usize) -> Result
 
 /// [`full_space_run`], stored in `cache` (a native snapshot file, with a JSON sidecar
 /// `<cache>.json` holding the run's key, step times and convergence) and read back from it
-/// when the key matches: the key hashes everything that determines the run (the scene without
-/// its subspace and output sections, the mesh's vertices and tets, the step count), so a
-/// changed scene runs again instead of being compared against a stale reference.
+/// when the key matches: the key hashes what determines the run by content
+/// ([`reference_key`]), so a changed scene runs again instead of being compared against a
+/// stale reference.
 pub fn full_space_run_cached(
     prep: &Prepared,
     spec: &SceneSpec,
@@ -83,16 +102,8 @@ pub fn full_space_run_cached(
         return Ok(run);
     }
     let run = full_space_run(prep, spec, steps)?;
-    let dt = spec.solve.dt;
     let set = SnapshotSet {
-        sequences: vec![Sequence {
-            name: "reference".into(),
-            points: prep.mesh.vertices.clone(),
-            times: (1..=steps).map(|s| s as f64 * dt).collect(),
-            frames: (0..steps)
-                .map(|s| run.frames.col(s).iter().copied().collect())
-                .collect(),
-        }],
+        sequences: vec![run.to_sequence("reference", &prep.mesh.vertices, spec.solve.dt, 1)],
     };
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
