@@ -58,7 +58,7 @@ fn steps_ms(scene: &Scene, kind: SubspaceKind) -> (f64, f64, f64) {
     let sub = build_subspace(&prep, &scene.spec, kind, K, None, None, 0).unwrap();
     let cl = build_clusters(&prep, &sub, 100, 0).unwrap();
     let mut sim = prep
-        .reduced_sim(&scene.spec, sub.basis.clone(), &cl)
+        .reduced_sim(sub.basis.clone(), &cl, scene.spec.sim_config())
         .unwrap();
     let pre = t.elapsed().as_secs_f64();
     let mut times = Vec::new();

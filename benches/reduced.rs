@@ -89,7 +89,7 @@ fn run_fish(label: &str, mut scene: Scene) {
     let clusters_s = t2.elapsed().as_secs_f64();
     let t3 = Instant::now();
     let mut sim = prep
-        .reduced_sim(&scene.spec, sub.basis.clone(), &clusters)
+        .reduced_sim(sub.basis.clone(), &clusters, scene.spec.sim_config())
         .unwrap();
     let matrices_s = t3.elapsed().as_secs_f64();
     let rig_s = prep.rig.as_ref().map_or(0.0, |r| r.seconds);

@@ -90,14 +90,14 @@ struct ReducedRun {
 }
 
 fn run_reduced(
-    prep: &crate::scene::Prepared,
+    prep: &crate::body::Body,
     spec: &crate::scene::SceneSpec,
     built: &crate::scene::reduced::BuiltSubspace,
     clusters: &Clusters,
     steps: usize,
 ) -> Result<ReducedRun> {
     let t = Instant::now();
-    let mut sim = prep.reduced_sim(spec, built.basis.clone(), clusters)?;
+    let mut sim = prep.reduced_sim(built.basis.clone(), clusters, spec.sim_config())?;
     let setup_s = t.elapsed().as_secs_f64();
     let mut frames = Mat::<f64>::zeros(3 * prep.mesh.num_vertices(), steps);
     let mut step_seconds = Vec::with_capacity(steps);

@@ -2,9 +2,11 @@
 //!
 //! This crate holds meshes and their I/O ([`mesh`]), linear FEM ([`fem`]), block-sparse
 //! assembly and solvers ([`linalg`]), the full-space reference integrator ([`sim`]) and the
-//! scene description that drives them ([`scene`]).
+//! scene description that drives them ([`scene`]). [`body`] builds every stage from plain
+//! arrays (the API scenes and the Python package are clients of).
 
 pub mod bench;
+pub mod body;
 pub mod cubature;
 pub mod error;
 pub mod fem;

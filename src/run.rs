@@ -1,11 +1,12 @@
 //! Runs a scene with the integrator it names (full-space reference or reduced), writing frames
 //! and timing each phase.
 
+use crate::body::Body;
 use crate::error::{Error, Result};
 use crate::output::FrameWriter;
 use crate::rig::playback::RigPlayback;
 use crate::scene::reduced::{build_clusters, build_subspace};
-use crate::scene::{Integrator, Prepared, Scene, SceneSpec, SolveKind, prepare};
+use crate::scene::{Integrator, Scene, SceneSpec, SolveKind, prepare};
 use crate::sim::{FullSpaceSim, ReducedSim};
 use serde::Serialize;
 use std::borrow::Cow;
@@ -153,10 +154,7 @@ impl Simulator {
 
 /// Builds the simulator the scene asks for: the full-space one, or the subspace, clusters and
 /// reduced one (nothing of the other is built).
-pub fn build_simulator(
-    scene: &Scene,
-    prep: &Prepared,
-) -> Result<(Simulator, Option<SubspaceReport>)> {
+pub fn build_simulator(scene: &Scene, prep: &Body) -> Result<(Simulator, Option<SubspaceReport>)> {
     let spec: &SceneSpec = &scene.spec;
     if spec.rig_only() {
         let rig = prep.rig.as_ref().expect("prepared: the scene has a rig");
@@ -164,7 +162,10 @@ pub fn build_simulator(
         return Ok((Simulator::Rig(Box::new(sim)), None));
     }
     match spec.solve.integrator {
-        Integrator::Full => Ok((Simulator::Full(Box::new(prep.full_space_sim(spec)?)), None)),
+        Integrator::Full => Ok((
+            Simulator::Full(Box::new(prep.full_space_sim(spec.sim_config())?)),
+            None,
+        )),
         Integrator::Reduced => {
             let sub = spec
                 .subspace
@@ -184,7 +185,7 @@ pub fn build_simulator(
             let clusters = build_clusters(prep, &built, sub.clusters, sub.seed)?;
             let clusters_s = t.elapsed().as_secs_f64();
             let t = Instant::now();
-            let sim = prep.reduced_sim(spec, built.basis.clone(), &clusters)?;
+            let sim = prep.reduced_sim(built.basis.clone(), &clusters, spec.sim_config())?;
             let report = SubspaceReport {
                 kind: sub.kind,
                 dim: sim.dim(),

@@ -27,7 +27,7 @@ gravity = [0.0, 0.0, -9.81]
     );
     let scene = Scene::from_str(&text, Path::new("cantilever.toml")).unwrap();
     let prep = romflex::scene::prepare(&scene).unwrap();
-    let mut sim = prep.full_space_sim(&scene.spec).unwrap();
+    let mut sim = prep.full_space_sim(scene.spec.sim_config()).unwrap();
     let stats = sim.solve_static().unwrap();
     assert!(stats.converged, "{stats:?}");
     let u = sim.displacement();

@@ -8,10 +8,10 @@ use romflex::scene::{Scene, prepare};
 use romflex::sim::FullSpaceSim;
 use std::path::Path;
 
-fn sim_from(text: &str) -> (FullSpaceSim, romflex::scene::Prepared) {
+fn sim_from(text: &str) -> (FullSpaceSim, romflex::body::Body) {
     let scene = Scene::from_str(text, Path::new("test.toml")).unwrap();
     let prep = prepare(&scene).unwrap();
-    let sim = prep.full_space_sim(&scene.spec).unwrap();
+    let sim = prep.full_space_sim(scene.spec.sim_config()).unwrap();
     (sim, prep)
 }
 

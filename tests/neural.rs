@@ -71,7 +71,7 @@ dt = 0.01
 steps = 10
 "#;
 
-fn dof_mass(prep: &romflex::scene::Prepared) -> Vec<f64> {
+fn dof_mass(prep: &romflex::body::Body) -> Vec<f64> {
     let geom = romflex::fem::ElementGeometry::new(&prep.mesh).unwrap();
     romflex::fem::mass::lumped_vertex_masses(&prep.mesh, &geom, &prep.materials.density())
         .iter()

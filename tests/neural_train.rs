@@ -57,7 +57,7 @@ const FINE: &str = "[18, 5, 5]";
 const SLOT: &str = "carve = [{ min = [0.4, -1.0, 0.06], max = [0.6, 1.0, 0.14] }]";
 
 struct Mesh {
-    prep: romflex::scene::Prepared,
+    prep: romflex::body::Body,
     spec: romflex::scene::SceneSpec,
     dof_mass: Vec<f64>,
 }
@@ -108,7 +108,10 @@ fn reduced_error(text: &str, basis: DenseBasis, truth: &Mat<f64>) -> f64 {
         from_cache: false,
     };
     let clusters = build_clusters(&m.prep, &built, 60, 0).unwrap();
-    let mut sim = m.prep.reduced_sim(&m.spec, basis, &clusters).unwrap();
+    let mut sim = m
+        .prep
+        .reduced_sim(basis, &clusters, m.spec.sim_config())
+        .unwrap();
     let mut out = Mat::<f64>::zeros(truth.nrows(), truth.ncols());
     for s in 0..truth.ncols() {
         sim.step().unwrap();

@@ -5,9 +5,10 @@
 
 mod common;
 use common::load;
+use romflex::body::Body;
 use romflex::cubature::Clusters;
 use romflex::scene::reduced::{build_clusters, build_subspace};
-use romflex::scene::{Prepared, Scene, SubspaceKind};
+use romflex::scene::{Scene, SubspaceKind};
 use romflex::subspace::{DenseBasis, Subspace};
 use std::path::Path;
 use std::sync::Arc;
@@ -54,11 +55,13 @@ fn full_space_as_subspace_reproduces_full_arap() {
     ));
     scene.spec.solve.tol = 1e-14;
     scene.spec.solve.max_iters = 20000;
-    let mut full = prep.full_space_sim(&scene.spec).unwrap();
+    let mut full = prep.full_space_sim(scene.spec.sim_config()).unwrap();
     full.config.newton_tol = 1e-13;
     let basis: Arc<dyn Subspace> = Arc::new(identity_basis(&prep.pinned));
     let clusters = Clusters::per_tet(prep.mesh.num_tets());
-    let mut red = prep.reduced_sim(&scene.spec, basis, &clusters).unwrap();
+    let mut red = prep
+        .reduced_sim(basis, &clusters, scene.spec.sim_config())
+        .unwrap();
     let mut worst = 0.0f64;
     for step in 0..40 {
         full.step().unwrap();
@@ -264,8 +267,10 @@ fn simulation_is_rotation_equivariant() {
         rot.mesh.vertices.clone(),
         &weights,
     ));
-    let run = |prep: &Prepared, spec: &romflex::scene::SceneSpec, basis: Arc<dyn Subspace>| {
-        let mut sim = prep.reduced_sim(spec, basis, &clusters).unwrap();
+    let run = |prep: &Body, spec: &romflex::scene::SceneSpec, basis: Arc<dyn Subspace>| {
+        let mut sim = prep
+            .reduced_sim(basis, &clusters, spec.sim_config())
+            .unwrap();
         let mut frames = Vec::new();
         for _ in 0..25 {
             // Every iterate is equivariant, converged or not (so is the stopping test).
@@ -322,7 +327,7 @@ fn stress_long_spin_with_stiffness_contrast() {
     let sub = build_subspace(&prep, &scene.spec, SubspaceKind::Skinning, 6, None, None, 0).unwrap();
     let clusters = build_clusters(&prep, &sub, 20, 0).unwrap();
     let mut sim = prep
-        .reduced_sim(&scene.spec, sub.basis.clone(), &clusters)
+        .reduced_sim(sub.basis.clone(), &clusters, scene.spec.sim_config())
         .unwrap();
     let e0 = sim.total_energy().unwrap();
     assert!(e0 > 0.0);
@@ -349,7 +354,7 @@ fn stress_long_spin_with_stiffness_contrast() {
     let sub = build_subspace(&prep, &scene.spec, SubspaceKind::Skinning, 6, None, None, 0).unwrap();
     let clusters = build_clusters(&prep, &sub, 20, 0).unwrap();
     let mut sim = prep
-        .reduced_sim(&scene.spec, sub.basis.clone(), &clusters)
+        .reduced_sim(sub.basis.clone(), &clusters, scene.spec.sim_config())
         .unwrap();
     let (e0, k0) = (sim.total_energy().unwrap(), kinetic(&sim, &prep));
     let mut e = e0;
@@ -383,7 +388,7 @@ fn stress_long_spin_with_stiffness_contrast() {
 }
 
 /// ½ vᵀ M v of the full-resolution velocity (lumped mass).
-fn kinetic(sim: &romflex::sim::ReducedSim, prep: &romflex::scene::Prepared) -> f64 {
+fn kinetic(sim: &romflex::sim::ReducedSim, prep: &romflex::body::Body) -> f64 {
     let geom = romflex::fem::ElementGeometry::new(&prep.mesh).unwrap();
     let m = romflex::fem::mass::lumped_vertex_masses(&prep.mesh, &geom, &prep.materials.density());
     let v = sim.velocities();
@@ -411,7 +416,7 @@ fn same_result_with_one_and_two_threads() {
                 .unwrap();
             let clusters = build_clusters(&prep, &sub, 150, 0).unwrap();
             let mut sim = prep
-                .reduced_sim(&scene.spec, sub.basis.clone(), &clusters)
+                .reduced_sim(sub.basis.clone(), &clusters, scene.spec.sim_config())
                 .unwrap();
             assert!(sim.num_clusters() > 128, "two blocks of clusters");
             for _ in 0..30 {
@@ -474,9 +479,9 @@ fn reduced_scene_errors_are_clear() {
     };
     let err = prep
         .reduced_sim(
-            &scene.spec,
             Arc::new(free),
             &Clusters::per_tet(prep.mesh.num_tets()),
+            scene.spec.sim_config(),
         )
         .err()
         .expect("pinned vertices must be fixed by the basis");
@@ -499,7 +504,7 @@ fn steps_stopped_at_the_iteration_cap_never_gain_energy() {
             build_subspace(&prep, &scene.spec, SubspaceKind::Skinning, 6, None, None, 0).unwrap();
         let clusters = build_clusters(&prep, &sub, 20, 0).unwrap();
         let mut sim = prep
-            .reduced_sim(&scene.spec, sub.basis.clone(), &clusters)
+            .reduced_sim(sub.basis.clone(), &clusters, scene.spec.sim_config())
             .unwrap();
         let e0 = sim.total_energy().unwrap();
         let (mut e, mut capped) = (e0, 0);

@@ -7,9 +7,10 @@ mod common;
 use common::load;
 use faer::Mat;
 use faer::linalg::solvers::DenseSolveCore;
+use romflex::body::Body;
 use romflex::cubature::Clusters;
 use romflex::rig::transform_point;
-use romflex::scene::{Prepared, Scene, prepare};
+use romflex::scene::{Scene, prepare};
 use romflex::subspace::{DenseBasis, Subspace};
 use std::path::Path;
 use std::sync::Arc;
@@ -56,7 +57,7 @@ gravity = [0.0, 0.0, 0.0]
 
 /// The scene's rig-orthogonal skinning subspace with `modes` modes.
 fn skinning(
-    prep: &Prepared,
+    prep: &Body,
     spec: &romflex::scene::SceneSpec,
     modes: usize,
 ) -> romflex::scene::reduced::BuiltSubspace {
@@ -129,11 +130,11 @@ fn norm(v: &[f64]) -> f64 {
 #[test]
 fn whole_complementary_space_reproduces_full_space_complementary_dynamics() {
     let (scene, prep) = load(&bar([8, 3, 3], "leak = true", ""));
-    let mut full = prep.full_space_sim(&scene.spec).unwrap();
+    let mut full = prep.full_space_sim(scene.spec.sim_config()).unwrap();
     let basis = complement(full.rig_constraint().unwrap());
     let clusters = Clusters::per_tet(prep.mesh.num_tets());
     let mut red = prep
-        .reduced_sim(&scene.spec, Arc::new(basis), &clusters)
+        .reduced_sim(Arc::new(basis), &clusters, scene.spec.sim_config())
         .unwrap();
     let mut worst = 0.0f64;
     let mut scale = 0.0f64;
@@ -206,7 +207,7 @@ fn rig_played_alone_is_exactly_the_rig() {
 }
 
 /// ‖Cᵀu‖ / (‖C‖‖u‖) with C = D M J, dense.
-fn orthogonality_defect(prep: &Prepared, u: &[f64]) -> f64 {
+fn orthogonality_defect(prep: &Body, u: &[f64]) -> f64 {
     let r = prep.rig.as_ref().unwrap();
     let j = r.rig.jacobian(&prep.mesh).to_dense();
     let geom = romflex::fem::ElementGeometry::new(&prep.mesh).unwrap();
@@ -231,9 +232,9 @@ fn secondary_motion_stays_rig_orthogonal_at_every_frame() {
         let built = skinning(&prep, &scene.spec, 8);
         let clusters = romflex::scene::reduced::build_clusters(&prep, &built, 30, 0).unwrap();
         let mut red = prep
-            .reduced_sim(&scene.spec, built.basis, &clusters)
+            .reduced_sim(built.basis, &clusters, scene.spec.sim_config())
             .unwrap();
-        let mut full = prep.full_space_sim(&scene.spec).unwrap();
+        let mut full = prep.full_space_sim(scene.spec.sim_config()).unwrap();
         let mut worst = (0.0f64, 0.0f64);
         for _ in 0..40 {
             red.step().unwrap();
@@ -258,7 +259,7 @@ fn rigid_rig_motion_makes_no_secondary_motion() {
     let (scene, prep) = load(&text);
     let (sim, _) = romflex::run::build_simulator(&scene, &prep).unwrap();
     let mut red = sim;
-    let mut full = prep.full_space_sim(&scene.spec).unwrap();
+    let mut full = prep.full_space_sim(scene.spec.sim_config()).unwrap();
     let mut rig_scale = 0.0f64;
     let mut worst = (0.0f64, 0.0f64);
     for _ in 0..40 {
@@ -395,7 +396,7 @@ gravity = [0.0, 0.0, 0.0]
         FastCodyFiles { dir }
     }
 
-    fn prepare(&self) -> romflex::Result<Prepared> {
+    fn prepare(&self) -> romflex::Result<Body> {
         let scene = Scene::load(&self.dir.join("scene.toml"))?;
         prepare(&scene)
     }
@@ -583,7 +584,7 @@ fn nearest_vertices_match_brute_force() {
 
 /// The scene moved by `offset` and measured in units `units` times smaller (lengths × units,
 /// E / units, ρ / units³: the same physics), built from the same prepared rig.
-fn moved_and_rescaled(prep: &Prepared, offset: [f64; 3], units: f64) -> Prepared {
+fn moved_and_rescaled(prep: &Body, offset: [f64; 3], units: f64) -> Body {
     use romflex::rig::{Affine, compose};
     let mut out = prepare(
         &Scene::from_str(&bar([10, 3, 3], "leak = true", ""), Path::new("t.toml")).unwrap(),
@@ -645,10 +646,12 @@ fn motion_does_not_depend_on_where_the_scene_sits_or_its_units() {
     let base = prepare(&scene).unwrap();
     let built = skinning(&base, spec, 6);
     let clusters = romflex::scene::reduced::build_clusters(&base, &built, 30, 0).unwrap();
-    let run = |prep: &Prepared, units: f64| -> (Vec<f64>, Vec<f64>) {
+    let run = |prep: &Body, units: f64| -> (Vec<f64>, Vec<f64>) {
         let b = skinning(prep, spec, 6);
-        let mut red = prep.reduced_sim(spec, b.basis.clone(), &clusters).unwrap();
-        let mut full = prep.full_space_sim(spec).unwrap();
+        let mut red = prep
+            .reduced_sim(b.basis.clone(), &clusters, spec.sim_config())
+            .unwrap();
+        let mut full = prep.full_space_sim(spec.sim_config()).unwrap();
         let (mut ur, mut uf) = (Vec::new(), Vec::new());
         for _ in 0..spec.solve.steps {
             assert!(red.step().unwrap().converged);
@@ -737,11 +740,11 @@ fn a_moving_rig_gives_the_body_its_velocity_at_the_start() {
     let text =
         rigid_rig_bar("key = [{ time = 0.0 }, { time = 1.0, translation = [0.5, 0.0, 0.0] }]");
     let (scene, prep) = load(&text);
-    let mut full = prep.full_space_sim(&scene.spec).unwrap();
+    let mut full = prep.full_space_sim(scene.spec.sim_config()).unwrap();
     let built = skinning(&prep, &scene.spec, 6);
     let cl = romflex::scene::reduced::build_clusters(&prep, &built, 20, 0).unwrap();
     let mut red = prep
-        .reduced_sim(&scene.spec, built.basis.clone(), &cl)
+        .reduced_sim(built.basis.clone(), &cl, scene.spec.sim_config())
         .unwrap();
     for _ in 0..20 {
         full.step().unwrap();

@@ -2,56 +2,15 @@
 //! materials, pinned vertices, loads and initial velocities.
 
 use super::{RigSpec, Scene, SelectSpec, spec::Axis};
+use crate::body::{Body, BodyBuilder, Leak};
 use crate::error::{Error, Location, Result};
 use crate::fem::{Material, MaterialField};
 use crate::mesh::io::{LoadedMesh, load_mesh};
-use crate::mesh::{TetMesh, ValidationOptions, ValidationReport, generate, validate};
+use crate::mesh::{TetMesh, ValidationOptions, generate, validate};
 use crate::rig::animation::pivot_rotation;
-use crate::rig::{Animation, Rig, Track, diffusion, fast_cody};
+use crate::rig::{Animation, Track, fast_cody};
 use faer::Mat;
 use std::path::Path;
-
-pub struct Prepared {
-    pub mesh: TetMesh,
-    pub labels: Option<Vec<i32>>,
-    pub materials: MaterialField,
-    pub pinned: Vec<bool>,
-    /// Flat 3n external loads (without gravity).
-    pub loads: Vec<f64>,
-    /// Flat 3n initial velocity.
-    pub velocity: Vec<f64>,
-    pub validation: ValidationReport,
-    pub rig: Option<PreparedRig>,
-}
-
-/// The scene's rig on the mesh, and the momentum-leak weights D of its secondary motion (one
-/// per vertex; built only when there is secondary motion).
-pub struct PreparedRig {
-    pub rig: Rig,
-    pub leak: Vec<f64>,
-    /// Seconds spent reading the rig, carrying its weights to the mesh and building D.
-    pub seconds: f64,
-}
-
-impl Prepared {
-    /// The full-space reference simulator for this scene, with its initial velocity set.
-    pub fn full_space_sim(&self, spec: &super::SceneSpec) -> Result<crate::sim::FullSpaceSim> {
-        let mut sim = crate::sim::FullSpaceSim::new(
-            &self.mesh,
-            spec.material.model,
-            self.materials.lame(),
-            &self.materials.density(),
-            &self.pinned,
-            Some(&self.loads),
-            spec.sim_config(),
-        )?;
-        if let Some(r) = &self.rig {
-            sim.set_rig(&self.mesh, &r.rig, &r.leak)?;
-        }
-        sim.set_velocity(&self.velocity)?;
-        Ok(sim)
-    }
-}
 
 /// A vertex selection by coordinate threshold.
 pub struct Selector {
@@ -85,7 +44,7 @@ impl Selector {
 
 /// Builds the inputs of `scene`. Errors name the scene file, except parse errors inside a mesh
 /// or material file, which name that file and line.
-pub fn prepare(scene: &Scene) -> Result<Prepared> {
+pub fn prepare(scene: &Scene) -> Result<Body> {
     prepare_inner(scene).map_err(|e| match e {
         Error::InvalidParameter { name, msg } => Error::Scene {
             file: scene.file.clone(),
@@ -101,7 +60,7 @@ pub fn prepare(scene: &Scene) -> Result<Prepared> {
     })
 }
 
-fn prepare_inner(scene: &Scene) -> Result<Prepared> {
+fn prepare_inner(scene: &Scene) -> Result<Body> {
     let spec = &scene.spec;
     let opts = ValidationOptions {
         reorient: spec.mesh.reorient,
@@ -193,29 +152,50 @@ fn prepare_inner(scene: &Scene) -> Result<Prepared> {
             }
         }
     }
-    let rig = match &spec.rig {
-        Some(r) => Some(prepare_rig(scene, &mesh, r)?),
-        None => None,
-    };
-    Ok(Prepared {
-        mesh,
-        labels,
-        materials,
-        pinned,
-        loads,
-        velocity,
+    let mut builder = BodyBuilder::from_loaded(
+        LoadedMesh {
+            mesh,
+            labels,
+            tet_locations: None,
+        },
         validation,
-        rig,
-    })
+    )
+    .materials(materials)?
+    .energy(spec.material.model)
+    .pinned(pinned)?
+    .loads(loads)?
+    .velocity(velocity)?;
+    let rig_start = std::time::Instant::now();
+    if let Some(r) = &spec.rig {
+        let (weights, animation) = read_rig(scene, &mut builder, r)?;
+        let leak = if !r.secondary || !r.leak {
+            Leak::Off
+        } else {
+            Leak::DiffusionTime(
+                r.leak_time
+                    .unwrap_or((r.leak_length * builder.mesh().diameter()).powi(2)),
+            )
+        };
+        builder = builder.rig(weights, Some(animation), leak)?;
+    }
+    let mut body = builder.build()?;
+    if let Some(r) = &mut body.rig {
+        // Reading and carrying the weights as well as what the builder timed (D).
+        r.seconds = rig_start.elapsed().as_secs_f64();
+    }
+    Ok(body)
 }
 
-/// The rig on the (scaled) mesh: fast_cody weights carried from its surface, or scene bones
-/// whose regions fix one-hot weights, harmonic in between (a partition of unity).
-fn prepare_rig(scene: &Scene, mesh: &TetMesh, spec: &RigSpec) -> Result<PreparedRig> {
-    let t0 = std::time::Instant::now();
-    let diffusion = diffusion::Diffusion::new(mesh)?;
+/// The scene's rig on the (scaled) mesh: fast_cody weights carried from its surface, or scene
+/// bones whose regions fix one-hot weights, harmonic in between (a partition of unity); and its
+/// animation.
+fn read_rig(
+    scene: &Scene,
+    builder: &mut BodyBuilder,
+    spec: &RigSpec,
+) -> Result<(Mat<f64>, Animation)> {
     let frame_dt = spec.frame_dt.unwrap_or(scene.spec.solve.dt);
-    let rig = if let (Some(rig_file), Some(anim_file)) = (&spec.fast_cody, &spec.animation) {
+    if let (Some(rig_file), Some(anim_file)) = (&spec.fast_cody, &spec.animation) {
         let scale = scene.spec.mesh.scale;
         let surface = fast_cody::read_rig(&scene.resolve(rig_file))?;
         let animation = fast_cody::read_animation(
@@ -225,61 +205,50 @@ fn prepare_rig(scene: &Scene, mesh: &TetMesh, spec: &RigSpec) -> Result<Prepared
             scale,
             spec.looping,
         )?;
-        let weights = fast_cody::transfer_weights(mesh, &diffusion, &surface, scale)?;
-        Rig::new(mesh, weights, animation)?
-    } else {
-        let n = mesh.num_vertices();
-        let b = spec.bone.len();
-        let mut fixed = vec![false; n];
-        let mut values = Mat::<f64>::zeros(n, b);
-        let mut tracks = Vec::with_capacity(b);
-        for (k, bone) in spec.bone.iter().enumerate() {
-            let mut hits = 0;
-            for (v, p) in mesh.vertices.iter().enumerate() {
-                if bone.region.contains(*p) {
-                    if fixed[v] {
-                        return Err(Error::Scene {
-                            file: scene.file.clone(),
-                            msg: format!("rig.bone[{k}].region overlaps another bone's region"),
-                        });
-                    }
-                    fixed[v] = true;
-                    values[(v, k)] = 1.0;
-                    hits += 1;
+        let (mesh, diffusion) = builder.mesh_and_diffusion()?;
+        let weights = fast_cody::transfer_weights(mesh, diffusion, &surface, scale)?;
+        return Ok((weights, animation));
+    }
+    let mesh = builder.mesh();
+    let n = mesh.num_vertices();
+    let b = spec.bone.len();
+    let mut fixed = vec![false; n];
+    let mut values = Mat::<f64>::zeros(n, b);
+    let mut tracks = Vec::with_capacity(b);
+    for (k, bone) in spec.bone.iter().enumerate() {
+        let mut hits = 0;
+        for (v, p) in mesh.vertices.iter().enumerate() {
+            if bone.region.contains(*p) {
+                if fixed[v] {
+                    return Err(Error::Scene {
+                        file: scene.file.clone(),
+                        msg: format!("rig.bone[{k}].region overlaps another bone's region"),
+                    });
                 }
+                fixed[v] = true;
+                values[(v, k)] = 1.0;
+                hits += 1;
             }
-            if hits == 0 {
-                return Err(Error::Scene {
-                    file: scene.file.clone(),
-                    msg: format!("rig.bone[{k}].region contains no vertex"),
-                });
-            }
-            tracks.push(Track {
-                times: bone.key.iter().map(|k| k.time).collect(),
-                poses: bone
-                    .key
-                    .iter()
-                    .map(|k| pivot_rotation(k.rotation, k.translation, bone.pivot))
-                    .collect(),
-                pivot: bone.pivot,
+        }
+        if hits == 0 {
+            return Err(Error::Scene {
+                file: scene.file.clone(),
+                msg: format!("rig.bone[{k}].region contains no vertex"),
             });
         }
-        let weights = diffusion.diffuse(&fixed, &values, None)?;
-        Rig::new(mesh, weights, Animation::new(tracks, spec.looping)?)?
-    };
-    let leak = if !spec.secondary || !spec.leak {
-        vec![1.0; mesh.num_vertices()]
-    } else {
-        let time = spec
-            .leak_time
-            .unwrap_or((spec.leak_length * mesh.diameter()).powi(2));
-        diffusion.momentum_leak(mesh, time)?
-    };
-    Ok(PreparedRig {
-        rig,
-        leak,
-        seconds: t0.elapsed().as_secs_f64(),
-    })
+        tracks.push(Track {
+            times: bone.key.iter().map(|k| k.time).collect(),
+            poses: bone
+                .key
+                .iter()
+                .map(|k| pivot_rotation(k.rotation, k.translation, bone.pivot))
+                .collect(),
+            pivot: bone.pivot,
+        });
+    }
+    let (_, diffusion) = builder.mesh_and_diffusion()?;
+    let weights = diffusion.diffuse(&fixed, &values, None)?;
+    Ok((weights, Animation::new(tracks, spec.looping)?))
 }
 
 /// Removes the tets whose centroid lies in a `mesh.carve` box (labels follow their tets).

@@ -5,7 +5,7 @@ mod build;
 pub mod reduced;
 mod spec;
 
-pub use build::{Prepared, Selector, prepare};
+pub use build::{Selector, prepare};
 pub use spec::*;
 
 use crate::error::{Error, Result};

@@ -2,28 +2,17 @@
 //! cached when asked, or POD of a full-space run), its clusters, and the simulator. Nothing is
 //! built for the full-space integrator.
 
-use super::{Prepared, SceneSpec, SubspaceKind};
-use crate::cubature::{Clusters, KMeansOptions, basis_features, cluster_tets};
+use super::{SceneSpec, SubspaceKind};
+use crate::body::Body;
+pub use crate::body::BuiltSubspace;
+use crate::cubature::Clusters;
 use crate::error::{Error, Result};
-use crate::fem::{ElementGeometry, mass};
 use crate::neural::snapshots::{Sequence, SnapshotSet};
-use crate::sim::ReducedSim;
-use crate::subspace::cache::compute_modes_cached;
-use crate::subspace::{ModeKind, ModeOptions, RigOrthogonality, Subspace, compute_modes, pod::pod};
+use crate::subspace::ModeKind;
 use faer::Mat;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Instant;
-
-/// A subspace with its clustering features and how long it took.
-pub struct BuiltSubspace {
-    pub basis: Arc<dyn Subspace>,
-    /// Per-vertex features for k-means (n × `feature_dim`, row-major).
-    pub features: Vec<f64>,
-    pub feature_dim: usize,
-    pub seconds: f64,
-    pub from_cache: bool,
-}
 
 /// A full-space run of a scene: per-step displacements (3n × steps; with a rig, the secondary
 /// motion, the rig's part being prescribed), step times, setup time.
@@ -57,9 +46,9 @@ impl FullRun {
 
 /// Runs the scene's full-space integrator for `steps` steps, keeping every displacement: the
 /// snapshots of POD and the reference of error measurements.
-pub fn full_space_run(prep: &Prepared, spec: &SceneSpec, steps: usize) -> Result<FullRun> {
+pub fn full_space_run(prep: &Body, spec: &SceneSpec, steps: usize) -> Result<FullRun> {
     let t = Instant::now();
-    let mut sim = prep.full_space_sim(spec)?;
+    let mut sim = prep.full_space_sim(spec.sim_config())?;
     let setup_s = t.elapsed().as_secs_f64();
     let n3 = 3 * prep.mesh.num_vertices();
     let mut frames = Mat::<f64>::zeros(n3, steps);
@@ -88,7 +77,7 @@ pub fn full_space_run(prep: &Prepared, spec: &SceneSpec, steps: usize) -> Result
 /// ([`reference_key`]), so a changed scene runs again instead of being compared against a
 /// stale reference.
 pub fn full_space_run_cached(
-    prep: &Prepared,
+    prep: &Body,
     spec: &SceneSpec,
     steps: usize,
     cache: Option<&Path>,
@@ -132,7 +121,7 @@ struct ReferenceMeta {
 /// naming its files by other paths, finds its stored run, and a changed file does not): the mesh,
 /// per-tet materials and energy, pins, loads, initial velocity, the rig's weights, leak and
 /// pose at every step, and the solver settings.
-fn reference_key(prep: &Prepared, spec: &SceneSpec, steps: usize) -> Result<String> {
+fn reference_key(prep: &Body, spec: &SceneSpec, steps: usize) -> Result<String> {
     let mut b: Vec<u8> = Vec::new();
     let mut f = |v: f64| b.extend_from_slice(&v.to_le_bytes());
     prep.mesh.vertices.iter().flatten().for_each(|&c| f(c));
@@ -180,7 +169,7 @@ fn read_reference(
     path: &Path,
     sidecar: &Path,
     key: &str,
-    prep: &Prepared,
+    prep: &Body,
     steps: usize,
 ) -> Result<Option<FullRun>> {
     let Ok(text) = std::fs::read_to_string(sidecar) else {
@@ -221,7 +210,7 @@ fn read_reference(
 /// `snapshots` when given, else the runs of `subspace.snapshot_scenes` when it lists any
 /// ([`training_snapshots`]), else this scene's own full-space run of `snapshot_steps` steps.
 pub fn build_subspace(
-    prep: &Prepared,
+    prep: &Body,
     spec: &SceneSpec,
     kind: SubspaceKind,
     modes: usize,
@@ -229,83 +218,43 @@ pub fn build_subspace(
     snapshots: Option<&Mat<f64>>,
     snapshot_steps: usize,
 ) -> Result<BuiltSubspace> {
-    let t0 = Instant::now();
-    let pinned = prep.pinned.iter().any(|&p| p).then(|| prep.pinned.clone());
-    let n = prep.mesh.num_vertices();
     let mode_kind = match kind {
         SubspaceKind::Skinning => Some(ModeKind::Skinning),
         SubspaceKind::Displacement => Some(ModeKind::Displacement),
         SubspaceKind::Pod | SubspaceKind::Neural => None,
     };
     if let Some(mk) = mode_kind {
-        let opts = ModeOptions {
-            kind: mk,
-            mass: spec.solve.mass,
-            count: modes,
-            pinned,
-            rig: prep.rig.as_ref().map(|r| RigOrthogonality {
-                handle_weights: r.rig.weights.clone(),
-                leak_weight: r.leak.clone(),
-            }),
-        };
-        let (m, from_cache) = match cache {
-            Some(dir) => {
-                let format = spec
-                    .subspace
-                    .as_ref()
-                    .map(|s| s.cache_format)
-                    .unwrap_or_default();
-                compute_modes_cached(&prep.mesh, &prep.materials, &opts, dir, format)?
-            }
-            None => (compute_modes(&prep.mesh, &prep.materials, &opts)?, false),
-        };
-        let (features, feature_dim) = m.cluster_features(n);
-        let basis: Arc<dyn Subspace> = match mk {
-            ModeKind::Skinning => Arc::new(m.skinning_basis(&prep.mesh)),
-            ModeKind::Displacement => Arc::new(m.displacement_basis(n)),
-        };
-        return Ok(BuiltSubspace {
-            basis,
-            features,
-            feature_dim,
-            seconds: t0.elapsed().as_secs_f64(),
-            from_cache,
-        });
-    }
-    let geom = ElementGeometry::new(&prep.mesh)?;
-    let vm = mass::lumped_vertex_masses(&prep.mesh, &geom, &prep.materials.density());
-    let dof_mass: Vec<f64> = vm.iter().flat_map(|&m| [m; 3]).collect();
-    let basis = if kind == SubspaceKind::Neural {
-        neural_subspace(prep, spec, modes, &dof_mass)?
-    } else {
-        let owned;
-        let training = spec
+        let format = spec
             .subspace
             .as_ref()
-            .map(|s| s.snapshot_scenes.as_slice())
+            .map(|s| s.cache_format)
             .unwrap_or_default();
-        let snaps = match snapshots {
-            Some(s) => s,
-            None if !training.is_empty() => {
-                owned = training_snapshots(prep, training, cache)?.frames;
-                &owned
-            }
-            None => {
-                owned = full_space_run(prep, spec, snapshot_steps)?.frames;
-                &owned
-            }
-        };
-        pod(snaps, &dof_mass, modes)?.basis
+        return prep.eigenmodes(mk, modes, spec.solve.mass, cache.map(|dir| (dir, format)));
+    }
+    if kind == SubspaceKind::Neural {
+        let t0 = Instant::now();
+        let mut built = prep.subspace_from(Arc::new(neural_subspace(prep, spec, modes)?));
+        built.seconds = t0.elapsed().as_secs_f64();
+        return Ok(built);
+    }
+    let owned;
+    let training = spec
+        .subspace
+        .as_ref()
+        .map(|s| s.snapshot_scenes.as_slice())
+        .unwrap_or_default();
+    let snaps = match snapshots {
+        Some(s) => s,
+        None if !training.is_empty() => {
+            owned = training_snapshots(prep, training, cache)?.frames;
+            &owned
+        }
+        None => {
+            owned = full_space_run(prep, spec, snapshot_steps)?.frames;
+            &owned
+        }
     };
-    let basis = Arc::new(basis);
-    let (features, feature_dim) = basis_features(basis.as_ref());
-    Ok(BuiltSubspace {
-        basis,
-        features,
-        feature_dim,
-        seconds: t0.elapsed().as_secs_f64(),
-        from_cache: false,
-    })
+    prep.pod_subspace(snaps, modes)
 }
 
 /// The full-space runs of POD's training scenes, their frames side by side. Each must be on
@@ -313,7 +262,7 @@ pub fn build_subspace(
 /// satisfies this scene's rig constraint). With `cache`, each run is stored there
 /// (`snapshots-<scene>.rfsnap`) and reused while its scene is unchanged.
 pub fn training_snapshots(
-    prep: &Prepared,
+    prep: &Body,
     scenes: &[PathBuf],
     cache: Option<&Path>,
 ) -> Result<TrainingRuns> {
@@ -366,10 +315,9 @@ pub struct TrainingRuns {
 
 /// The scene's trained field on its mesh; `modes`, when given (≠ 0), must be the field's k.
 fn neural_subspace(
-    prep: &Prepared,
+    prep: &Body,
     spec: &SceneSpec,
     modes: usize,
-    dof_mass: &[f64],
 ) -> Result<crate::subspace::DenseBasis> {
     let path = spec
         .subspace
@@ -386,54 +334,15 @@ fn neural_subspace(
         ));
     }
     let pinned = prep.pinned.iter().any(|&p| p).then_some(&prep.pinned[..]);
-    crate::neural::neural_basis(&field, &prep.mesh.vertices, dof_mass, pinned)
+    crate::neural::neural_basis(&field, &prep.mesh.vertices, &prep.dof_mass()?, pinned)
 }
 
 /// Clusters of the scene's tets on the subspace's features.
 pub fn build_clusters(
-    prep: &Prepared,
+    prep: &Body,
     sub: &BuiltSubspace,
     count: usize,
     seed: u64,
 ) -> Result<Clusters> {
-    let volumes: Vec<f64> = (0..prep.mesh.num_tets())
-        .map(|t| prep.mesh.signed_volume(t))
-        .collect();
-    cluster_tets(
-        &prep.mesh,
-        &volumes,
-        &sub.features,
-        sub.feature_dim,
-        &KMeansOptions {
-            count,
-            seed,
-            max_iters: 100,
-        },
-    )
-}
-
-impl Prepared {
-    /// The reduced simulator for this scene on `basis` and `clusters`, initial velocity set.
-    pub fn reduced_sim(
-        &self,
-        spec: &SceneSpec,
-        basis: Arc<dyn Subspace>,
-        clusters: &Clusters,
-    ) -> Result<ReducedSim> {
-        let mut sim = ReducedSim::new(
-            &self.mesh,
-            &self.materials.lame(),
-            &self.materials.density(),
-            basis,
-            clusters,
-            Some(&self.loads),
-            Some(&self.pinned),
-            self.rig.as_ref().map(|r| &r.rig),
-            spec.sim_config(),
-        )?;
-        if self.velocity.iter().any(|&v| v != 0.0) {
-            sim.set_velocity(&self.velocity)?;
-        }
-        Ok(sim)
-    }
+    prep.clusters(sub, count, seed)
 }

@@ -14,6 +14,7 @@
 //! with the same factor), d = d₀ − Y (CᵀY)⁻¹ Cᵀd₀, which is the minimizer of the Newton model
 //! on the constraint set, so the line search and the decrement work unchanged.
 
+use super::input::{StepInput, check_vector};
 use crate::error::{Error, Result};
 pub use crate::fem::MassKind;
 use crate::fem::{ElasticModel, ElementGeometry, EnergyModel, Lame, mass, stiffness_matrix};
@@ -27,7 +28,7 @@ use faer::Mat;
 use rayon::prelude::*;
 use std::sync::Arc;
 
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SimConfig {
     pub dt: f64,
     pub gravity: [f64; 3],
@@ -101,6 +102,18 @@ pub struct StepStats {
     pub linear_solve_s: f64,
 }
 
+/// A full-space simulation's state: what [`FullSpaceSim::state`] returns and
+/// [`FullSpaceSim::set_state`] takes (serializable, so a run can be saved and continued).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct FullState {
+    pub time: f64,
+    /// Flat 3n positions and velocities (pinned entries at rest).
+    pub positions: Vec<f64>,
+    pub velocities: Vec<f64>,
+    /// The rig coordinates p_n, when rigged.
+    pub rig: Option<Vec<f64>>,
+}
+
 enum Inertia {
     Lumped(Vec<f64>),
     Consistent(BlockMatrix),
@@ -119,6 +132,10 @@ pub struct FullSpaceSim {
     pub v: Vec<f64>,
     /// Constant external force (gravity + loads), flat 3n.
     pub f_ext: Vec<f64>,
+    /// The force of the step being solved on the free DOFs: f_ext plus the step's own forces.
+    load: Vec<f64>,
+    /// The state before the first step, for [`FullSpaceSim::reset`].
+    initial: Option<FullState>,
     chol: Option<SparseCholesky>,
     hessian: BlockMatrix,
     element_buffer: Vec<ElementMatrix>,
@@ -195,6 +212,7 @@ impl FullSpaceSim {
             None
         };
         let f_ext = mass::external_forces(&vertex_mass, config.gravity, loads)?;
+        let load = pattern.dofs.restrict(&f_ext);
         let x: Vec<f64> = mesh.vertices.iter().flatten().copied().collect();
         let rest = x.clone();
         let model = ElasticModel::new(mesh, geometry, energy, lame);
@@ -211,7 +229,9 @@ impl FullSpaceSim {
             damping,
             v: vec![0.0; x.len()],
             x,
+            load,
             f_ext,
+            initial: None,
             chol: None,
             hessian,
             element_buffer: Vec::new(),
@@ -354,9 +374,26 @@ impl FullSpaceSim {
         self.x.iter().zip(&self.rest).map(|(x, r)| x - r).collect()
     }
 
-    /// One implicit Euler step of length `config.dt`.
+    /// One implicit Euler step of length `config.dt`, the rig following its animation.
     pub fn step(&mut self) -> Result<StepStats> {
+        self.step_with(StepInput::default())
+    }
+
+    /// One implicit Euler step with a live rig pose and/or extra forces (see [`StepInput`]).
+    pub fn step_with(&mut self, input: StepInput) -> Result<StepStats> {
+        let n3 = self.x.len();
+        input.validate(self.rig.as_ref().map(|r| r.p.len()), n3)?;
+        if self.initial.is_none() {
+            self.initial = Some(self.state());
+        }
         let h = self.config.dt;
+        self.load = match input.forces {
+            Some(extra) => {
+                let total: Vec<f64> = self.f_ext.iter().zip(extra).map(|(a, b)| a + b).collect();
+                self.pattern.dofs.restrict(&total)
+            }
+            None => self.pattern.dofs.restrict(&self.f_ext),
+        };
         let dofs = &self.pattern.dofs;
         let xn = dofs.restrict(&self.x);
         let vn = dofs.restrict(&self.v);
@@ -364,7 +401,10 @@ impl FullSpaceSim {
         let (mut y, p_next) = match &self.rig {
             // Start on the constraint set: the previous secondary motion on the new rig pose.
             Some(rig) => {
-                let pn = rig.animation.coordinates_at(self.time + h)?;
+                let pn = match input.rig {
+                    Some(p) => p.to_vec(),
+                    None => rig.animation.coordinates_at(self.time + h)?,
+                };
                 let dp: Vec<f64> = pn.iter().zip(&rig.p).map(|(a, b)| a - b).collect();
                 let du = rig.jacobian.apply(&dp);
                 (xn.iter().zip(&du).map(|(x, d)| x + d).collect(), Some(pn))
@@ -383,6 +423,66 @@ impl FullSpaceSim {
         Ok(stats)
     }
 
+    /// Everything the next step depends on (positions, velocities, rig coordinates, time), so
+    /// that [`FullSpaceSim::set_state`] continues a run bit for bit.
+    pub fn state(&self) -> FullState {
+        FullState {
+            time: self.time,
+            positions: self.x.clone(),
+            velocities: self.v.clone(),
+            rig: self.rig.as_ref().map(|r| r.p.clone()),
+        }
+    }
+
+    /// Restores a state taken from this simulation (or one of the same mesh, pins and rig).
+    /// Pinned vertices must sit at their rest positions, at rest.
+    pub fn set_state(&mut self, state: &FullState) -> Result<()> {
+        let n3 = self.x.len();
+        check_vector("state.positions", &state.positions, n3)?;
+        check_vector("state.velocities", &state.velocities, n3)?;
+        if !state.time.is_finite() {
+            return Err(Error::param("state.time", "must be finite"));
+        }
+        match (&self.rig, &state.rig) {
+            (Some(r), Some(p)) => check_vector("state.rig", p, r.p.len())?,
+            (None, None) => {}
+            _ => {
+                return Err(Error::param(
+                    "state.rig",
+                    "rig coordinates are given exactly when the simulation has a rig",
+                ));
+            }
+        }
+        let free = &self.pattern.dofs.free_index;
+        for v in (0..n3 / 3).filter(|&v| free[v] == u32::MAX) {
+            let i = 3 * v;
+            let moved = (0..3).any(|d| {
+                state.positions[i + d] != self.rest[i + d] || state.velocities[i + d] != 0.0
+            });
+            if moved {
+                return Err(Error::param(
+                    "state.positions",
+                    format!("pinned vertex {v} must stay at rest"),
+                ));
+            }
+        }
+        self.time = state.time;
+        self.x.copy_from_slice(&state.positions);
+        self.v.copy_from_slice(&state.velocities);
+        if let (Some(r), Some(p)) = (&mut self.rig, &state.rig) {
+            r.p.clone_from(p);
+        }
+        Ok(())
+    }
+
+    /// Back to the state before the first step (initial velocities included).
+    pub fn reset(&mut self) -> Result<()> {
+        match self.initial.clone() {
+            Some(s) => self.set_state(&s),
+            None => Ok(()),
+        }
+    }
+
     /// Static equilibrium under the external forces, from the current positions; needs pins
     /// (otherwise the problem has rigid-motion null space and no unique minimizer).
     pub fn solve_static(&mut self) -> Result<StepStats> {
@@ -392,6 +492,7 @@ impl FullSpaceSim {
                 "a static solve needs at least one pinned vertex",
             ));
         }
+        self.load = self.pattern.dofs.restrict(&self.f_ext);
         let mut y = self.pattern.dofs.restrict(&self.x);
         let stats = self.minimize(&mut y, None)?;
         self.pattern.dofs.scatter_into(&y, &mut self.x);
@@ -408,9 +509,9 @@ impl FullSpaceSim {
         full: &mut [f64],
     ) -> Result<(f64, f64)> {
         self.pattern.dofs.scatter_into(y, full);
-        let f = self.pattern.dofs.restrict(&self.f_ext);
+        let f = &self.load;
         let elastic = self.model.energy(full)?;
-        let work = dot(&f, y);
+        let work = dot(f, y);
         let mut phi = elastic - work;
         let mut magnitude = elastic.abs() + work.abs();
         if let Some((x_tilde, xn)) = inertia {
@@ -437,7 +538,7 @@ impl FullSpaceSim {
         let h = self.config.dt;
         let mut full = self.x.clone();
         let mut stats = StepStats::default();
-        let f = self.pattern.dofs.restrict(&self.f_ext);
+        let f = self.load.clone();
         let mut first_decrement = None;
         let mut project = false;
         let mut phi_noise;

@@ -1,9 +1,12 @@
 //! Time integrators. `full` is the full-space reference every reduced result is checked against.
+//! Both take the same per-step inputs ([`StepInput`]) and expose their state for save/restore.
 
 pub mod anderson;
 pub mod full;
 pub mod gradient_map;
+pub mod input;
 pub mod reduced;
 
-pub use full::{FullSpaceSim, MassKind, SimConfig, StepStats};
-pub use reduced::{ReducedSim, ReducedStepStats};
+pub use full::{FullSpaceSim, FullState, MassKind, SimConfig, StepStats};
+pub use input::StepInput;
+pub use reduced::{ReducedSim, ReducedState, ReducedStepStats};

@@ -34,6 +34,7 @@
 use super::SimConfig;
 use super::anderson::Anderson;
 use super::gradient_map::{GradientMap, to_columns};
+use super::input::{StepInput, check_vector};
 use crate::cubature::Clusters;
 use crate::error::{Error, Result};
 use crate::fem::operators::{arap_laplacian, vertex_mass_operator};
@@ -119,6 +120,23 @@ pub struct ReducedSim {
     rig: Option<RigCoupling>,
     pub time: f64,
     pub precompute: ReducedPrecompute,
+    /// The state before the first step, for [`ReducedSim::reset`].
+    initial: Option<ReducedState>,
+}
+
+/// A reduced simulation's state: modal coordinates and velocities, the clusters' rotations (the
+/// warm start of the next step's local-global iteration) and the rig coordinates; everything
+/// the next step reads, so that [`ReducedSim::set_state`] continues a run bit for bit.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct ReducedState {
+    pub time: f64,
+    /// Modal coordinates w (z = T w) and their velocity.
+    pub modal: Vec<f64>,
+    pub modal_velocity: Vec<f64>,
+    /// One column-major 3 × 3 rotation per cluster.
+    pub rotations: Vec<[f64; 9]>,
+    /// Rig coordinates p_n and ṗ_n, when rigged.
+    pub rig: Option<(Vec<f64>, Vec<f64>)>,
 }
 
 /// The rig's couplings and state (see the module notes).
@@ -373,6 +391,7 @@ impl ReducedSim {
             rotations: vec![Matrix3::identity(); r],
             rig,
             time: 0.0,
+            initial: None,
             precompute: ReducedPrecompute {
                 dropped_directions: dropped,
                 gradient_map_s,
@@ -424,19 +443,41 @@ impl ReducedSim {
         Ok(())
     }
 
-    /// One implicit Euler step by local-global iterations.
+    /// One implicit Euler step by local-global iterations, the rig following its animation.
     pub fn step(&mut self) -> Result<ReducedStepStats> {
+        self.step_with(StepInput::default())
+    }
+
+    /// One step with a live rig pose and/or extra forces (see [`StepInput`]). The forces are
+    /// projected on the subspace (Bᵀf, an O(n·k) product: the one part of such a step that
+    /// touches the mesh).
+    pub fn step_with(&mut self, input: StepInput) -> Result<ReducedStepStats> {
+        input.validate(self.rig.as_ref().map(|r| r.p.len()), self.rest.len())?;
+        if self.initial.is_none() {
+            self.initial = Some(self.state());
+        }
+        let extra = input.forces.map(|f| {
+            let mut fw = vec![0.0; self.modal.dim()];
+            self.modal.project(&self.basis.apply_transpose(f), &mut fw);
+            fw
+        });
         // Run the whole step on a pool worker: the per-iteration parallel loops then split work
         // by stealing (the other worker joins if it is awake, else this one finishes alone)
         // instead of handing each iteration from an outside thread to the pool and waiting.
         if rayon::current_num_threads() > 1 && rayon::current_thread_index().is_none() {
-            rayon::scope(|_| self.step_on_worker())
+            rayon::scope(|_| self.step_on_worker(input.rig, extra.as_deref()))
         } else {
-            self.step_on_worker()
+            self.step_on_worker(input.rig, extra.as_deref())
         }
     }
 
-    fn step_on_worker(&mut self) -> Result<ReducedStepStats> {
+    /// The step itself: `live_pose` replaces the animation's p_{n+1}, `extra_w` (Tᵀ Bᵀ f of the
+    /// step's forces) adds to the constant load.
+    fn step_on_worker(
+        &mut self,
+        live_pose: Option<&[f64]>,
+        extra_w: Option<&[f64]>,
+    ) -> Result<ReducedStepStats> {
         let kw = self.modal.dim();
         let h = self.config.dt;
         // Right-hand side of the global step without the rotation terms, in modal coordinates
@@ -446,9 +487,15 @@ impl ReducedSim {
         let mut rhs: Vec<f64> = (0..kw)
             .map(|i| c1 * (self.w[i] + h * self.w_dot[i]) + c2 * self.w[i] + self.f_w[i])
             .collect();
+        if let Some(extra) = extra_w {
+            rhs.iter_mut().zip(extra).for_each(|(b, f)| *b += f);
+        }
         let mut p_next = None;
         if let Some(rig) = &mut self.rig {
-            let pn = rig.animation.coordinates_at(self.time + h)?;
+            let pn = match live_pose {
+                Some(p) => p.to_vec(),
+                None => rig.animation.coordinates_at(self.time + h)?,
+            };
             // Rig inertia and ARAP coupling, and the rig's share of every cluster gradient.
             let drive: Vec<f64> = (0..rig.p.len())
                 .map(|i| {
@@ -547,6 +594,97 @@ impl ReducedSim {
         }
         self.time += h;
         Ok(stats)
+    }
+
+    /// The state the next step starts from (see [`ReducedState`]).
+    pub fn state(&self) -> ReducedState {
+        ReducedState {
+            time: self.time,
+            modal: self.w.clone(),
+            modal_velocity: self.w_dot.clone(),
+            rotations: self
+                .rotations
+                .iter()
+                .map(|r| std::array::from_fn(|i| r.as_slice()[i]))
+                .collect(),
+            rig: self.rig.as_ref().map(|r| (r.p.clone(), r.p_dot.clone())),
+        }
+    }
+
+    /// Restores a state of this simulation (or of one with the same subspace, clusters and rig).
+    pub fn set_state(&mut self, state: &ReducedState) -> Result<()> {
+        let kw = self.modal.dim();
+        check_vector("state.modal", &state.modal, kw)?;
+        check_vector("state.modal_velocity", &state.modal_velocity, kw)?;
+        if !state.time.is_finite() {
+            return Err(Error::param("state.time", "must be finite"));
+        }
+        if state.rotations.len() != self.clusters {
+            return Err(Error::param(
+                "state.rotations",
+                format!(
+                    "expected {} clusters' rotations, got {}",
+                    self.clusters,
+                    state.rotations.len()
+                ),
+            ));
+        }
+        let flat: Vec<f64> = state.rotations.iter().flatten().copied().collect();
+        check_vector("state.rotations", &flat, 9 * self.clusters)?;
+        match (&self.rig, &state.rig) {
+            (Some(r), Some((p, pd))) => {
+                check_vector("state.rig", p, r.p.len())?;
+                check_vector("state.rig", pd, r.p.len())?;
+            }
+            (None, None) => {}
+            _ => {
+                return Err(Error::param(
+                    "state.rig",
+                    "rig coordinates are given exactly when the simulation has a rig",
+                ));
+            }
+        }
+        self.time = state.time;
+        self.w.clone_from(&state.modal);
+        self.w_dot.clone_from(&state.modal_velocity);
+        self.modal.to_coordinates(&self.w, &mut self.z);
+        self.modal.to_coordinates(&self.w_dot, &mut self.zdot);
+        for (r, s) in self.rotations.iter_mut().zip(&state.rotations) {
+            *r = Matrix3::from_column_slice(s);
+        }
+        if let (Some(r), Some((p, pd))) = (&mut self.rig, &state.rig) {
+            r.p.clone_from(p);
+            r.p_dot.clone_from(pd);
+        }
+        Ok(())
+    }
+
+    /// Sets the secondary motion to subspace coordinates z and ż (u = B z; with a rig, on top of
+    /// the current rig pose), keeping time and rig. Directions the modal coordinates dropped
+    /// (see [`ReducedPrecompute::dropped_directions`]) are projected out: w = Tᵀ M_r z.
+    pub fn set_coordinates(&mut self, z: &[f64], zdot: &[f64]) -> Result<()> {
+        let k = self.z.len();
+        check_vector("z", z, k)?;
+        check_vector("zdot", zdot, k)?;
+        let (mz, mzd) = (mul_vec(&self.mass_r, z), mul_vec(&self.mass_r, zdot));
+        self.modal.project(&mz, &mut self.w);
+        self.modal.project(&mzd, &mut self.w_dot);
+        self.modal.to_coordinates(&self.w, &mut self.z);
+        self.modal.to_coordinates(&self.w_dot, &mut self.zdot);
+        Ok(())
+    }
+
+    /// Reduced velocities ż.
+    pub fn coordinate_velocities(&self) -> &[f64] {
+        &self.zdot
+    }
+
+    /// Back to the state before the first step (initial velocity included).
+    pub fn reset(&mut self) -> Result<()> {
+        match self.initial.clone() {
+            Some(s) => self.set_state(&s),
+            None => Ok(()),
+        }
     }
 
     /// w = w_b + D⁻¹ Σ_b partial_b (the partials of the current rotations).

@@ -4,7 +4,7 @@
 use std::path::{Path, PathBuf};
 
 /// Parses scene text (named `test.toml` in messages) and prepares it.
-pub fn load(text: &str) -> (romflex::scene::Scene, romflex::scene::Prepared) {
+pub fn load(text: &str) -> (romflex::scene::Scene, romflex::body::Body) {
     let scene = romflex::scene::Scene::from_str(text, Path::new("test.toml")).unwrap();
     let prep = romflex::scene::prepare(&scene).unwrap();
     (scene, prep)

@@ -1,0 +1,445 @@
+//! The builder API: a body to simulate, made from plain arrays (vertices, tets, per-tet
+//! materials, pin indices, rig weights) with no scene file, and every stage built from it:
+//! eigenmode or POD subspaces, clusters, the reduced and the full-space simulators. Scene files
+//! are one client of this API ([`crate::scene::prepare`] fills a [`BodyBuilder`]); the Python
+//! package is another.
+//!
+//! ```
+//! use romflex::body::{Body, Leak};
+//! use romflex::fem::Material;
+//! use romflex::sim::{MassKind, SimConfig};
+//! use romflex::subspace::ModeKind;
+//!
+//! let mesh = romflex::mesh::generate::box_mesh([1.0, 0.2, 0.2], [10, 2, 2]).unwrap();
+//! let pins: Vec<usize> = (0..mesh.num_vertices()).filter(|&v| mesh.vertices[v][0] == 0.0).collect();
+//! let body = Body::builder(mesh.vertices.clone(), mesh.tets.clone())
+//!     .unwrap()
+//!     .material(Material { youngs: 1e5, poisson: 0.3, density: 1e3 })
+//!     .unwrap()
+//!     .pin(&pins)
+//!     .unwrap()
+//!     .build()
+//!     .unwrap();
+//! let modes = body.eigenmodes(ModeKind::Skinning, 4, MassKind::Lumped, None).unwrap();
+//! let clusters = body.clusters(&modes, 10, 0).unwrap();
+//! let mut sim = body.reduced_sim(modes.basis.clone(), &clusters, SimConfig::default()).unwrap();
+//! sim.step().unwrap();
+//! assert!(sim.positions().iter().all(|x| x.is_finite()));
+//! # let _ = Leak::Off;
+//! ```
+
+use crate::cubature::{Clusters, KMeansOptions, basis_features, cluster_tets};
+use crate::error::{Error, Result};
+use crate::fem::{ElementGeometry, EnergyModel, Material, MaterialField, mass};
+use crate::mesh::io::LoadedMesh;
+use crate::mesh::{TetMesh, ValidationOptions, ValidationReport, validate};
+use crate::rig::diffusion::Diffusion;
+use crate::rig::{Animation, IDENTITY, Rig, Track};
+use crate::sim::input::check_vector;
+use crate::sim::{FullSpaceSim, MassKind, ReducedSim, SimConfig};
+use crate::subspace::cache::{CacheFormat, compute_modes_cached};
+use crate::subspace::{ModeKind, ModeOptions, RigOrthogonality, Subspace, compute_modes, pod::pod};
+use faer::Mat;
+use std::path::Path;
+use std::sync::Arc;
+use std::time::Instant;
+
+/// Everything a simulator of this body reads: the mesh, per-tet materials and energy, pinned
+/// vertices, constant loads, the initial velocity and the rig.
+pub struct Body {
+    pub mesh: TetMesh,
+    /// Per-tet labels of the mesh file (MEDIT), when it had any.
+    pub labels: Option<Vec<i32>>,
+    pub materials: MaterialField,
+    pub energy: EnergyModel,
+    pub pinned: Vec<bool>,
+    /// Flat 3n external loads (without gravity).
+    pub loads: Vec<f64>,
+    /// Flat 3n initial velocity (with a rig, added to the rig's own).
+    pub velocity: Vec<f64>,
+    pub validation: ValidationReport,
+    pub rig: Option<BodyRig>,
+}
+
+/// The body's rig, and the momentum-leak weights D of its secondary motion (one per vertex).
+pub struct BodyRig {
+    pub rig: Rig,
+    pub leak: Vec<f64>,
+    /// Seconds spent preparing the rig (weights carried to the mesh, D).
+    pub seconds: f64,
+}
+
+/// How the secondary motion leaks momentum into the rig (fast_cody's D).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Leak {
+    /// D = I: every vertex's secondary motion is orthogonal to the rig.
+    Off,
+    /// D from a heat-diffusion step of this time (length² units): the surface leaks, the
+    /// interior near the bones does not.
+    DiffusionTime(f64),
+}
+
+/// A subspace with its clustering features and how long it took.
+pub struct BuiltSubspace {
+    pub basis: Arc<dyn Subspace>,
+    /// Per-vertex features for k-means (n × `feature_dim`, row-major).
+    pub features: Vec<f64>,
+    pub feature_dim: usize,
+    pub seconds: f64,
+    pub from_cache: bool,
+}
+
+/// Fills a [`Body`] stage by stage; [`BodyBuilder::build`] checks that the stages agree.
+pub struct BodyBuilder {
+    mesh: TetMesh,
+    labels: Option<Vec<i32>>,
+    validation: ValidationReport,
+    materials: Option<MaterialField>,
+    energy: EnergyModel,
+    pinned: Vec<bool>,
+    loads: Vec<f64>,
+    velocity: Vec<f64>,
+    rig: Option<(Mat<f64>, Option<Animation>, Leak)>,
+    rig_seconds: f64,
+    diffusion: Option<Diffusion>,
+}
+
+impl Body {
+    /// A builder over the mesh (V, T), validated (inverted tets are an error).
+    pub fn builder(vertices: Vec<[f64; 3]>, tets: Vec<[u32; 4]>) -> Result<BodyBuilder> {
+        BodyBuilder::from_mesh(TetMesh::new(vertices, tets)?, ValidationOptions::default())
+    }
+
+    /// The full-space reference simulator, rig and initial velocity set.
+    pub fn full_space_sim(&self, config: SimConfig) -> Result<FullSpaceSim> {
+        let mut sim = FullSpaceSim::new(
+            &self.mesh,
+            self.energy,
+            self.materials.lame(),
+            &self.materials.density(),
+            &self.pinned,
+            Some(&self.loads),
+            config,
+        )?;
+        if let Some(r) = &self.rig {
+            sim.set_rig(&self.mesh, &r.rig, &r.leak)?;
+        }
+        sim.set_velocity(&self.velocity)?;
+        Ok(sim)
+    }
+
+    /// The reduced simulator on `basis` and `clusters`, rig and initial velocity set.
+    pub fn reduced_sim(
+        &self,
+        basis: Arc<dyn Subspace>,
+        clusters: &Clusters,
+        config: SimConfig,
+    ) -> Result<ReducedSim> {
+        let mut sim = ReducedSim::new(
+            &self.mesh,
+            &self.materials.lame(),
+            &self.materials.density(),
+            basis,
+            clusters,
+            Some(&self.loads),
+            Some(&self.pinned),
+            self.rig.as_ref().map(|r| &r.rig),
+            config,
+        )?;
+        if self.velocity.iter().any(|&v| v != 0.0) {
+            sim.set_velocity(&self.velocity)?;
+        }
+        Ok(sim)
+    }
+
+    /// `count` eigenmodes of `kind` with the body's pins (and, when rigged, orthogonal to the
+    /// rig), read from or written to `cache` (a directory and format) when given.
+    pub fn eigenmodes(
+        &self,
+        kind: ModeKind,
+        count: usize,
+        mass: MassKind,
+        cache: Option<(&Path, CacheFormat)>,
+    ) -> Result<BuiltSubspace> {
+        let t0 = Instant::now();
+        let n = self.mesh.num_vertices();
+        let opts = ModeOptions {
+            kind,
+            mass,
+            count,
+            pinned: self.pinned.iter().any(|&p| p).then(|| self.pinned.clone()),
+            rig: self.rig.as_ref().map(|r| RigOrthogonality {
+                handle_weights: r.rig.weights.clone(),
+                leak_weight: r.leak.clone(),
+            }),
+        };
+        let (m, from_cache) = match cache {
+            Some((dir, format)) => {
+                compute_modes_cached(&self.mesh, &self.materials, &opts, dir, format)?
+            }
+            None => (compute_modes(&self.mesh, &self.materials, &opts)?, false),
+        };
+        let (features, feature_dim) = m.cluster_features(n);
+        let basis: Arc<dyn Subspace> = match kind {
+            ModeKind::Skinning => Arc::new(m.skinning_basis(&self.mesh)),
+            ModeKind::Displacement => Arc::new(m.displacement_basis(n)),
+        };
+        Ok(BuiltSubspace {
+            basis,
+            features,
+            feature_dim,
+            seconds: t0.elapsed().as_secs_f64(),
+            from_cache,
+        })
+    }
+
+    /// The mass-orthonormal POD basis of `count` modes of `snapshots` (3n × s displacements).
+    pub fn pod_subspace(&self, snapshots: &Mat<f64>, count: usize) -> Result<BuiltSubspace> {
+        let t0 = Instant::now();
+        let basis = pod(snapshots, &self.dof_mass()?, count)?.basis;
+        let mut built = self.subspace_from(Arc::new(basis));
+        built.seconds = t0.elapsed().as_secs_f64();
+        Ok(built)
+    }
+
+    /// Any basis (a trained field, a user's own) made ready for clustering.
+    pub fn subspace_from(&self, basis: Arc<dyn Subspace>) -> BuiltSubspace {
+        let t0 = Instant::now();
+        let (features, feature_dim) = basis_features(basis.as_ref());
+        BuiltSubspace {
+            basis,
+            features,
+            feature_dim,
+            seconds: t0.elapsed().as_secs_f64(),
+            from_cache: false,
+        }
+    }
+
+    /// `count` clusters of the tets by k-means on the subspace's features.
+    pub fn clusters(&self, sub: &BuiltSubspace, count: usize, seed: u64) -> Result<Clusters> {
+        let volumes: Vec<f64> = (0..self.mesh.num_tets())
+            .map(|t| self.mesh.signed_volume(t))
+            .collect();
+        cluster_tets(
+            &self.mesh,
+            &volumes,
+            &sub.features,
+            sub.feature_dim,
+            &KMeansOptions {
+                count,
+                seed,
+                max_iters: 100,
+            },
+        )
+    }
+
+    /// Lumped mass per DOF (3 per vertex): the inner product of POD and neural bases.
+    pub fn dof_mass(&self) -> Result<Vec<f64>> {
+        let geom = ElementGeometry::new(&self.mesh)?;
+        let vm = mass::lumped_vertex_masses(&self.mesh, &geom, &self.materials.density());
+        Ok(vm.iter().flat_map(|&m| [m; 3]).collect())
+    }
+}
+
+impl BodyBuilder {
+    /// A builder over a mesh, validated with `opts`.
+    pub fn from_mesh(mut mesh: TetMesh, opts: ValidationOptions) -> Result<Self> {
+        let validation = validate(&mut mesh, opts)?;
+        Ok(Self::from_loaded(
+            LoadedMesh {
+                mesh,
+                labels: None,
+                tet_locations: None,
+            },
+            validation,
+        ))
+    }
+
+    /// A builder over a mesh that a reader has loaded and validated already.
+    pub fn from_loaded(loaded: LoadedMesh, validation: ValidationReport) -> Self {
+        let n = loaded.mesh.num_vertices();
+        BodyBuilder {
+            labels: loaded.labels,
+            mesh: loaded.mesh,
+            validation,
+            materials: None,
+            // The reduced integrator's energy, so both simulators of a body agree by default.
+            energy: EnergyModel::Arap,
+            pinned: vec![false; n],
+            loads: vec![0.0; 3 * n],
+            velocity: vec![0.0; 3 * n],
+            rig: None,
+            rig_seconds: 0.0,
+            diffusion: None,
+        }
+    }
+
+    pub fn mesh(&self) -> &TetMesh {
+        &self.mesh
+    }
+
+    /// One material for every tet.
+    pub fn material(self, m: Material) -> Result<Self> {
+        let m = m.validated("material")?;
+        let field = MaterialField::uniform(m, self.mesh.num_tets());
+        self.materials(field)
+    }
+
+    /// One material per tet (each validated).
+    pub fn materials(mut self, field: MaterialField) -> Result<Self> {
+        if field.materials.len() != self.mesh.num_tets() {
+            return Err(Error::param(
+                "materials",
+                format!(
+                    "{} materials for {} tets",
+                    field.materials.len(),
+                    self.mesh.num_tets()
+                ),
+            ));
+        }
+        for (t, m) in field.materials.iter().enumerate() {
+            m.validated(&format!("material of tet {t}"))?;
+        }
+        self.materials = Some(field);
+        Ok(self)
+    }
+
+    pub fn energy(mut self, energy: EnergyModel) -> Self {
+        self.energy = energy;
+        self
+    }
+
+    /// Pins these vertices (added to any pinned before).
+    pub fn pin(mut self, vertices: &[usize]) -> Result<Self> {
+        let n = self.mesh.num_vertices();
+        if let Some(&v) = vertices.iter().find(|&&v| v >= n) {
+            return Err(Error::param(
+                "pins",
+                format!("vertex {v} does not exist (the mesh has {n})"),
+            ));
+        }
+        vertices.iter().for_each(|&v| self.pinned[v] = true);
+        Ok(self)
+    }
+
+    /// Pins by a per-vertex mask (replacing earlier pins).
+    pub fn pinned(mut self, mask: Vec<bool>) -> Result<Self> {
+        if mask.len() != self.mesh.num_vertices() {
+            return Err(Error::param(
+                "pins",
+                format!(
+                    "mask of {} for {} vertices",
+                    mask.len(),
+                    self.mesh.num_vertices()
+                ),
+            ));
+        }
+        self.pinned = mask;
+        Ok(self)
+    }
+
+    /// Constant external loads, flat 3n newtons (gravity comes from the simulator's config).
+    pub fn loads(mut self, flat: Vec<f64>) -> Result<Self> {
+        check_vector("loads", &flat, 3 * self.mesh.num_vertices())?;
+        self.loads = flat;
+        Ok(self)
+    }
+
+    /// Initial velocity, flat 3n m/s.
+    pub fn velocity(mut self, flat: Vec<f64>) -> Result<Self> {
+        check_vector("velocity", &flat, 3 * self.mesh.num_vertices())?;
+        self.velocity = flat;
+        Ok(self)
+    }
+
+    /// A rig with n × b LBS `weights`. With an `animation` the bones follow it; without, they
+    /// stay at their rest pose until a step is given a live pose
+    /// ([`crate::sim::StepInput::rig`]).
+    pub fn rig(
+        mut self,
+        weights: Mat<f64>,
+        animation: Option<Animation>,
+        leak: Leak,
+    ) -> Result<Self> {
+        if let Leak::DiffusionTime(t) = leak
+            && !(t.is_finite() && t > 0.0)
+        {
+            return Err(Error::param(
+                "rig.leak_time",
+                format!("must be positive and finite, got {t}"),
+            ));
+        }
+        self.rig = Some((weights, animation, leak));
+        Ok(self)
+    }
+
+    /// The mesh and its heat-diffusion operator (built on first use, then shared by weight
+    /// transfer and the momentum leak).
+    pub fn mesh_and_diffusion(&mut self) -> Result<(&TetMesh, &Diffusion)> {
+        if self.diffusion.is_none() {
+            let t = Instant::now();
+            self.diffusion = Some(Diffusion::new(&self.mesh)?);
+            self.rig_seconds += t.elapsed().as_secs_f64();
+        }
+        Ok((&self.mesh, self.diffusion.as_ref().expect("built above")))
+    }
+
+    /// Checks that the stages agree and builds the body (the momentum leak D included).
+    pub fn build(mut self) -> Result<Body> {
+        let materials = self
+            .materials
+            .take()
+            .ok_or_else(|| Error::param("materials", "no material was given"))?;
+        if self.pinned.iter().all(|&p| p) {
+            return Err(Error::param("pins", "every vertex is pinned"));
+        }
+        let rig = match self.rig.take() {
+            None => None,
+            Some((weights, animation, leak)) => {
+                let t = Instant::now();
+                let bones = weights.ncols();
+                let animation = match animation {
+                    Some(a) => a,
+                    None => still(bones)?,
+                };
+                let rig = Rig::new(&self.mesh, weights, animation)?;
+                let n = self.mesh.num_vertices();
+                let leak = match leak {
+                    Leak::Off => vec![1.0; n],
+                    Leak::DiffusionTime(time) => {
+                        let (mesh, diffusion) = self.mesh_and_diffusion()?;
+                        diffusion.momentum_leak(mesh, time)?
+                    }
+                };
+                Some(BodyRig {
+                    rig,
+                    leak,
+                    seconds: self.rig_seconds + t.elapsed().as_secs_f64(),
+                })
+            }
+        };
+        Ok(Body {
+            mesh: self.mesh,
+            labels: self.labels,
+            materials,
+            energy: self.energy,
+            pinned: self.pinned,
+            loads: self.loads,
+            velocity: self.velocity,
+            validation: self.validation,
+            rig,
+        })
+    }
+}
+
+/// An animation that holds every bone at its rest pose: the rig of a body driven live.
+fn still(bones: usize) -> Result<Animation> {
+    let tracks = (0..bones)
+        .map(|_| Track {
+            times: vec![0.0],
+            poses: vec![IDENTITY],
+            pivot: [0.0; 3],
+        })
+        .collect();
+    Animation::new(tracks, false)
+}
