@@ -38,7 +38,9 @@ use crate::rig::{Animation, IDENTITY, Rig, Track};
 use crate::sim::input::check_vector;
 use crate::sim::{FullSpaceSim, MassKind, ReducedSim, SimConfig};
 use crate::subspace::cache::{CacheFormat, compute_modes_cached};
-use crate::subspace::{ModeKind, ModeOptions, RigOrthogonality, Subspace, compute_modes, pod::pod};
+use crate::subspace::{
+    ModeKind, ModeOptions, Modes, RigOrthogonality, Subspace, compute_modes, pod::pod,
+};
 use faer::Mat;
 use std::path::Path;
 use std::sync::Arc;
@@ -105,9 +107,26 @@ pub struct BodyBuilder {
 }
 
 impl Body {
-    /// A builder over the mesh (V, T), validated (inverted tets are an error).
+    /// A builder over the mesh (V, T), validated: inverted or degenerate tets are an error, and
+    /// so is a vertex no tet uses (validation would renumber the others, and every per-vertex
+    /// array the caller passes after would then be misread).
     pub fn builder(vertices: Vec<[f64; 3]>, tets: Vec<[u32; 4]>) -> Result<BodyBuilder> {
-        BodyBuilder::from_mesh(TetMesh::new(vertices, tets)?, ValidationOptions::default())
+        let mesh = TetMesh::new(vertices, tets)?;
+        let mut used = vec![false; mesh.num_vertices()];
+        mesh.tets
+            .iter()
+            .flatten()
+            .for_each(|&v| used[v as usize] = true);
+        if let Some(v) = used.iter().position(|&u| !u) {
+            return Err(Error::param(
+                "T",
+                format!(
+                    "vertex {v} is used by no tet ({} such vertices); remove them first",
+                    used.iter().filter(|&&u| !u).count()
+                ),
+            ));
+        }
+        BodyBuilder::from_mesh(mesh, ValidationOptions::default())
     }
 
     /// The full-space reference simulator, rig and initial velocity set.
@@ -163,22 +182,7 @@ impl Body {
     ) -> Result<BuiltSubspace> {
         let t0 = Instant::now();
         let n = self.mesh.num_vertices();
-        let opts = ModeOptions {
-            kind,
-            mass,
-            count,
-            pinned: self.pinned.iter().any(|&p| p).then(|| self.pinned.clone()),
-            rig: self.rig.as_ref().map(|r| RigOrthogonality {
-                handle_weights: r.rig.weights.clone(),
-                leak_weight: r.leak.clone(),
-            }),
-        };
-        let (m, from_cache) = match cache {
-            Some((dir, format)) => {
-                compute_modes_cached(&self.mesh, &self.materials, &opts, dir, format)?
-            }
-            None => (compute_modes(&self.mesh, &self.materials, &opts)?, false),
-        };
+        let (m, from_cache) = self.modes(kind, count, mass, cache)?;
         let (features, feature_dim) = m.cluster_features(n);
         let basis: Arc<dyn Subspace> = match kind {
             ModeKind::Skinning => Arc::new(m.skinning_basis(&self.mesh)),
@@ -191,6 +195,33 @@ impl Body {
             seconds: t0.elapsed().as_secs_f64(),
             from_cache,
         })
+    }
+
+    /// The eigenpairs behind [`Body::eigenmodes`] (values, vectors on the free vertices), and
+    /// whether they came from the cache.
+    pub fn modes(
+        &self,
+        kind: ModeKind,
+        count: usize,
+        mass: MassKind,
+        cache: Option<(&Path, CacheFormat)>,
+    ) -> Result<(Modes, bool)> {
+        let opts = ModeOptions {
+            kind,
+            mass,
+            count,
+            pinned: self.pinned.iter().any(|&p| p).then(|| self.pinned.clone()),
+            rig: self.rig.as_ref().map(|r| RigOrthogonality {
+                handle_weights: r.rig.weights.clone(),
+                leak_weight: r.leak.clone(),
+            }),
+        };
+        match cache {
+            Some((dir, format)) => {
+                compute_modes_cached(&self.mesh, &self.materials, &opts, dir, format)
+            }
+            None => Ok((compute_modes(&self.mesh, &self.materials, &opts)?, false)),
+        }
     }
 
     /// The mass-orthonormal POD basis of `count` modes of `snapshots` (3n × s displacements).

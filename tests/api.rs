@@ -350,3 +350,52 @@ fn bad_api_inputs_name_the_argument() {
         .unwrap());
     assert!(e.contains("rig weights"), "{e}");
 }
+
+#[test]
+fn render_surface_points_follow_the_tets_they_sit_in() {
+    use romflex::mesh::transfer::BarycentricMap;
+    let mesh = romflex::mesh::generate::box_mesh([1.0, 0.5, 0.3], [6, 3, 2]).unwrap();
+    let mut rng = common::Rng(7);
+    let points: Vec<[f64; 3]> = (0..200)
+        .map(|_| {
+            [
+                0.5 + 0.5 * rng.sym(),
+                0.25 + 0.25 * rng.sym(),
+                0.15 + 0.15 * rng.sym(),
+            ]
+        })
+        .collect();
+    let map = BarycentricMap::new(&mesh, &points).unwrap();
+    assert_eq!(map.outside, 0);
+    // An affine motion of the mesh moves every embedded point by the same map exactly.
+    let a = common::rotation([1.0, 2.0, 0.5], 0.7) * 1.3;
+    let moved = |p: [f64; 3]| -> [f64; 3] {
+        let v = a * nalgebra::Vector3::from(p);
+        [v[0] + 0.1, v[1] - 2.0, v[2] + 0.5]
+    };
+    let x: Vec<f64> = mesh.vertices.iter().flat_map(|&p| moved(p)).collect();
+    for (got, p) in map.map_positions(&x).iter().zip(&points) {
+        let want = moved(*p);
+        assert!(
+            (0..3).all(|d| (got[d] - want[d]).abs() < 1e-12),
+            "{got:?} vs {want:?}"
+        );
+    }
+}
+
+#[test]
+fn fast_cody_rig_files_give_their_render_surface() {
+    let Some(dir) = common::shared_data("cd_fish") else {
+        return;
+    };
+    let rig = romflex::rig::fast_cody::read_rig(&dir.join("skeleton_rig.json")).unwrap();
+    assert_eq!((rig.vertices.len(), rig.faces.len()), (4739, 9474));
+    // A closed surface: every edge is shared by exactly two triangles.
+    let mut edges = std::collections::HashMap::new();
+    for f in &rig.faces {
+        for (a, b) in [(f[0], f[1]), (f[1], f[2]), (f[2], f[0])] {
+            *edges.entry((a.min(b), a.max(b))).or_insert(0) += 1;
+        }
+    }
+    assert!(edges.values().all(|&c| c == 2));
+}

@@ -3,6 +3,7 @@
 pub mod generate;
 pub mod io;
 mod topology;
+pub mod transfer;
 mod validate;
 
 pub use topology::{boundary_faces, connected_components};

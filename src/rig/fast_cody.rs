@@ -28,6 +28,9 @@ struct RigFile {
     v: Vec<Vec<f64>>,
     #[serde(rename = "W")]
     w: Vec<Vec<f64>>,
+    /// The render surface's triangles (on `V`), when the file has them.
+    #[serde(rename = "F", default)]
+    f: Vec<Vec<i64>>,
     p0: Vec<Vec<Vec<f64>>>,
     #[serde(rename = "pI", default)]
     parents: Vec<i64>,
@@ -42,7 +45,9 @@ struct AnimationFile {
 /// A rig as read from file (still on its own surface, in the file's units).
 #[derive(Debug, Clone)]
 pub struct SurfaceRig {
+    /// The rig's (render) surface: vertices and, when the file gives `F`, triangles.
     pub vertices: Vec<[f64; 3]>,
+    pub faces: Vec<[u32; 3]>,
     /// s × b weights.
     pub weights: Mat<f64>,
     /// Rest world transform of each bone.
@@ -128,8 +133,30 @@ pub fn read_rig(path: &Path) -> Result<SurfaceRig> {
             .enumerate()
             .map(|(k, m)| affine(path, &format!("`p0` of bone {k}"), m))
             .collect::<Result<Vec<_>>>()?;
+    let mut faces = Vec::with_capacity(f.f.len());
+    for (i, tri) in f.f.iter().enumerate() {
+        match tri.as_slice() {
+            [a, b, c]
+                if [a, b, c]
+                    .iter()
+                    .all(|&&v| v >= 0 && (v as usize) < vertices.len()) =>
+            {
+                faces.push([*a as u32, *b as u32, *c as u32]);
+            }
+            _ => {
+                return Err(shape_error(
+                    path,
+                    format!(
+                        "`F` row {i}: expected 3 indices into `V` ({} vertices)",
+                        vertices.len()
+                    ),
+                ));
+            }
+        }
+    }
     Ok(SurfaceRig {
         vertices,
+        faces,
         weights,
         rest,
     })

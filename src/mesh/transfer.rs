@@ -1,6 +1,7 @@
 //! Carrying a per-vertex field from one tet mesh to other points by barycentric (piecewise
 //! linear) interpolation: how a mesh-bound basis such as POD reaches another discretization of
-//! the same shape, the baseline a neural field must beat there. Points outside every tet (a
+//! the same shape (the baseline a neural field must beat there), and how a simulation's
+//! positions reach a high-resolution render surface (fast_cody does this in a shader). Points outside every tet (a
 //! remesh's boundary rarely matches exactly) take the tet whose barycentric coordinates are the
 //! least negative, with those coordinates clamped and renormalized.
 
@@ -101,6 +102,17 @@ impl BarycentricMap {
             entries: located.into_iter().map(|(e, _)| e).collect(),
             outside,
         })
+    }
+
+    /// The target points' positions for source positions `x` (flat 3n_from): each point moves
+    /// with its embedding tet.
+    pub fn map_positions(&self, x: &[f64]) -> Vec<[f64; 3]> {
+        self.entries
+            .par_iter()
+            .map(|(vs, ws)| {
+                std::array::from_fn(|d| (0..4).map(|a| ws[a] * x[3 * vs[a] as usize + d]).sum())
+            })
+            .collect()
     }
 
     /// Interpolates the columns of a 3n_from × k matrix of per-vertex vectors.
