@@ -1,5 +1,7 @@
 //! Writes simulation frames in the formats a scene asks for: VTU frames with a PVD index
-//! (ParaView), OBJ boundary surfaces, MEDIT meshes, and (feature `hdf5`) one HDF5 trajectory.
+//! (ParaView), OBJ boundary surfaces, MEDIT meshes, (feature `hdf5`) one HDF5 trajectory, and
+//! pictures of the boundary surface: PNG frames, an animated GIF and a glTF animation, made at
+//! [`FrameWriter::finish`] once every frame is known (so one camera frames the whole motion).
 
 use crate::error::{Error, Result};
 use crate::mesh::io::{medit, obj, vtu, write_file};
@@ -14,8 +16,58 @@ pub struct FrameWriter {
     boundary: Vec<[u32; 3]>,
     cell_youngs: Vec<f64>,
     cell_labels: Option<Vec<i32>>,
+    /// The boundary surface for pictures: its vertices (mesh indices), its faces on them, and
+    /// their positions at every written frame.
+    surface: Option<Surface>,
     #[cfg(feature = "hdf5")]
     h5: Option<crate::io::hdf5::TrajectoryWriter>,
+}
+
+/// The boundary surface as its own small mesh, and its frames.
+pub struct Surface {
+    pub vertices: Vec<usize>,
+    pub faces: Vec<[u32; 3]>,
+    pub frames: Vec<Vec<[f64; 3]>>,
+    pub times: Vec<f64>,
+}
+
+impl Surface {
+    /// The mesh's boundary, its vertices renumbered compactly.
+    pub fn of(mesh: &TetMesh) -> Self {
+        let faces = boundary_faces(mesh);
+        let mut index = vec![u32::MAX; mesh.num_vertices()];
+        let mut vertices = Vec::new();
+        let faces = faces
+            .iter()
+            .map(|f| {
+                f.map(|v| {
+                    let v = v as usize;
+                    if index[v] == u32::MAX {
+                        index[v] = vertices.len() as u32;
+                        vertices.push(v);
+                    }
+                    index[v]
+                })
+            })
+            .collect();
+        Surface {
+            vertices,
+            faces,
+            frames: Vec::new(),
+            times: Vec::new(),
+        }
+    }
+
+    /// Records the surface's positions from flat 3n mesh positions.
+    pub fn push(&mut self, time: f64, x: &[f64]) {
+        self.frames.push(
+            self.vertices
+                .iter()
+                .map(|&v| [x[3 * v], x[3 * v + 1], x[3 * v + 2]])
+                .collect(),
+        );
+        self.times.push(time);
+    }
 }
 
 impl FrameWriter {
@@ -54,9 +106,64 @@ impl FrameWriter {
             },
             cell_youngs,
             cell_labels,
+            surface: formats
+                .iter()
+                .any(|f| {
+                    matches!(
+                        f,
+                        OutputFormat::Png | OutputFormat::Gif | OutputFormat::Gltf
+                    )
+                })
+                .then(|| Surface::of(mesh)),
             #[cfg(feature = "hdf5")]
             h5,
         })
+    }
+
+    /// Writes what needs every frame: PNG pictures (`frame_XXXXX.png`), the GIF (`motion.gif`,
+    /// one frame per written frame, 40 ms each) and the glTF animation (`motion.glb`). Returns
+    /// the files written.
+    pub fn finish(self) -> Result<Vec<PathBuf>> {
+        use crate::io::{gltf, render};
+        let Some(surface) = &self.surface else {
+            return Ok(Vec::new());
+        };
+        let mut written = Vec::new();
+        let wants = |f: OutputFormat| self.formats.contains(&f);
+        if wants(OutputFormat::Png) || wants(OutputFormat::Gif) {
+            let pictures = render::render_frames(
+                &surface.frames,
+                &surface.faces,
+                None,
+                render::View::default(),
+            )?;
+            if wants(OutputFormat::Png) {
+                for (k, p) in pictures.iter().enumerate() {
+                    let path = self.dir.join(format!("frame_{k:05}.png"));
+                    p.save_png(&path)?;
+                    written.push(path);
+                }
+            }
+            if wants(OutputFormat::Gif) {
+                let path = self.dir.join("motion.gif");
+                render::save_gif(&path, &pictures, 40)?;
+                written.push(path);
+            }
+        }
+        if wants(OutputFormat::Gltf) {
+            let path = self.dir.join("motion.glb");
+            gltf::write_glb(
+                &path,
+                &gltf::SurfaceAnimation {
+                    faces: &surface.faces,
+                    frames: &surface.frames,
+                    times: &surface.times,
+                    color: [0.75, 0.78, 0.85, 1.0],
+                },
+            )?;
+            written.push(path);
+        }
+        Ok(written)
     }
 
     pub fn dir(&self) -> &Path {
@@ -125,7 +232,12 @@ impl FrameWriter {
                         h5.append(time, x, v)?;
                     }
                 }
+                // Rendered at `finish`, from the surface recorded below.
+                OutputFormat::Png | OutputFormat::Gif | OutputFormat::Gltf => {}
             }
+        }
+        if let Some(surface) = &mut self.surface {
+            surface.push(time, x);
         }
         if !self.formats.contains(&OutputFormat::Vtu) {
             self.frames.push((time, String::new()));

@@ -258,6 +258,9 @@ pub fn run_scene(
         progress.inc(1);
     }
     progress.finish_and_clear();
+    let frames_written = writer.frames_written();
+    let output_dir = writer.dir().to_path_buf();
+    writer.finish()?;
     step_times.sort_by(f64::total_cmp);
     let mut warnings = prep.validation.warnings.clone();
     if unconverged > 0 {
@@ -278,8 +281,8 @@ pub fn run_scene(
             total: t0.elapsed().as_secs_f64(),
             per_step_median: step_times.get(step_times.len() / 2).copied().unwrap_or(0.0),
         },
-        output_dir: writer.dir().to_path_buf(),
-        frames: writer.frames_written(),
+        output_dir,
+        frames: frames_written,
         vertices: prep.mesh.num_vertices(),
         tets: prep.mesh.num_tets(),
         iterations,

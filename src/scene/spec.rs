@@ -360,6 +360,12 @@ pub enum OutputFormat {
     Obj,
     Mesh,
     H5,
+    /// One PNG picture per written frame (the software renderer).
+    Png,
+    /// One animated GIF of the written frames.
+    Gif,
+    /// One glTF binary (`motion.glb`) of the boundary surface, frames as morph targets.
+    Gltf,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
