@@ -8,6 +8,7 @@
 pub mod bench;
 pub mod body;
 pub mod cubature;
+pub mod demo;
 pub mod error;
 pub mod fem;
 pub mod linalg;
@@ -21,7 +22,6 @@ pub mod sim;
 pub mod subspace;
 
 pub use error::{Error, Result};
-#[cfg(feature = "hdf5")]
 pub mod io;
 pub mod output;
 pub mod run;

@@ -42,15 +42,19 @@ enum Command {
         #[arg(long)]
         out: Option<PathBuf>,
     },
-    /// Run the demo beam and write VTU frames and a tip-deflection plot to ./romflex-demo/;
-    /// with --rig, the rigged bar (complementary dynamics) and a jiggle plot.
+    /// The mission in one run: a rigged soft tail simulated in full space, in skinning
+    /// eigenmodes and in POD trained on another motion; one table, pictures (GIF, PNG, error
+    /// plot) and a glTF of the reduced run in ./romflex-demo/. --rig: the rigged bar and its
+    /// jiggle plot; --beam: the full-space cantilever and its tip plot.
     Demo {
         #[arg(long, default_value = "romflex-demo")]
         out: PathBuf,
         #[arg(long)]
         json: bool,
-        #[arg(long)]
+        #[arg(long, conflicts_with = "beam")]
         rig: bool,
+        #[arg(long)]
+        beam: bool,
     },
     /// Compute the smallest eigenmodes (displacement or skinning) of a mesh.
     Modes {
@@ -571,6 +575,51 @@ fn print_demo(
     }
 }
 
+/// The tail demo (`romflex::demo`): its table, or its report as JSON.
+fn tail_demo(out: &Path, json: bool) -> Result<()> {
+    let bar = progress_bar(json);
+    let report = romflex::demo::run(out, |stage| {
+        bar.set_message(stage.to_string());
+        bar.tick();
+    })?;
+    bar.finish_and_clear();
+    if json {
+        println!(
+            "{}",
+            serde_json::to_value(&report).expect("report serializes")
+        );
+        return Ok(());
+    }
+    println!(
+        "romflex demo: {} ({} vertices, {} tets), {} steps of {} s, secondary motion against full space",
+        report.shape, report.vertices, report.tets, report.steps, report.dt
+    );
+    println!(
+        "{:<22} {:>5} {:>14} {:>10} {:>9} {:>11} {:>12}",
+        "kind", "dim", "precompute s", "ms/step", "speed-up", "traj. error", "unconverged"
+    );
+    for r in &report.runs {
+        println!(
+            "{:<22} {:>5} {:>14.3} {:>10.3} {:>8.1}x {:>11.3} {:>12}",
+            r.kind,
+            r.dim,
+            r.precompute_s,
+            r.ms_per_step,
+            r.speedup,
+            r.trajectory_error,
+            r.unconverged_steps
+        );
+    }
+    println!(
+        "POD's training run (another motion, full space): {:.2} s, offline",
+        report.pod_training_s
+    );
+    for f in &report.files {
+        println!("wrote {}", f.display());
+    }
+    Ok(())
+}
+
 fn demo(out: &Path, json: bool) -> Result<()> {
     let mut scene = Scene::from_str(DEMO_SCENE, Path::new("data/demo_beam.toml"))?;
     scene.spec.output.dir = out.to_path_buf();
@@ -681,11 +730,18 @@ fn main() {
             reorient,
         } => inspect(&mesh, json, reorient),
         Command::Simulate { scene, json, out } => simulate(&scene, json, out),
-        Command::Demo { out, json, rig } => {
+        Command::Demo {
+            out,
+            json,
+            rig,
+            beam,
+        } => {
             if rig {
                 rig_demo(&out, json)
-            } else {
+            } else if beam {
                 demo(&out, json)
+            } else {
+                tail_demo(&out, json)
             }
         }
         Command::Bench {

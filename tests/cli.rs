@@ -106,9 +106,9 @@ every = 2
 }
 
 #[test]
-fn demo_writes_frames_and_a_png_plot() {
+fn beam_demo_writes_frames_and_a_png_plot() {
     let dir = tmp("demo");
-    let (code, out, err) = romflex(&["demo", "--out", "d", "--json"], &dir);
+    let (code, out, err) = romflex(&["demo", "--beam", "--out", "d", "--json"], &dir);
     assert_eq!(code, 0, "{err}");
     let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
     assert_eq!(v["steps"], 200);

@@ -124,6 +124,53 @@ pub fn cylinder_mesh(radius: f64, length: f64, cells: [usize; 2]) -> Result<TetM
     Ok(mesh)
 }
 
+/// A tail: a cylinder along x of `length`, its radius tapering linearly from `base_radius` to
+/// `tip_radius`, its centreline curled upwards (towards +z) by `curl` radians over the length.
+/// Both maps keep every tet positively oriented (the taper scales cross-sections, the curl
+/// bends about a centre farther than the radius).
+pub fn tail_mesh(
+    length: f64,
+    base_radius: f64,
+    tip_radius: f64,
+    curl: f64,
+    cells: [usize; 2],
+) -> Result<TetMesh> {
+    if !(tip_radius.is_finite() && tip_radius > 0.0 && tip_radius <= base_radius) {
+        return Err(Error::param(
+            "tail.tip_radius",
+            format!("must be in (0, base_radius], got {tip_radius}"),
+        ));
+    }
+    if !(curl.is_finite() && curl.abs() < std::f64::consts::PI) {
+        return Err(Error::param(
+            "tail.curl",
+            format!("must be a finite angle below π, got {curl}"),
+        ));
+    }
+    let kappa = curl / length;
+    if kappa.abs() * base_radius >= 0.5 {
+        return Err(Error::param(
+            "tail.curl",
+            "curls tighter than twice the radius (the body would fold)",
+        ));
+    }
+    let mut mesh = cylinder_mesh(base_radius, length, cells)?;
+    mesh.map_vertices(|p| {
+        let s = p[0] / length;
+        let taper = 1.0 - s * (1.0 - tip_radius / base_radius);
+        let (x, y, z) = (p[0], p[1] * taper, p[2] * taper);
+        if kappa == 0.0 {
+            return [x, y, z];
+        }
+        let (theta, r) = (kappa * x, 1.0 / kappa - z);
+        [r * theta.sin(), y, 1.0 / kappa - r * theta.cos()]
+    });
+    let mut tets = std::mem::take(&mut mesh.tets);
+    orient_positive(&mesh.vertices, &mut tets);
+    mesh.tets = tets;
+    Ok(mesh)
+}
+
 fn orient_positive(vertices: &[[f64; 3]], tets: &mut [[u32; 4]]) {
     for tet in tets {
         if super::signed_volume(&tet.map(|v| vertices[v as usize])) < 0.0 {

@@ -47,8 +47,17 @@ impl FullRun {
 /// Runs the scene's full-space integrator for `steps` steps, keeping every displacement: the
 /// snapshots of POD and the reference of error measurements.
 pub fn full_space_run(prep: &Body, spec: &SceneSpec, steps: usize) -> Result<FullRun> {
+    full_space_run_of(prep, spec.sim_config(), steps)
+}
+
+/// [`full_space_run`] of a body with a simulator configuration (no scene needed).
+pub fn full_space_run_of(
+    prep: &Body,
+    config: crate::sim::SimConfig,
+    steps: usize,
+) -> Result<FullRun> {
     let t = Instant::now();
-    let mut sim = prep.full_space_sim(spec.sim_config())?;
+    let mut sim = prep.full_space_sim(config)?;
     let setup_s = t.elapsed().as_secs_f64();
     let n3 = 3 * prep.mesh.num_vertices();
     let mut frames = Mat::<f64>::zeros(n3, steps);
