@@ -31,6 +31,7 @@
 use crate::cubature::{Clusters, KMeansOptions, basis_features, cluster_tets};
 use crate::error::{Error, Result};
 use crate::fem::{ElementGeometry, EnergyModel, Material, MaterialField, mass};
+use crate::linalg::dense::orthonormal_range;
 use crate::mesh::io::LoadedMesh;
 use crate::mesh::{TetMesh, ValidationOptions, ValidationReport, validate};
 use crate::rig::diffusion::Diffusion;
@@ -38,8 +39,10 @@ use crate::rig::{Animation, IDENTITY, Rig, Track};
 use crate::sim::input::check_vector;
 use crate::sim::{FullSpaceSim, MassKind, ReducedSim, SimConfig};
 use crate::subspace::cache::{CacheFormat, compute_modes_cached};
+use crate::subspace::modes::CONSTRAINT_RANK_TOL;
 use crate::subspace::{
-    ModeKind, ModeOptions, Modes, RigOrthogonality, Subspace, compute_modes, pod::pod,
+    DenseBasis, ModeKind, ModeOptions, Modes, RigOrthogonality, SkinningBasis, Subspace,
+    compute_modes, pod::pod,
 };
 use faer::Mat;
 use std::path::Path;
@@ -224,13 +227,50 @@ impl Body {
         }
     }
 
-    /// The mass-orthonormal POD basis of `count` modes of `snapshots` (3n × s displacements).
+    /// The mass-orthonormal POD basis of `count` modes of `snapshots` (3n × s displacements),
+    /// complementary to the rig when there is one ([`Body::rig_orthogonal`]).
     pub fn pod_subspace(&self, snapshots: &Mat<f64>, count: usize) -> Result<BuiltSubspace> {
         let t0 = Instant::now();
-        let basis = pod(snapshots, &self.dof_mass()?, count)?.basis;
+        let basis = self.rig_orthogonal(pod(snapshots, &self.dof_mass()?, count)?.basis)?;
         let mut built = self.subspace_from(Arc::new(basis));
         built.seconds = t0.elapsed().as_secs_f64();
         Ok(built)
+    }
+
+    /// `basis` made complementary to the rig: its columns' part in range(D M J) (lumped M) is
+    /// removed, so that every displacement it spans satisfies the constraint Jᵀ M D u = 0 of
+    /// complementary dynamics, and the result is M-orthonormalized again. Eigenmodes are built
+    /// so and POD of rigged full-space runs is so up to roundoff; a trained field is only
+    /// approximately so, and its rig-parallel part would let the secondary motion undo the rig.
+    /// Without a rig the basis is returned as it is.
+    pub fn rig_orthogonal(&self, basis: DenseBasis) -> Result<DenseBasis> {
+        let Some(r) = &self.rig else {
+            return Ok(basis);
+        };
+        let dof_mass = self.dof_mass()?;
+        let spanning = SkinningBasis::normalized(self.mesh.vertices.clone(), &r.rig.weights);
+        let (n3, b12) = (dof_mass.len(), spanning.dim());
+        let mut dmj = Mat::<f64>::zeros(n3, b12);
+        let mut unit = vec![0.0; b12];
+        for j in 0..b12 {
+            unit.fill(0.0);
+            unit[j] = 1.0;
+            let col = spanning.apply(&unit);
+            for i in 0..n3 {
+                dmj[(i, j)] = r.leak[i / 3] * dof_mass[i] * col[i];
+            }
+        }
+        let q = orthonormal_range(&dmj, CONSTRAINT_RANK_TOL)
+            .ok_or_else(|| Error::param("rig", "the rig constraint vanishes"))?;
+        let b = &basis.columns;
+        let projected = b - &q * (q.transpose() * b);
+        let k = b.ncols();
+        pod(&projected, &dof_mass, k).map(|p| p.basis).map_err(|e| {
+            Error::param(
+                "subspace",
+                format!("the basis is (nearly) inside the rig's span: {e}"),
+            )
+        })
     }
 
     /// Any basis (a trained field, a user's own) made ready for clustering.

@@ -1,33 +1,28 @@
-//! `romflex demo`: the mission in one run. A soft tail (a tapered, curled cylinder this module
-//! generates) on a two-bone rig whips side to side and stops; the full-space reference, the
-//! rig-orthogonal skinning-eigenmode subspace and a POD subspace trained on a *different* motion
-//! of the same rig simulate its secondary motion. One table compares them (dimension,
-//! precompute, time per step, speed-up over full space, trajectory error against full space),
-//! and the run leaves pictures: a side-by-side GIF (full space | reduced, coloured by the reduced
+//! `romflex demo`: the mission in one run. A soft tail (a tapered, curled cylinder romflex
+//! generates, `data/demo/tail_whip.toml`) on a two-bone rig whips side to side and stops; the
+//! full-space reference, the rig-orthogonal skinning-eigenmode subspace, a POD subspace trained
+//! on a *different* motion of the same rig and a LiCROM neural field trained offline on three
+//! other motions (`data/demo/tail_field.json`, from `data/demo/train_tail.toml`) simulate its
+//! secondary motion. One table compares them (dimension, precompute, time per step, speed-up
+//! over full space, trajectory error against full space), and the run leaves pictures: a side-by-side GIF (full space | reduced, coloured by the reduced
 //! run's error), a still of the moment of largest motion, the error over time, and a glTF
 //! animation of the reduced run.
 
 use crate::bench::space_time_difference;
-use crate::body::{Body, Leak};
+use crate::body::Body;
 use crate::error::Result;
-use crate::fem::{EnergyModel, Material};
 use crate::io::gltf;
 use crate::io::render::{Camera, Canvas, Image, View, colormap, save_gif};
-use crate::mesh::generate::tail_mesh;
+use crate::neural::{FieldWeights, neural_basis};
 use crate::output::Surface;
-use crate::rig::animation::pivot_rotation;
-use crate::rig::{Animation, Track};
-use crate::sim::{MassKind, SimConfig};
+use crate::scene::reduced::full_space_run_of;
+use crate::scene::{Scene, prepare};
 use crate::subspace::ModeKind;
 use faer::Mat;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-/// Steps of the demo run (h = 0.01 s): the whip lasts 1.2 s, the jiggle after it 0.8 s.
-pub const STEPS: usize = 200;
-/// Steps of the other motion POD is trained on.
-const TRAINING_STEPS: usize = 120;
 /// Every this many steps a picture is taken.
 const PICTURE_EVERY: usize = 4;
 
@@ -56,86 +51,74 @@ pub struct DemoReport {
     pub runs: Vec<DemoRun>,
     /// Offline cost of POD's training run (a full-space run of another motion).
     pub pod_training_s: f64,
+    /// The neural field the demo loads, and what it was trained on (None: no neural row).
+    pub neural_model: Option<String>,
     pub files: Vec<PathBuf>,
 }
 
-/// The tail: 1 m long, radius 0.12 m tapering to 0.04 m, curled up by 0.5 rad; ARAP with
-/// E = 2e4 Pa (μ = 7.7 kPa at ν = 0.3), ρ = 1000 kg/m³.
-pub fn tail() -> Result<crate::mesh::TetMesh> {
-    tail_mesh(1.0, 0.12, 0.04, 0.5, [24, 3])
+/// What a demo runs: the scene it scores, the scene of POD's training motion (same mesh and
+/// rig), and a trained field for the neural row (scene texts and names, data/demo/).
+pub struct Case {
+    pub shape: &'static str,
+    pub scored: (&'static str, &'static str),
+    pub pod_training: (&'static str, &'static str),
+    pub pod_modes: usize,
+    /// The field's JSON, its name and what it was trained on.
+    pub field: Option<(&'static str, &'static str)>,
+    pub view: View,
 }
 
-/// Bone 0 holds the base (x < 0.08 m); bone 1, the tail's last quarter, follows `keys`
-/// (time, rotation vector about the base's centre).
-fn rigged_tail(mesh: crate::mesh::TetMesh, keys: &[(f64, [f64; 3])]) -> Result<Body> {
-    let mut builder = Body::builder(mesh.vertices, mesh.tets)?
-        .material(Material {
-            youngs: 2e4,
-            poisson: 0.3,
-            density: 1e3,
-        })?
-        .energy(EnergyModel::Arap);
-    let (m, diffusion) = builder.mesh_and_diffusion()?;
-    let n = m.num_vertices();
-    let x_max = m
-        .vertices
-        .iter()
-        .map(|p| p[0])
-        .fold(f64::NEG_INFINITY, f64::max);
-    let mut fixed = vec![false; n];
-    let mut values = Mat::<f64>::zeros(n, 2);
-    for (v, p) in m.vertices.iter().enumerate() {
-        if p[0] < 0.08 {
-            fixed[v] = true;
-            values[(v, 0)] = 1.0;
-        } else if p[0] > 0.75 * x_max {
-            fixed[v] = true;
-            values[(v, 1)] = 1.0;
-        }
-    }
-    let weights = diffusion.diffuse(&fixed, &values, None)?;
-    let pivot = [0.0; 3];
-    let tracks = vec![
-        Track {
-            times: vec![0.0],
-            poses: vec![crate::rig::IDENTITY],
-            pivot,
-        },
-        Track {
-            times: keys.iter().map(|k| k.0).collect(),
-            poses: keys
-                .iter()
-                .map(|k| pivot_rotation(k.1, [0.0; 3], pivot))
-                .collect(),
-            pivot,
-        },
-    ];
-    let leak = Leak::DiffusionTime((0.05 * m.diameter()).powi(2));
-    builder
-        .rig(weights, Some(Animation::new(tracks, false)?), leak)?
-        .build()
-}
+/// `romflex demo`: the rigged tail whipping, scored against full space; POD trained on a sway,
+/// the neural field on three other motions (data/demo/train_tail.toml).
+pub const TAIL: Case = Case {
+    shape: "tail (tapered, curled cylinder), two-bone rig",
+    scored: (
+        include_str!("../data/demo/tail_whip.toml"),
+        "tail_whip.toml",
+    ),
+    pod_training: (
+        include_str!("../data/demo/tail_sway.toml"),
+        "tail_sway.toml",
+    ),
+    pod_modes: 16,
+    field: Some((
+        include_str!("../data/demo/tail_field.json"),
+        "data/demo/tail_field.json (k = 16, trained on tail_sway, tail_flick, tail_twist)",
+    )),
+    view: View {
+        up_axis: 2,
+        azimuth_deg: -35.0,
+        elevation_deg: 50.0,
+        width: 360,
+        height: 300,
+    },
+};
 
-/// The demo's motion: side to side about the vertical, three swings, then still.
-fn whip() -> Vec<(f64, [f64; 3])> {
-    vec![
-        (0.0, [0.0; 3]),
-        (0.3, [0.0, 0.0, 0.7]),
-        (0.6, [0.0, 0.0, -0.7]),
-        (0.9, [0.0, 0.0, 0.7]),
-        (1.2, [0.0, 0.0, 0.0]),
-    ]
-}
+/// `romflex demo --rig`: the rigged bar of data/demo_rig.toml, POD trained on a twist of its
+/// right end (data/demo/bar_twist.toml).
+pub const BAR: Case = Case {
+    shape: "bar, two-bone rig",
+    scored: (include_str!("../data/demo_rig.toml"), "../demo_rig.toml"),
+    pod_training: (
+        include_str!("../data/demo/bar_twist.toml"),
+        "bar_twist.toml",
+    ),
+    pod_modes: 16,
+    field: None,
+    view: View {
+        up_axis: 2,
+        azimuth_deg: -30.0,
+        elevation_deg: 25.0,
+        width: 360,
+        height: 240,
+    },
+};
 
-/// POD's training motion: up and down, then a slow twist to the side.
-fn training_motion() -> Vec<(f64, [f64; 3])> {
-    vec![
-        (0.0, [0.0; 3]),
-        (0.25, [0.0, -0.6, 0.0]),
-        (0.5, [0.0, 0.5, 0.0]),
-        (0.8, [0.0, 0.0, 0.5]),
-        (1.2, [0.0, 0.0, 0.0]),
-    ]
+/// A demo scene, prepared (the rigged tail of `mesh.tail`, see data/demo/).
+fn scene_body(text: &str, name: &str) -> Result<(Scene, Body)> {
+    let scene = Scene::from_str(text, &Path::new("data/demo").join(name))?;
+    let body = prepare(&scene)?;
+    Ok((scene, body))
 }
 
 /// A run's record: secondary motion (3n × steps), surface positions at the picture steps, step
@@ -178,16 +161,16 @@ impl Stepper for crate::sim::ReducedSim {
     }
 }
 
-fn record(body: &Body, sim: &mut dyn Stepper) -> Result<Record> {
+fn record(body: &Body, sim: &mut dyn Stepper, steps: usize) -> Result<Record> {
     let n3 = 3 * body.mesh.num_vertices();
     let mut rec = Record {
-        secondary: Mat::zeros(n3, STEPS),
+        secondary: Mat::zeros(n3, steps),
         surface: Surface::of(&body.mesh),
-        step_s: Vec::with_capacity(STEPS),
+        step_s: Vec::with_capacity(steps),
         unconverged: 0,
     };
     rec.surface.push(0.0, &sim.x());
-    for s in 0..STEPS {
+    for s in 0..steps {
         let t = Instant::now();
         rec.unconverged += usize::from(!sim.advance()?);
         rec.step_s.push(t.elapsed().as_secs_f64());
@@ -208,48 +191,68 @@ fn median(v: &[f64]) -> f64 {
     s[s.len() / 2]
 }
 
-/// Runs the demo, writing its pictures to `out`; `progress` hears what runs.
-pub fn run(out: &Path, mut progress: impl FnMut(&str)) -> Result<DemoReport> {
+/// Runs the tail demo ([`TAIL`]), writing its pictures to `out`; `progress` hears what runs.
+pub fn run(out: &Path, progress: impl FnMut(&str)) -> Result<DemoReport> {
+    run_case(&TAIL, out, progress)
+}
+
+/// Runs a demo case, writing its pictures to `out`.
+pub fn run_case(case: &Case, out: &Path, mut progress: impl FnMut(&str)) -> Result<DemoReport> {
     std::fs::create_dir_all(out).map_err(|e| crate::error::Error::io(out, e))?;
-    let config = SimConfig {
-        dt: 0.01,
-        gravity: [0.0; 3],
-        mass: MassKind::Lumped,
-        newton_tol: 1e-8,
-        max_newton_iters: 30,
-        ..Default::default()
-    };
-    let mesh = tail()?;
-    let body = rigged_tail(mesh.clone(), &whip())?;
+    let (whip, body) = scene_body(case.scored.0, case.scored.1)?;
+    let config = whip.spec.sim_config();
+    // The whip lasts 1.2 s, the jiggle after it 0.8 s.
+    let steps = whip.spec.solve.steps;
+    let sub = whip
+        .spec
+        .subspace
+        .as_ref()
+        .expect("the whip scene has a subspace");
     let dof_mass = body.dof_mass()?;
 
     progress("full space");
     let t0 = Instant::now();
     let mut full = body.full_space_sim(config)?;
     let full_pre = t0.elapsed().as_secs_f64();
-    let full_rec = record(&body, &mut full)?;
+    let full_rec = record(&body, &mut full, steps)?;
 
     progress("skinning eigenmodes");
     let t0 = Instant::now();
-    let modes = body.eigenmodes(ModeKind::Skinning, 12, config.mass, None)?;
-    let clusters = body.clusters(&modes, 60, 0)?;
+    let modes = body.eigenmodes(ModeKind::Skinning, sub.modes, config.mass, None)?;
+    let clusters = body.clusters(&modes, sub.clusters, sub.seed)?;
     let mut skin = body.reduced_sim(modes.basis.clone(), &clusters, config)?;
     let skin_pre = t0.elapsed().as_secs_f64();
     let skin_dim = skin.dim();
-    let skin_rec = record(&body, &mut skin)?;
+    let skin_rec = record(&body, &mut skin, steps)?;
 
     progress("POD, trained on another motion");
     let t0 = Instant::now();
-    let other = rigged_tail(mesh, &training_motion())?;
-    let training = crate::scene::reduced::full_space_run_of(&other, config, TRAINING_STEPS)?;
+    let (sway, other) = scene_body(case.pod_training.0, case.pod_training.1)?;
+    let training = full_space_run_of(&other, config, sway.spec.solve.steps)?;
     let pod_training_s = t0.elapsed().as_secs_f64();
     let t0 = Instant::now();
-    let pod = body.pod_subspace(&training.frames, 16)?;
-    let pod_clusters = body.clusters(&pod, 60, 0)?;
+    let pod = body.pod_subspace(&training.frames, case.pod_modes)?;
+    let pod_clusters = body.clusters(&pod, sub.clusters, sub.seed)?;
     let mut pod_sim = body.reduced_sim(pod.basis.clone(), &pod_clusters, config)?;
     let pod_pre = t0.elapsed().as_secs_f64();
     let pod_dim = pod_sim.dim();
-    let pod_rec = record(&body, &mut pod_sim)?;
+    let pod_rec = record(&body, &mut pod_sim, steps)?;
+
+    let mut neural = None;
+    if let Some((json, name)) = case.field {
+        progress("neural field (LiCROM, trained offline on other motions)");
+        let t0 = Instant::now();
+        let field = FieldWeights::parse(name, json)?;
+        let pins = body.pinned.iter().any(|&p| p).then_some(&body.pinned[..]);
+        let basis =
+            body.rig_orthogonal(neural_basis(&field, &body.mesh.vertices, &dof_mass, pins)?)?;
+        let sub_n = body.subspace_from(std::sync::Arc::new(basis));
+        let cl = body.clusters(&sub_n, sub.clusters, sub.seed)?;
+        let mut sim = body.reduced_sim(sub_n.basis.clone(), &cl, config)?;
+        let pre = t0.elapsed().as_secs_f64();
+        let dim = sim.dim();
+        neural = Some((dim, pre, record(&body, &mut sim, steps)?));
+    }
 
     let full_ms = 1e3 * median(&full_rec.step_s);
     let row = |kind: &str, dim: usize, pre: f64, rec: &Record| {
@@ -269,24 +272,25 @@ pub fn run(out: &Path, mut progress: impl FnMut(&str)) -> Result<DemoReport> {
             unconverged_steps: rec.unconverged,
         }
     };
-    let runs = vec![
+    let mut runs = vec![
         row("full space", 0, full_pre, &full_rec),
         row("skinning eigenmodes", skin_dim, skin_pre, &skin_rec),
         row("POD (other motion)", pod_dim, pod_pre, &pod_rec),
     ];
+    let mut pictured = vec![("skinning", &skin_rec), ("POD", &pod_rec)];
+    if let Some((dim, pre, rec)) = &neural {
+        runs.push(row("neural (LiCROM)", *dim, *pre, rec));
+        pictured.push(("neural", rec));
+    }
 
     progress("pictures");
-    let files = pictures(
-        out,
-        &body,
-        &full_rec,
-        &[("skinning", &skin_rec), ("POD", &pod_rec)],
-    )?;
+    let files = pictures(out, &body, &full_rec, &pictured, case.view)?;
     Ok(DemoReport {
-        shape: "tail (tapered, curled cylinder), two-bone rig".into(),
+        shape: case.shape.into(),
+        neural_model: case.field.map(|f| f.1.to_string()),
         vertices: body.mesh.num_vertices(),
         tets: body.mesh.num_tets(),
-        steps: STEPS,
+        steps,
         dt: config.dt,
         runs,
         pod_training_s,
@@ -331,15 +335,9 @@ fn pictures(
     body: &Body,
     full: &Record,
     runs: &[(&str, &Record)],
+    view: View,
 ) -> Result<Vec<PathBuf>> {
     let mut files = Vec::new();
-    let view = View {
-        up_axis: 2,
-        azimuth_deg: -35.0,
-        elevation_deg: 50.0,
-        width: 360,
-        height: 300,
-    };
     // One camera for every picture, fitted to the whole motion of every run.
     let all: Vec<[f64; 3]> = std::iter::once(full)
         .chain(runs.iter().map(|r| r.1))

@@ -542,14 +542,26 @@ fn rig_demo(out: &Path, json: bool) -> Result<()> {
         report.seconds.total,
         1e3 * report.seconds.per_step_median,
     );
-    print_demo(
-        &report,
-        json,
-        out,
-        &png,
-        ("max_secondary_after_stop", after_stop),
-        &summary,
-    );
+    // The same table and pictures as the tail demo: full space, skinning, POD of another motion.
+    let bar = progress_bar(json);
+    let compared = romflex::demo::run_case(&romflex::demo::BAR, out, |stage| {
+        bar.set_message(stage.to_string());
+        bar.tick();
+    })?;
+    bar.finish_and_clear();
+    if json {
+        let mut v = serde_json::to_value(&report).expect("report serializes");
+        v["plot"] = json!(png);
+        v["max_secondary_after_stop"] = json!(after_stop);
+        v["runs"] = serde_json::to_value(&compared.runs).expect("runs serialize");
+        v["files"] = json!(compared.files);
+        println!("{v}");
+    } else {
+        println!("{summary}");
+        println!("frames:  {}/frames.pvd (open in ParaView)", out.display());
+        println!("plot:    {}", png.display());
+        print_demo_table(&compared);
+    }
     Ok(())
 }
 
@@ -590,6 +602,12 @@ fn tail_demo(out: &Path, json: bool) -> Result<()> {
         );
         return Ok(());
     }
+    print_demo_table(&report);
+    Ok(())
+}
+
+/// A demo case's table and the files it wrote.
+fn print_demo_table(report: &romflex::demo::DemoReport) {
     println!(
         "romflex demo: {} ({} vertices, {} tets), {} steps of {} s, secondary motion against full space",
         report.shape, report.vertices, report.tets, report.steps, report.dt
@@ -614,10 +632,12 @@ fn tail_demo(out: &Path, json: bool) -> Result<()> {
         "POD's training run (another motion, full space): {:.2} s, offline",
         report.pod_training_s
     );
+    if let Some(m) = &report.neural_model {
+        println!("neural field: {m}");
+    }
     for f in &report.files {
         println!("wrote {}", f.display());
     }
-    Ok(())
 }
 
 fn demo(out: &Path, json: bool) -> Result<()> {

@@ -7,7 +7,7 @@ mod common;
 use romflex::body::{Body, Leak};
 use romflex::fem::{Material, MaterialField};
 use romflex::sim::{FullSpaceSim, ReducedSim, StepInput};
-use romflex::subspace::ModeKind;
+use romflex::subspace::{ModeKind, Subspace};
 use std::path::Path;
 
 /// The rig demo (two bones, one swinging), shortened and with a momentum leak.
@@ -398,4 +398,46 @@ fn fast_cody_rig_files_give_their_render_surface() {
         }
     }
     assert!(edges.values().all(|&c| c == 2));
+}
+
+#[test]
+fn rig_orthogonal_bases_satisfy_the_complementary_constraint() {
+    let (_, prep) = rig_scene();
+    let n3 = 3 * prep.mesh.num_vertices();
+    let mut rng = common::Rng(3);
+    let raw = romflex::subspace::DenseBasis {
+        columns: faer::Mat::from_fn(n3, 6, |_, _| rng.sym()),
+    };
+    let b = prep.rig_orthogonal(raw).unwrap().columns;
+    let m = prep.dof_mass().unwrap();
+    // M-orthonormal ...
+    for i in 0..6 {
+        for j in 0..6 {
+            let g: f64 = (0..n3).map(|r| m[r] * b[(r, i)] * b[(r, j)]).sum();
+            assert!(
+                (g - f64::from(u8::from(i == j))).abs() < 1e-10,
+                "({i}, {j}) = {g}"
+            );
+        }
+    }
+    // ... and every column complementary to the rig: Jᵀ M D b = 0 (relative to |J|·|M D b|).
+    let r = prep.rig.as_ref().unwrap();
+    let j = r.rig.jacobian(&prep.mesh);
+    for c in 0..6 {
+        let mdb: Vec<f64> = (0..n3).map(|i| r.leak[i / 3] * m[i] * b[(i, c)]).collect();
+        let jt = j.apply_transpose(&mdb);
+        let jt_abs = {
+            let abs: Vec<f64> = mdb.iter().map(|v| v.abs()).collect();
+            let mut s = 0.0f64;
+            for k in 0..j.dim() {
+                let mut e = vec![0.0; j.dim()];
+                e[k] = 1.0;
+                let col = j.apply(&e);
+                s = s.max(col.iter().zip(&abs).map(|(a, b)| a.abs() * b).sum());
+            }
+            s
+        };
+        let worst = jt.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+        assert!(worst < 1e-12 * jt_abs, "column {c}: {worst} vs {jt_abs}");
+    }
 }

@@ -415,6 +415,10 @@ fn modes_out_writes_a_basis_that_reads_back_bit_exactly() {
     }
 }
 
+/// Trajectory error of the rig demo's reduced rows: measured 0.94 (skinning) and 0.99 (POD of
+/// another motion); issue 14 is about bringing these down.
+const RIG_DEMO_BOUND: f64 = 1.5;
+
 #[test]
 fn rig_demo_and_rigged_scenes_write_the_whole_animation() {
     let dir = tmp("rig");
@@ -433,6 +437,30 @@ fn rig_demo_and_rigged_scenes_write_the_whole_animation() {
             .len()
             > 1000
     );
+    // And the demo table: full space, skinning and POD of another motion, with its pictures.
+    let kinds: Vec<&str> = v["runs"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| r["kind"].as_str().unwrap())
+        .collect();
+    assert_eq!(
+        kinds,
+        ["full space", "skinning eigenmodes", "POD (other motion)"]
+    );
+    for r in &v["runs"].as_array().unwrap()[1..] {
+        let e = r["trajectory_error"].as_f64().unwrap();
+        assert!(e.is_finite() && e < RIG_DEMO_BOUND, "{r}");
+        assert_eq!(r["unconverged_steps"], 0, "{r}");
+    }
+    for f in [
+        "demo.gif",
+        "demo.png",
+        "error_over_time.png",
+        "skinning.glb",
+    ] {
+        assert!(dir.join("demo").join(f).exists(), "{f}");
+    }
 
     // The same rig played alone: an OBJ sequence of the surface that is the rig's motion.
     let scene =

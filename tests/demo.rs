@@ -75,6 +75,7 @@ fn the_demo_reports_every_run_and_writes_its_pictures() {
     std::fs::remove_dir_all(dir).ok();
 }
 
-/// Trajectory error of each reduced row: measured 0.71 (skinning, 12 modes) and 0.67 (POD of
-/// another motion, 16 modes), the rigged-subspace accuracy issue 14 is about.
+/// Trajectory error of each reduced row: measured 0.74 (skinning, 12 modes), 0.70 (POD of
+/// another motion, 16 modes) and 0.54 (the LiCROM field, k = 16, made rig-orthogonal), the
+/// rigged-subspace accuracy issue 14 is about.
 const BOUND: f64 = 1.0;

@@ -16,19 +16,23 @@ where the conventions differ.
 """
 
 from ._native import (
+    HAS_TRAIN,
     Sim,
     SurfaceMap,
     __version__,
     boundary_faces,
     displacement_modes,
     lbs_jacobian,
+    load_field,
     read_mesh,
     read_rig,
     skinning_clusters,
     skinning_eigenmodes,
+    train,
 )
 
 __all__ = [
+    "HAS_TRAIN",
     "Sim",
     "SurfaceMap",
     "__version__",
@@ -36,9 +40,11 @@ __all__ = [
     "read_rig",
     "displacement_modes",
     "lbs_jacobian",
+    "load_field",
     "read_mesh",
     "skinning_clusters",
     "skinning_eigenmodes",
+    "train",
     "fast_cody_pose",
 ]
 

@@ -11,6 +11,20 @@ IntArray = Union[npt.NDArray[np.int32], npt.NDArray[np.int64]]
 PerTet = Union[float, FloatArray]
 
 __version__: str
+HAS_TRAIN: bool
+
+def train(config: Union[str, PathLike[str]], *, resume: bool = False) -> dict[str, Any]:
+    """Trains a neural field from a `romflex train` config (needs the `train` feature)."""
+
+def load_field(
+    path: Union[str, PathLike[str]],
+    V: FloatArray,
+    T: IntArray,
+    *,
+    density: Optional[PerTet] = None,
+    pinned: Optional[IntArray] = None,
+) -> FloatArray:
+    """A trained field's mass-orthonormal basis on the mesh (3n × k)."""
 
 def read_mesh(path: Union[str, PathLike[str]]) -> Tuple[FloatArray, npt.NDArray[np.int64]]:
     """Reads a tet mesh file (.msh, .mesh, .node/.ele, .vtu): (V n×3, T m×4), as stored."""

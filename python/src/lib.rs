@@ -406,6 +406,70 @@ impl SurfaceMap {
     }
 }
 
+/// Trains a neural (LiCROM) field from a `romflex train` config TOML (snapshots, network,
+/// schedule, output), with the GIL released; returns the run's report as a dict (the JSON of
+/// `romflex train --json`). Needs the package built with the `train` feature
+/// (`MATURIN_PEP517_ARGS="--features train" pip install ./python`).
+#[pyfunction]
+#[pyo3(signature = (config, *, resume=false))]
+fn train<'py>(py: Python<'py>, config: PathBuf, resume: bool) -> PyResult<Bound<'py, PyAny>> {
+    #[cfg(feature = "train")]
+    {
+        let report = py
+            .detach(|| {
+                let job = romflex::neural::train::TrainJob::load(&config)?;
+                job.run(resume, |_| {}, |_| {})
+            })
+            .map_err(err)?;
+        let json = serde_json::to_string(&report).expect("the report serializes");
+        py.import("json")?.call_method1("loads", (json,))
+    }
+    #[cfg(not(feature = "train"))]
+    {
+        let _ = (py, config, resume);
+        Err(pyo3::exceptions::PyNotImplementedError::new_err(
+            "romflex was built without training: reinstall with \
+             MATURIN_PEP517_ARGS=\"--features train\" pip install ./python",
+        ))
+    }
+}
+
+/// A trained neural field (from `romflex train` or `romflex.train`) evaluated at the points
+/// V (n × 3): its displacement basis, 3n × k (interleaved x, y, z per point), mass-orthonormal
+/// on the tet mesh (V, T) as `Sim(kind="neural")` uses it.
+#[pyfunction]
+#[pyo3(signature = (path, V, T, *, density=None, pinned=None))]
+#[allow(non_snake_case)]
+fn load_field<'py>(
+    py: Python<'py>,
+    path: PathBuf,
+    V: &Bound<'py, PyAny>,
+    T: &Bound<'py, PyAny>,
+    density: Option<&Bound<'py, PyAny>>,
+    pinned: Option<&Bound<'py, PyAny>>,
+) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    let defaults = convert::Defaults::new(py);
+    let args = BodyArgs {
+        v: V,
+        t: T,
+        youngs: &defaults.youngs,
+        poisson: &defaults.poisson,
+        density: density.unwrap_or(&defaults.density),
+        pinned,
+        rig_weights: None,
+        leak_time: None,
+    };
+    let body = args.build(None)?;
+    let basis = py
+        .detach(|| -> romflex::Result<_> {
+            let field = romflex::neural::FieldWeights::load(&path)?;
+            let pins = body.pinned.iter().any(|&p| p).then_some(&body.pinned[..]);
+            romflex::neural::neural_basis(&field, &body.mesh.vertices, &body.dof_mass()?, pins)
+        })
+        .map_err(err)?;
+    Ok(convert::mat_to_numpy(py, &basis.columns))
+}
+
 #[pymodule]
 fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(read_mesh, m)?)?;
@@ -415,6 +479,9 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(lbs_jacobian, m)?)?;
     m.add_function(wrap_pyfunction!(read_rig, m)?)?;
     m.add_function(wrap_pyfunction!(boundary_faces, m)?)?;
+    m.add_function(wrap_pyfunction!(train, m)?)?;
+    m.add_function(wrap_pyfunction!(load_field, m)?)?;
+    m.add("HAS_TRAIN", cfg!(feature = "train"))?;
     m.add_class::<sim::Sim>()?;
     m.add_class::<SurfaceMap>()?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;

@@ -199,6 +199,9 @@ impl TrainJob {
         trained.weights.save(&model)?;
         let loss_plot = out.loss_plot.as_ref().map(|p| self.resolve(p));
         if let Some(p) = &loss_plot {
+            if let Some(dir) = p.parent().filter(|d| !d.as_os_str().is_empty()) {
+                std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+            }
             loss_curve(&trained.history, p)?;
         }
         Ok(TrainReport {

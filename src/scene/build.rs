@@ -75,9 +75,11 @@ fn prepare_inner(scene: &Scene) -> Result<Body> {
     } else {
         let mut mesh = if let Some(b) = spec.mesh.box_ {
             generate::box_mesh(b.size, b.cells)?
-        } else {
-            let c = spec.mesh.cylinder.expect("validated: one mesh source");
+        } else if let Some(c) = spec.mesh.cylinder {
             generate::cylinder_mesh(c.radius, c.length, c.cells)?
+        } else {
+            let t = spec.mesh.tail.expect("validated: one mesh source");
+            generate::tail_mesh(t.length, t.base_radius, t.tip_radius, t.curl, t.cells)?
         };
         let report = validate(&mut mesh, opts)?;
         (

@@ -242,7 +242,8 @@ pub fn build_subspace(
     }
     if kind == SubspaceKind::Neural {
         let t0 = Instant::now();
-        let mut built = prep.subspace_from(Arc::new(neural_subspace(prep, spec, modes)?));
+        let basis = prep.rig_orthogonal(neural_subspace(prep, spec, modes)?)?;
+        let mut built = prep.subspace_from(Arc::new(basis));
         built.seconds = t0.elapsed().as_secs_f64();
         return Ok(built);
     }

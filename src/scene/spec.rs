@@ -150,6 +150,8 @@ pub struct MeshSpec {
     #[serde(rename = "box")]
     pub box_: Option<BoxSpec>,
     pub cylinder: Option<CylinderSpec>,
+    /// A tapered, curled cylinder along x (the demo's tail).
+    pub tail: Option<TailSpec>,
     /// Flip inverted tets instead of rejecting the mesh.
     #[serde(default)]
     pub reorient: bool,
@@ -178,6 +180,19 @@ pub struct BoxSpec {
 pub struct CylinderSpec {
     pub radius: f64,
     pub length: f64,
+    /// [cells along the axis, cells across the radius]
+    pub cells: [usize; 2],
+}
+
+#[derive(Debug, Clone, Copy, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TailSpec {
+    pub length: f64,
+    pub base_radius: f64,
+    pub tip_radius: f64,
+    /// Radians the centreline turns upwards (+z) over the length.
+    #[serde(default)]
+    pub curl: f64,
     /// [cells along the axis, cells across the radius]
     pub cells: [usize; 2],
 }
@@ -412,11 +427,14 @@ fn check_select(ctx: &str, below: Option<f64>, above: Option<f64>) -> Result<()>
 impl SceneSpec {
     pub fn validate(&self) -> Result<()> {
         let m = &self.mesh;
-        let sources = m.path.is_some() as u8 + m.box_.is_some() as u8 + m.cylinder.is_some() as u8;
+        let sources = m.path.is_some() as u8
+            + m.box_.is_some() as u8
+            + m.cylinder.is_some() as u8
+            + m.tail.is_some() as u8;
         if sources != 1 {
             return Err(Error::param(
                 "mesh",
-                "give exactly one of `path`, `box` or `cylinder`",
+                "give exactly one of `path`, `box`, `cylinder` or `tail`",
             ));
         }
         require_positive("mesh.scale", m.scale)?;
