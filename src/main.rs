@@ -113,6 +113,28 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Choose the subspace for an error target: the cheapest mode and cluster counts whose
+    /// trajectory error against the scene's full-space reference is at most the target
+    /// (coarse to fine, one eigensolve), printed as a `[subspace]` snippet.
+    Tune {
+        scene: PathBuf,
+        #[arg(long)]
+        target_error: f64,
+        /// Also require the median step to take at most this many milliseconds.
+        #[arg(long)]
+        budget_ms: Option<f64>,
+        /// Store / reuse the full-space reference run here (as `bench --reference`).
+        #[arg(long)]
+        reference: Option<PathBuf>,
+        /// Also run every grid setting and report how close the search came to the best.
+        #[arg(long)]
+        exhaustive: bool,
+        /// Write the chosen `[subspace]` snippet to this file.
+        #[arg(long)]
+        write: Option<PathBuf>,
+        #[arg(long)]
+        json: bool,
+    },
     /// Train a neural (LiCROM) subspace from a config TOML: snapshots from training scenes or
     /// a dataset, then the field, its loss curve and a report. Needs the `train` feature.
     Train {
@@ -587,6 +609,71 @@ fn print_demo(
     }
 }
 
+fn tune(
+    scene: &Path,
+    target: f64,
+    budget_ms: Option<f64>,
+    reference: Option<&Path>,
+    exhaustive: bool,
+    write: Option<&Path>,
+    json: bool,
+) -> Result<()> {
+    let scene = Scene::load(scene)?;
+    let bar = progress_bar(json);
+    let report = romflex::tune::tune(&scene, target, budget_ms, reference, exhaustive, |m| {
+        bar.set_message(m.to_string());
+        bar.tick();
+    })?;
+    bar.finish_and_clear();
+    if let (Some(path), Some(snippet)) = (write, &report.snippet) {
+        write_file(path, snippet.as_bytes())?;
+    }
+    if json {
+        println!(
+            "{}",
+            serde_json::to_value(&report).expect("report serializes")
+        );
+        return Ok(());
+    }
+    println!(
+        "{:>6} {:>9} {:>6} {:>10} {:>9} {:>12}",
+        "modes", "clusters", "dim", "traj. err", "ms/step", "cost"
+    );
+    for c in &report.evaluated {
+        println!(
+            "{:>6} {:>9} {:>6} {:>10.4} {:>9.3} {:>12.0}",
+            c.modes, c.clusters, c.dim, c.trajectory_rel_error, c.ms_per_step, c.cost
+        );
+    }
+    println!(
+        "searched {} settings in {:.2} s (reference {:.2} s, eigensolve {:.2} s)",
+        report.evaluated.len(),
+        report.search_s,
+        report.reference_s,
+        report.eigensolve_s
+    );
+    match (&report.chosen, &report.snippet) {
+        (Some(c), Some(snippet)) => {
+            println!(
+                "chosen: {} modes, {} clusters: error {:.4} ≤ {target}, {:.3} ms/step",
+                c.modes, c.clusters, c.trajectory_rel_error, c.ms_per_step
+            );
+            print!("{snippet}");
+        }
+        _ => println!("no setting of the grids meets error {target}"),
+    }
+    if let (Some(best), Some(r)) = (&report.exhaustive_best, report.cost_ratio_to_exhaustive) {
+        println!(
+            "exhaustive ({} settings, {:.2} s): best {} modes, {} clusters; the search's choice costs {r:.3}× it",
+            report.exhaustive_settings,
+            report.exhaustive_s.unwrap_or(0.0),
+            best.modes,
+            best.clusters
+        );
+    }
+    Ok(())
+}
+
 /// The tail demo (`romflex::demo`): its table, or its report as JSON.
 fn tail_demo(out: &Path, json: bool) -> Result<()> {
     let bar = progress_bar(json);
@@ -764,6 +851,23 @@ fn main() {
                 tail_demo(&out, json)
             }
         }
+        Command::Tune {
+            scene,
+            target_error,
+            budget_ms,
+            reference,
+            exhaustive,
+            write,
+            json,
+        } => tune(
+            &scene,
+            target_error,
+            budget_ms,
+            reference.as_deref(),
+            exhaustive,
+            write.as_deref(),
+            json,
+        ),
         Command::Bench {
             scene,
             modes,

@@ -42,7 +42,12 @@ fn the_demo_reports_every_run_and_writes_its_pictures() {
     let kinds: Vec<&str> = report.runs.iter().map(|r| r.kind.as_str()).collect();
     assert_eq!(
         kinds,
-        ["full space", "skinning eigenmodes", "POD (other motion)"]
+        [
+            "full space",
+            "skinning eigenmodes",
+            "POD (other motion)",
+            "neural (LiCROM)"
+        ]
     );
     let full = &report.runs[0];
     assert_eq!((full.dim, full.trajectory_error), (0, 0.0));
