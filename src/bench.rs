@@ -79,17 +79,19 @@ pub struct SweepOptions<'a> {
 }
 
 /// A reduced run's frames (secondary motion with a rig), timings and convergence.
-struct ReducedRun {
-    frames: Mat<f64>,
-    step_seconds: Vec<f64>,
-    setup_s: f64,
-    iterations: usize,
-    unconverged_steps: usize,
-    dim: usize,
-    clusters_used: usize,
+pub(crate) struct ReducedRun {
+    pub frames: Mat<f64>,
+    pub step_seconds: Vec<f64>,
+    pub setup_s: f64,
+    pub iterations: usize,
+    pub unconverged_steps: usize,
+    pub dim: usize,
+    pub clusters_used: usize,
 }
 
-fn run_reduced(
+/// Runs the scene's reduced integrator on `built` and `clusters` for `steps` steps, keeping
+/// every frame: what `bench` and `tune` score against the full-space reference.
+pub(crate) fn run_reduced(
     prep: &crate::body::Body,
     spec: &crate::scene::SceneSpec,
     built: &crate::scene::reduced::BuiltSubspace,

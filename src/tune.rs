@@ -302,35 +302,20 @@ fn run_setting(
     dof_mass: &[f64],
 ) -> Result<Candidate> {
     let cl = body.clusters(built, clusters, seed)?;
-    let mut sim = body.reduced_sim(built.basis.clone(), &cl, spec.sim_config())?;
-    let mut frames = faer::Mat::<f64>::zeros(reference.nrows(), steps);
-    let mut times = Vec::with_capacity(steps);
-    let (mut iterations, mut unconverged) = (0usize, 0usize);
-    for s in 0..steps {
-        let t = Instant::now();
-        let st = sim.step()?;
-        times.push(t.elapsed().as_secs_f64());
-        iterations += st.iterations;
-        unconverged += usize::from(!st.converged);
-        let u = sim.secondary_displacement();
-        frames
-            .col_mut(s)
-            .iter_mut()
-            .zip(&u)
-            .for_each(|(f, v)| *f = *v);
-    }
+    let run = crate::bench::run_reduced(body, spec, built, &cl, steps)?;
+    let mut times = run.step_seconds.clone();
     times.sort_by(f64::total_cmp);
-    let mean_iterations = iterations as f64 / steps.max(1) as f64;
-    let (k, r) = (sim.dim() as f64, sim.num_clusters() as f64);
+    let mean_iterations = run.iterations as f64 / steps.max(1) as f64;
+    let (k, r) = (run.dim as f64, run.clusters_used as f64);
     Ok(Candidate {
         modes,
         clusters,
-        dim: sim.dim(),
-        clusters_used: sim.num_clusters(),
-        trajectory_rel_error: space_time_difference(&frames, reference, reference, dof_mass),
+        dim: run.dim,
+        clusters_used: run.clusters_used,
+        trajectory_rel_error: space_time_difference(&run.frames, reference, reference, dof_mass),
         ms_per_step: 1e3 * times.get(steps / 2).copied().unwrap_or(0.0),
         mean_iterations,
         cost: mean_iterations * k * r + k * k,
-        unconverged_steps: unconverged,
+        unconverged_steps: run.unconverged_steps,
     })
 }
