@@ -152,6 +152,16 @@ enum Command {
         #[arg(long)]
         reorient: bool,
     },
+    /// Run a scene and write pictures of its motion (the scene's `[output]` dir and frame
+    /// interval): an animated GIF, PNG frames and/or a glTF animation.
+    Render {
+        scene: PathBuf,
+        /// Comma-separated: gif, png, gltf.
+        #[arg(long, value_delimiter = ',', default_value = "gif,gltf")]
+        formats: Vec<String>,
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
 }
 
 #[derive(Clone, Copy, clap::ValueEnum)]
@@ -786,10 +796,67 @@ fn demo(out: &Path, json: bool) -> Result<()> {
     Ok(())
 }
 
+/// `romflex render`: the scene run with picture formats only.
+fn render(scene: &Path, formats: &[String], out: Option<PathBuf>) -> Result<()> {
+    use romflex::scene::OutputFormat;
+    let mut scene = Scene::load(scene)?;
+    let mut chosen = Vec::new();
+    for f in formats {
+        chosen.push(match f.as_str() {
+            "gif" => OutputFormat::Gif,
+            "png" => OutputFormat::Png,
+            "gltf" | "glb" => OutputFormat::Gltf,
+            other => {
+                return Err(Error::param(
+                    "formats",
+                    format!("{other:?} is not one of gif, png, gltf"),
+                ));
+            }
+        });
+    }
+    scene.spec.output.formats = chosen;
+    if let Some(o) = out {
+        scene.spec.output.dir = o;
+    }
+    let report = run_scene(&scene, |_| {}, &progress_bar(false))?;
+    println!(
+        "rendered {} frames of {} steps to {}",
+        report.frames,
+        report.steps,
+        report.output_dir.display()
+    );
+    Ok(())
+}
+
 fn convert(input: &Path, output: &Path, reorient: bool) -> Result<()> {
     let (loaded, report) = load_mesh(input, ValidationOptions { reorient })?;
     warn(false, &report.warnings);
     let m = &loaded.mesh;
+    if output.extension().is_some_and(|e| e == "glb") {
+        // The boundary surface as a one-frame glTF (the rest shape).
+        let surface = {
+            let mut s = romflex::output::Surface::of(m);
+            let x: Vec<f64> = m.vertices.iter().flatten().copied().collect();
+            s.push(0.0, &x);
+            s
+        };
+        romflex::io::gltf::write_glb(
+            output,
+            &romflex::io::gltf::SurfaceAnimation {
+                faces: &surface.faces,
+                frames: &surface.frames,
+                times: &surface.times,
+                color: [0.75, 0.78, 0.85, 1.0],
+            },
+        )?;
+        println!(
+            "wrote {} ({} surface vertices, {} triangles)",
+            output.display(),
+            surface.vertices.len(),
+            surface.faces.len()
+        );
+        return Ok(());
+    }
     let text = match output.extension().and_then(|e| e.to_str()) {
         Some("mesh") => medit::write(m, loaded.labels.as_deref()),
         Some("msh") => gmsh::write_v22_ascii(m),
@@ -808,7 +875,7 @@ fn convert(input: &Path, output: &Path, reorient: bool) -> Result<()> {
         Some("obj") => obj::write_boundary(m, &m.vertices),
         _ => {
             return Err(Error::Unsupported(format!(
-                "{}: output must end in .mesh, .msh, .node/.ele, .vtu or .obj",
+                "{}: output must end in .mesh, .msh, .node/.ele, .vtu, .obj or .glb",
                 output.display()
             )));
         }
@@ -894,6 +961,11 @@ fn main() {
             json,
             resume,
         } => train(&config, json, resume),
+        Command::Render {
+            scene,
+            formats,
+            out,
+        } => render(&scene, &formats, out),
         Command::Convert {
             input,
             output,

@@ -478,3 +478,65 @@ fn rig_demo_and_rigged_scenes_write_the_whole_animation() {
     let obj = std::fs::read_to_string(dir.join("alone/surface_00004.obj")).unwrap();
     assert!(obj.lines().any(|l| l.starts_with("f ")));
 }
+
+#[test]
+fn render_and_convert_write_pictures_and_gltf() {
+    let dir = tmp("render");
+    let scene = r#"
+[mesh]
+box = { size = [1.0, 0.2, 0.2], cells = [6, 2, 2] }
+[material]
+model = "arap"
+youngs = 1e4
+poisson = 0.3
+density = 1000.0
+[[pin]]
+axis = "x"
+below = 0.0
+[solve]
+integrator = "full"
+dt = 0.01
+steps = 8
+[output]
+dir = "ignored"
+every = 2
+"#;
+    std::fs::write(dir.join("s.toml"), scene).unwrap();
+    let (code, out, err) = romflex(
+        &[
+            "render",
+            "s.toml",
+            "--formats",
+            "gif,png,gltf",
+            "--out",
+            "pics",
+        ],
+        &dir,
+    );
+    assert_eq!(code, 0, "{err}");
+    assert!(out.contains("rendered 5 frames"), "{out}");
+    assert_eq!(
+        &std::fs::read(dir.join("pics/motion.gif")).unwrap()[..4],
+        b"GIF8"
+    );
+    assert!(dir.join("pics/frame_00004.png").exists());
+    common::validate_gltf(&[&dir.join("pics/motion.glb")]);
+    let (code, _, err) = romflex(&["render", "s.toml", "--formats", "jpeg"], &dir);
+    assert_ne!(code, 0);
+    assert!(err.contains("jpeg"), "{err}");
+
+    let (code, _, err) = romflex(&["convert", "pics/../s.toml", "x.glb"], &dir);
+    assert_ne!(code, 0, "a scene is not a mesh: {err}");
+    std::fs::write(
+        dir.join("cube.mesh"),
+        romflex::mesh::io::medit::write(
+            &romflex::mesh::generate::box_mesh([1.0, 1.0, 1.0], [2, 2, 2]).unwrap(),
+            None,
+        ),
+    )
+    .unwrap();
+    let (code, out, err) = romflex(&["convert", "cube.mesh", "cube.glb"], &dir);
+    assert_eq!(code, 0, "{err}");
+    assert!(out.contains("48 triangles"), "{out}");
+    common::validate_gltf(&[&dir.join("cube.glb")]);
+}

@@ -166,43 +166,6 @@ fn pictures_survive_png_and_gif() {
     std::fs::remove_dir_all(dir).ok();
 }
 
-/// Runs the Khronos validator on `files` where it is installed (`.ci-node`, as `.ci/run`
-/// installs it); required where ROMFLEX_REQUIRE_SHARED_DATA is set, as in CI.
-fn validate_gltf(files: &[&Path]) {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-    let modules = root.join(".ci-node/node_modules");
-    if !modules.join("gltf-validator").exists() {
-        let required = std::env::var(common::REQUIRE_SHARED_DATA).is_ok_and(|v| v != "0");
-        assert!(
-            !required,
-            "gltf-validator is not installed in {}",
-            modules.display()
-        );
-        eprintln!(
-            "SKIP: gltf-validator not installed in {}",
-            modules.display()
-        );
-        return;
-    }
-    let out = std::process::Command::new("node")
-        .arg(root.join("scripts/validate_gltf.js"))
-        .args(files)
-        .env("NODE_PATH", &modules)
-        .output()
-        .unwrap();
-    let text = String::from_utf8_lossy(&out.stdout);
-    assert!(
-        out.status.success(),
-        "{text}{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    for line in text.lines() {
-        let r: serde_json::Value = serde_json::from_str(line).unwrap();
-        assert_eq!(r["errors"], 0, "{line}");
-        assert_eq!(r["warnings"], 0, "{line}");
-    }
-}
-
 #[test]
 fn gltf_files_reread_to_the_written_positions_and_validate() {
     let dir = temp_dir("gltf");
@@ -239,7 +202,7 @@ fn gltf_files_reread_to_the_written_positions_and_validate() {
     let t: Vec<f32> = r.read_inputs().unwrap().collect();
     assert_eq!(t.len(), frames.len());
     assert!((t[5] - 0.2).abs() < 1e-6);
-    validate_gltf(&[&path]);
+    common::validate_gltf(&[&path]);
     std::fs::remove_dir_all(dir).ok();
 }
 
@@ -286,6 +249,6 @@ every = 3
         assert!(dir.join(format!("frame_{k:05}.png")).exists());
     }
     assert!(dir.join("motion.gif").exists());
-    validate_gltf(&[&dir.join("motion.glb")]);
+    common::validate_gltf(&[&dir.join("motion.glb")]);
     std::fs::remove_dir_all(dir).ok();
 }

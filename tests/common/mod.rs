@@ -68,3 +68,40 @@ pub fn romflex(args: &[&str], cwd: &Path) -> (i32, String, String) {
         String::from_utf8_lossy(&out.stderr).into(),
     )
 }
+
+/// Runs the Khronos validator on `files` where it is installed (`.ci-node`, as `.ci/run`
+/// installs it); required where ROMFLEX_REQUIRE_SHARED_DATA is set, as in CI.
+pub fn validate_gltf(files: &[&Path]) {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let modules = root.join(".ci-node/node_modules");
+    if !modules.join("gltf-validator").exists() {
+        let required = std::env::var(REQUIRE_SHARED_DATA).is_ok_and(|v| v != "0");
+        assert!(
+            !required,
+            "gltf-validator is not installed in {}",
+            modules.display()
+        );
+        eprintln!(
+            "SKIP: gltf-validator not installed in {}",
+            modules.display()
+        );
+        return;
+    }
+    let out = std::process::Command::new("node")
+        .arg(root.join("scripts/validate_gltf.js"))
+        .args(files)
+        .env("NODE_PATH", &modules)
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{text}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    for line in text.lines() {
+        let r: serde_json::Value = serde_json::from_str(line).unwrap();
+        assert_eq!(r["errors"], 0, "{line}");
+        assert_eq!(r["warnings"], 0, "{line}");
+    }
+}
