@@ -31,7 +31,6 @@
 use crate::cubature::{Clusters, KMeansOptions, basis_features, cluster_tets};
 use crate::error::{Error, Result};
 use crate::fem::{ElementGeometry, EnergyModel, Material, MaterialField, mass};
-use crate::linalg::dense::orthonormal_range;
 use crate::mesh::io::LoadedMesh;
 use crate::mesh::{TetMesh, ValidationOptions, ValidationReport, validate};
 use crate::rig::diffusion::Diffusion;
@@ -39,10 +38,8 @@ use crate::rig::{Animation, IDENTITY, Rig, Track};
 use crate::sim::input::check_vector;
 use crate::sim::{FullSpaceSim, MassKind, ReducedSim, SimConfig};
 use crate::subspace::cache::{CacheFormat, compute_modes_cached};
-use crate::subspace::modes::CONSTRAINT_RANK_TOL;
 use crate::subspace::{
-    DenseBasis, ModeKind, ModeOptions, Modes, RigOrthogonality, SkinningBasis, Subspace,
-    compute_modes, pod::pod,
+    DenseBasis, ModeKind, ModeOptions, Modes, RigOrthogonality, Subspace, compute_modes, pod::pod,
 };
 use faer::Mat;
 use std::path::Path;
@@ -248,19 +245,8 @@ impl Body {
             return Ok(basis);
         };
         let dof_mass = self.dof_mass()?;
-        let spanning = SkinningBasis::normalized(self.mesh.vertices.clone(), &r.rig.weights);
-        let (n3, b12) = (dof_mass.len(), spanning.dim());
-        let mut dmj = Mat::<f64>::zeros(n3, b12);
-        let mut unit = vec![0.0; b12];
-        for j in 0..b12 {
-            unit.fill(0.0);
-            unit[j] = 1.0;
-            let col = spanning.apply(&unit);
-            for i in 0..n3 {
-                dmj[(i, j)] = r.leak[i / 3] * dof_mass[i] * col[i];
-            }
-        }
-        let q = orthonormal_range(&dmj, CONSTRAINT_RANK_TOL)
+        let lumped = |v: &[f64]| v.iter().zip(&dof_mass).map(|(x, m)| m * x).collect();
+        let q = crate::rig::constraint_range(&self.mesh.vertices, &r.rig.weights, &r.leak, lumped)
             .ok_or_else(|| Error::param("rig", "the rig constraint vanishes"))?;
         let b = &basis.columns;
         let projected = b - &q * (q.transpose() * b);

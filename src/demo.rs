@@ -15,8 +15,9 @@ use crate::io::gltf;
 use crate::io::render::{Camera, Canvas, Image, View, colormap, save_gif};
 use crate::neural::{FieldWeights, neural_basis};
 use crate::output::Surface;
+use crate::run::Simulator;
 use crate::scene::reduced::full_space_run_of;
-use crate::scene::{Scene, prepare};
+use crate::scene::{Scene, SolveKind, prepare};
 use crate::subspace::ModeKind;
 use faer::Mat;
 use serde::Serialize;
@@ -130,38 +131,7 @@ struct Record {
     unconverged: usize,
 }
 
-/// What the demo reads of either integrator.
-trait Stepper {
-    fn advance(&mut self) -> Result<bool>;
-    fn x(&self) -> Vec<f64>;
-    fn secondary(&self) -> Vec<f64>;
-}
-
-impl Stepper for crate::sim::FullSpaceSim {
-    fn advance(&mut self) -> Result<bool> {
-        Ok(self.step()?.converged)
-    }
-    fn x(&self) -> Vec<f64> {
-        self.x.clone()
-    }
-    fn secondary(&self) -> Vec<f64> {
-        self.secondary_displacement()
-    }
-}
-
-impl Stepper for crate::sim::ReducedSim {
-    fn advance(&mut self) -> Result<bool> {
-        Ok(self.step()?.converged)
-    }
-    fn x(&self) -> Vec<f64> {
-        self.positions()
-    }
-    fn secondary(&self) -> Vec<f64> {
-        self.secondary_displacement()
-    }
-}
-
-fn record(body: &Body, sim: &mut dyn Stepper, steps: usize) -> Result<Record> {
+fn record(body: &Body, mut sim: Simulator, steps: usize) -> Result<Record> {
     let n3 = 3 * body.mesh.num_vertices();
     let mut rec = Record {
         secondary: Mat::zeros(n3, steps),
@@ -169,17 +139,17 @@ fn record(body: &Body, sim: &mut dyn Stepper, steps: usize) -> Result<Record> {
         step_s: Vec::with_capacity(steps),
         unconverged: 0,
     };
-    rec.surface.push(0.0, &sim.x());
+    rec.surface.push(0.0, &sim.positions());
     for s in 0..steps {
         let t = Instant::now();
-        rec.unconverged += usize::from(!sim.advance()?);
+        rec.unconverged += usize::from(!sim.step(SolveKind::Dynamic)?.converged);
         rec.step_s.push(t.elapsed().as_secs_f64());
-        let u = sim.secondary();
+        let u = sim.secondary_displacement();
         for i in 0..n3 {
             rec.secondary[(i, s)] = u[i];
         }
         if (s + 1) % PICTURE_EVERY == 0 {
-            rec.surface.push((s + 1) as f64 * 0.01, &sim.x());
+            rec.surface.push((s + 1) as f64 * 0.01, &sim.positions());
         }
     }
     Ok(rec)
@@ -212,18 +182,18 @@ pub fn run_case(case: &Case, out: &Path, mut progress: impl FnMut(&str)) -> Resu
 
     progress("full space");
     let t0 = Instant::now();
-    let mut full = body.full_space_sim(config)?;
+    let full = body.full_space_sim(config)?;
     let full_pre = t0.elapsed().as_secs_f64();
-    let full_rec = record(&body, &mut full, steps)?;
+    let full_rec = record(&body, Simulator::Full(Box::new(full)), steps)?;
 
     progress("skinning eigenmodes");
     let t0 = Instant::now();
     let modes = body.eigenmodes(ModeKind::Skinning, sub.modes, config.mass, None)?;
     let clusters = body.clusters(&modes, sub.clusters, sub.seed)?;
-    let mut skin = body.reduced_sim(modes.basis.clone(), &clusters, config)?;
+    let skin = body.reduced_sim(modes.basis.clone(), &clusters, config)?;
     let skin_pre = t0.elapsed().as_secs_f64();
     let skin_dim = skin.dim();
-    let skin_rec = record(&body, &mut skin, steps)?;
+    let skin_rec = record(&body, Simulator::Reduced(Box::new(skin)), steps)?;
 
     progress("POD, trained on another motion");
     let t0 = Instant::now();
@@ -233,10 +203,10 @@ pub fn run_case(case: &Case, out: &Path, mut progress: impl FnMut(&str)) -> Resu
     let t0 = Instant::now();
     let pod = body.pod_subspace(&training.frames, case.pod_modes)?;
     let pod_clusters = body.clusters(&pod, sub.clusters, sub.seed)?;
-    let mut pod_sim = body.reduced_sim(pod.basis.clone(), &pod_clusters, config)?;
+    let pod_sim = body.reduced_sim(pod.basis.clone(), &pod_clusters, config)?;
     let pod_pre = t0.elapsed().as_secs_f64();
     let pod_dim = pod_sim.dim();
-    let pod_rec = record(&body, &mut pod_sim, steps)?;
+    let pod_rec = record(&body, Simulator::Reduced(Box::new(pod_sim)), steps)?;
 
     let mut neural = None;
     if let Some((json, name)) = case.field {
@@ -248,10 +218,14 @@ pub fn run_case(case: &Case, out: &Path, mut progress: impl FnMut(&str)) -> Resu
             body.rig_orthogonal(neural_basis(&field, &body.mesh.vertices, &dof_mass, pins)?)?;
         let sub_n = body.subspace_from(std::sync::Arc::new(basis));
         let cl = body.clusters(&sub_n, sub.clusters, sub.seed)?;
-        let mut sim = body.reduced_sim(sub_n.basis.clone(), &cl, config)?;
+        let sim = body.reduced_sim(sub_n.basis.clone(), &cl, config)?;
         let pre = t0.elapsed().as_secs_f64();
         let dim = sim.dim();
-        neural = Some((dim, pre, record(&body, &mut sim, steps)?));
+        neural = Some((
+            dim,
+            pre,
+            record(&body, Simulator::Reduced(Box::new(sim)), steps)?,
+        ));
     }
 
     let full_ms = 1e3 * median(&full_rec.step_s);

@@ -16,7 +16,7 @@ pub use animation::{Animation, Track};
 
 use crate::error::{Error, Result};
 use crate::mesh::TetMesh;
-use crate::subspace::SkinningBasis;
+use crate::subspace::{SkinningBasis, Subspace};
 use faer::Mat;
 
 /// A 3 × 4 affine map x ↦ A x + t stored as rows [A | t].
@@ -84,6 +84,32 @@ impl Rig {
     pub fn jacobian(&self, mesh: &TetMesh) -> SkinningBasis {
         SkinningBasis::new(mesh.vertices.clone(), &self.weights)
     }
+}
+
+/// An orthonormal basis of range(D M J) (3n × ≤ 12b): the displacements that the
+/// complementary-dynamics constraint Jᵀ M D u = 0 rules out, for LBS `weights` on `rest`,
+/// per-vertex leak weights D and `mass_times` applying M to a flat 3n vector. J's columns are
+/// taken in the mesh's centred, scaled frame: the same span, of one size wherever the mesh sits
+/// and in any units, so the rank cut-off is relative. None when D M J vanishes.
+pub fn constraint_range(
+    rest: &[[f64; 3]],
+    weights: &Mat<f64>,
+    leak: &[f64],
+    mass_times: impl Fn(&[f64]) -> Vec<f64>,
+) -> Option<Mat<f64>> {
+    let spanning = SkinningBasis::normalized(rest.to_vec(), weights);
+    let (n3, b12) = (3 * rest.len(), spanning.dim());
+    let mut dmj = Mat::<f64>::zeros(n3, b12);
+    let mut unit = vec![0.0; b12];
+    for j in 0..b12 {
+        unit.fill(0.0);
+        unit[j] = 1.0;
+        let mj = mass_times(&spanning.apply(&unit));
+        for i in 0..n3 {
+            dmj[(i, j)] = leak[i / 3] * mj[i];
+        }
+    }
+    crate::linalg::dense::orthonormal_range(&dmj, crate::subspace::modes::CONSTRAINT_RANK_TOL)
 }
 
 /// Per-bone transforms → skinning coordinates of T_k − [I | 0]: p[12k + 3c + r] = (T_k − [I|0])[r][c]

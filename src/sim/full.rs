@@ -19,7 +19,6 @@ use crate::error::{Error, Result};
 pub use crate::fem::MassKind;
 use crate::fem::{ElasticModel, ElementGeometry, EnergyModel, Lame, mass, stiffness_matrix};
 use crate::linalg::assembly::ElementMatrix;
-use crate::linalg::dense::orthonormal_range;
 use crate::linalg::{BlockMatrix, DofMap, Pattern, SparseCholesky};
 use crate::mesh::TetMesh;
 use crate::rig::{Animation, Rig};
@@ -262,27 +261,16 @@ impl FullSpaceSim {
             ));
         }
         let p = rig.animation.coordinates_at(0.0)?;
-        let b12 = jacobian.dim();
-        // range(D M J) from J's columns in the mesh's centred, scaled frame: the same span, of
-        // one size wherever the mesh sits and in any units (so the rank cut-off is relative).
-        let spanning = SkinningBasis::normalized(mesh.vertices.clone(), &rig.weights);
-        let mut dmj = Mat::<f64>::zeros(3 * n, b12);
-        let mut unit = vec![0.0; b12];
-        for j in 0..b12 {
-            unit.fill(0.0);
-            unit[j] = 1.0;
-            let mj = self.mass_times(&spanning.apply(&unit));
-            for i in 0..3 * n {
-                dmj[(i, j)] = leak[i / 3] * mj[i];
-            }
-        }
-        let constraint = orthonormal_range(&dmj, crate::subspace::modes::CONSTRAINT_RANK_TOL)
-            .ok_or_else(|| {
-                Error::param(
-                    "rig",
-                    "the rig constraint vanishes (D is zero wherever the rig acts)",
-                )
-            })?;
+        // The rig acts on every vertex (no pins), so free DOFs are all DOFs here.
+        let constraint = crate::rig::constraint_range(&mesh.vertices, &rig.weights, leak, |v| {
+            self.mass_times(v)
+        })
+        .ok_or_else(|| {
+            Error::param(
+                "rig",
+                "the rig constraint vanishes (D is zero wherever the rig acts)",
+            )
+        })?;
         let ur = jacobian.apply(&p);
         for i in 0..self.x.len() {
             self.x[i] = self.rest[i] + ur[i];
