@@ -218,10 +218,21 @@ pub fn points_to_numpy<'py>(
     Ok(a.into_pyarray(py))
 }
 
-/// A rig pose as romflex's coordinates p (12 per bone: T_k − [I | 0], column-major per bone).
-/// Accepts the bones' 3 × 4 transforms relative to rest as a (b, 3, 4) array, or fast_cody's
-/// flat layout (12b or 12b × 1, p[4b·r + 4k + c] = T_k[r, c]).
+/// A rig pose as romflex's coordinates p (12 per bone: T_k − [I | 0], column-major per bone),
+/// from the transforms [`rig_transforms`] reads.
 pub fn rig_pose(obj: &Bound<'_, PyAny>, name: &str, bones: usize) -> PyResult<Vec<f64>> {
+    Ok(romflex::rig::pose_to_coordinates(&rig_transforms(
+        obj, name, bones,
+    )?))
+}
+
+/// The bones' 3 × 4 transforms relative to rest, given as a (b, 3, 4) array or in fast_cody's
+/// flat layout (12b or 12b × 1, p[4b·r + 4k + c] = T_k[r, c]).
+pub fn rig_transforms(
+    obj: &Bound<'_, PyAny>,
+    name: &str,
+    bones: usize,
+) -> PyResult<Vec<romflex::rig::Affine>> {
     let arr: PyReadonlyArrayDyn<f64> = obj.extract().map_err(|_| {
         value_error(format!(
             "{name} must be a float64 array of shape ({bones}, 3, 4) or ({}), got {}",
@@ -245,8 +256,7 @@ pub fn rig_pose(obj: &Bound<'_, PyAny>, name: &str, bones: usize) -> PyResult<Ve
             )));
         }
     };
-    let pose: Vec<romflex::rig::Affine> = (0..bones)
+    Ok((0..bones)
         .map(|k| std::array::from_fn(|r| std::array::from_fn(|c| entry(k, r, c))))
-        .collect();
-    Ok(romflex::rig::pose_to_coordinates(&pose))
+        .collect())
 }

@@ -3,7 +3,9 @@
 //! the state kept inside and readable/settable as a dict of numpy arrays).
 
 use crate::BodyArgs;
-use crate::convert::{err, floats1, floats2, points_to_numpy, rig_pose, value_error};
+use crate::convert::{
+    err, floats1, floats2, points_to_numpy, rig_pose, rig_transforms, value_error,
+};
 use numpy::{IntoPyArray, PyArray1};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
@@ -41,14 +43,11 @@ fn held_pose(p0: Option<&Bound<'_, PyAny>>, bones: usize) -> PyResult<Option<Ani
     let Some(p0) = p0 else {
         return Ok(None);
     };
-    let p = rig_pose(p0, "p0", bones)?;
-    let tracks = (0..bones)
-        .map(|k| Track {
+    let tracks = rig_transforms(p0, "p0", bones)?
+        .into_iter()
+        .map(|t| Track {
             times: vec![0.0],
-            // Back from coordinates (T − [I|0], column-major) to the transform.
-            poses: vec![std::array::from_fn(|r| {
-                std::array::from_fn(|c| p[12 * k + 3 * c + r] + f64::from(u8::from(r == c)))
-            })],
+            poses: vec![t],
             pivot: [0.0; 3],
         })
         .collect();
