@@ -30,7 +30,7 @@
 
 use crate::cubature::{Clusters, KMeansOptions, basis_features, cluster_tets};
 use crate::error::{Error, Result};
-use crate::fem::{ElementGeometry, EnergyModel, Material, MaterialField, mass};
+use crate::fem::{ElasticModel, ElementGeometry, EnergyModel, Material, MaterialField, mass};
 use crate::mesh::io::LoadedMesh;
 use crate::mesh::{TetMesh, ValidationOptions, ValidationReport, validate};
 use crate::rig::diffusion::Diffusion;
@@ -295,6 +295,67 @@ impl Body {
         let geom = ElementGeometry::new(&self.mesh)?;
         let vm = mass::lumped_vertex_masses(&self.mesh, &geom, &self.materials.density());
         Ok(vm.iter().flat_map(|&m| [m; 3]).collect())
+    }
+
+    /// The body's energy on the whole mesh: ½vᵀMv (lumped) + Σ vol Ψ(F) − f·u. One yardstick for
+    /// every run, since a reduced run's own energy is its clustered cubature's, not this one.
+    pub fn energy_meter(&self) -> Result<EnergyMeter> {
+        let geom = Arc::new(ElementGeometry::new(&self.mesh)?);
+        let vm = mass::lumped_vertex_masses(&self.mesh, &geom, &self.materials.density());
+        Ok(EnergyMeter {
+            model: ElasticModel::new(&self.mesh, geom, self.energy, self.materials.lame()),
+            dof_mass: vm.iter().flat_map(|&m| [m; 3]).collect(),
+            rest: self.mesh.vertices.iter().flatten().copied().collect(),
+            loads: self.loads.clone(),
+        })
+    }
+}
+
+/// Measures any run's energy with the body's full-space model ([`Body::energy_meter`]).
+pub struct EnergyMeter {
+    model: ElasticModel,
+    dof_mass: Vec<f64>,
+    rest: Vec<f64>,
+    loads: Vec<f64>,
+}
+
+/// One state's energy, split.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct Energy {
+    pub kinetic: f64,
+    pub elastic: f64,
+    /// −f·u of the constant loads (gravity).
+    pub potential: f64,
+}
+
+impl Energy {
+    pub fn total(&self) -> f64 {
+        self.kinetic + self.elastic + self.potential
+    }
+}
+
+impl EnergyMeter {
+    /// The energy at positions `x` and velocities `v` (flat 3n); an error if `x` inverts a tet
+    /// beyond what the energy model accepts or holds a non-finite value.
+    pub fn measure(&self, x: &[f64], v: &[f64]) -> Result<Energy> {
+        check_vector("x", x, self.rest.len())?;
+        check_vector("v", v, self.rest.len())?;
+        let kinetic = 0.5
+            * v.iter()
+                .zip(&self.dof_mass)
+                .map(|(v, m)| m * v * v)
+                .sum::<f64>();
+        let potential = -x
+            .iter()
+            .zip(&self.rest)
+            .zip(&self.loads)
+            .map(|((x, r), f)| f * (x - r))
+            .sum::<f64>();
+        Ok(Energy {
+            kinetic,
+            elastic: self.model.energy(x)?,
+            potential,
+        })
     }
 }
 

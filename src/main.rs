@@ -55,6 +55,10 @@ enum Command {
         rig: bool,
         #[arg(long)]
         beam: bool,
+        /// Run the comparison on this tet mesh instead of the tail (scaled to unit length and
+        /// given the tail's two-bone rig; the neural row needs `--features train`).
+        #[arg(long, conflicts_with_all = ["beam", "rig"])]
+        mesh: Option<PathBuf>,
     },
     /// Compute the smallest eigenmodes (displacement or skinning) of a mesh.
     Modes {
@@ -576,7 +580,7 @@ fn rig_demo(out: &Path, json: bool) -> Result<()> {
     );
     // The same table and pictures as the tail demo: full space, skinning, POD of another motion.
     let bar = progress_bar(json);
-    let compared = romflex::demo::run_case(&romflex::demo::BAR, out, |stage| {
+    let compared = romflex::demo::run_case(&romflex::demo::bar(), out, |stage| {
         bar.set_message(stage.to_string());
         bar.tick();
     })?;
@@ -684,13 +688,19 @@ fn tune(
     Ok(())
 }
 
-/// The tail demo (`romflex::demo`): its table, or its report as JSON.
-fn tail_demo(out: &Path, json: bool) -> Result<()> {
+/// The tail demo (`romflex::demo`), or the same on the user's mesh: its table, or its report
+/// as JSON.
+fn tail_demo(out: &Path, json: bool, mesh: Option<&Path>) -> Result<()> {
     let bar = progress_bar(json);
-    let report = romflex::demo::run(out, |stage| {
+    let mut stage = |stage: &str| {
         bar.set_message(stage.to_string());
         bar.tick();
-    })?;
+    };
+    let case = match mesh {
+        Some(m) => romflex::demo::own_mesh::case(m, out, true, &mut stage)?,
+        None => romflex::demo::tail(),
+    };
+    let report = romflex::demo::run_case(&case, out, &mut stage)?;
     bar.finish_and_clear();
     if json {
         println!(
@@ -742,6 +752,7 @@ fn demo(out: &Path, json: bool) -> Result<()> {
     scene.spec.output.dir = out.to_path_buf();
     let mut tip: Vec<(f64, f64)> = Vec::new();
     let mut tip_vertices: Vec<usize> = Vec::new();
+    let mut energy: Vec<(f64, f64)> = Vec::new();
     let report = run_scene(
         &scene,
         |view| {
@@ -759,6 +770,9 @@ fn demo(out: &Path, json: bool) -> Result<()> {
             let z =
                 tip_vertices.iter().map(|&v| u[3 * v + 2]).sum::<f64>() / tip_vertices.len() as f64;
             tip.push((view.time, z));
+            if let Ok(Some(e)) = view.sim.total_energy() {
+                energy.push((view.time, e));
+            }
         },
         &progress_bar(json),
     )?;
@@ -773,8 +787,22 @@ fn demo(out: &Path, json: bool) -> Result<()> {
             points: &tip,
         }],
     )?;
-    let csv: String = std::iter::once("time,tip_z\n".to_string())
-        .chain(tip.iter().map(|(t, z)| format!("{t},{z}\n")))
+    romflex::plot::line_plot(
+        &out.join("energy.png"),
+        "romflex demo: energy (kinetic + elastic - gravity work); implicit Euler dissipates it",
+        "time (s)",
+        "energy (J)",
+        &[romflex::plot::Series {
+            name: "total energy",
+            points: &energy,
+        }],
+    )?;
+    let csv: String = std::iter::once("time,tip_z,energy\n".to_string())
+        .chain(
+            tip.iter()
+                .zip(&energy)
+                .map(|((t, z), (_, e))| format!("{t},{z},{e}\n")),
+        )
         .collect();
     write_file(&out.join("tip_deflection.csv"), csv.as_bytes())?;
     let lowest = tip.iter().map(|p| p.1).fold(f64::INFINITY, f64::min);
@@ -909,13 +937,14 @@ fn main() {
             json,
             rig,
             beam,
+            mesh,
         } => {
             if rig {
                 rig_demo(&out, json)
             } else if beam {
                 demo(&out, json)
             } else {
-                tail_demo(&out, json)
+                tail_demo(&out, json, mesh.as_deref())
             }
         }
         Command::Tune {

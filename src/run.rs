@@ -141,6 +141,16 @@ impl Simulator {
         }
     }
 
+    /// The integrator's own energy (kinetic + elastic − load work: the full mesh's, or the
+    /// reduced model's clustered one); None for a rig played alone.
+    pub fn total_energy(&self) -> Result<Option<f64>> {
+        match self {
+            Simulator::Full(s) => s.total_energy().map(Some),
+            Simulator::Reduced(s) => s.total_energy().map(Some),
+            Simulator::Rig(_) => Ok(None),
+        }
+    }
+
     /// The secondary motion (the whole displacement when there is no rig; zero for a rig played
     /// alone).
     pub fn secondary_displacement(&self) -> Vec<f64> {

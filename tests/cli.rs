@@ -130,6 +130,16 @@ fn beam_demo_writes_frames_and_a_png_plot() {
         );
     assert!(zmin < -0.05 && imin < 100);
     assert!(z[imin..].iter().copied().fold(f64::NEG_INFINITY, f64::max) > zmin / 2.0);
+    // Implicit Euler only dissipates: the energy falls every step (measured by at least
+    // 5e-3 J a step), from rest to below zero (gravity's work exceeds the stored strain).
+    let e: Vec<f64> = csv
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').nth(2).unwrap().parse().unwrap())
+        .collect();
+    assert!(e[0].abs() < 1e-9 && e[e.len() - 1] < -1.0, "{e:?}");
+    assert!(e.windows(2).all(|w| w[1] < w[0]), "{e:?}");
+    assert!(dir.join("d/energy.png").exists());
 }
 
 #[test]

@@ -74,9 +74,23 @@ fn the_demo_reports_every_run_and_writes_its_pictures() {
             "demo.gif",
             "demo.png",
             "error_over_time.png",
+            "energy_over_time.png",
             "skinning.glb"
         ]
     );
+    // Energy on the full-space model: the rig's kinetic energy dominates the peak, which every
+    // row holds (measured within 2.5 % of full space's); after the rig stops, implicit Euler
+    // dissipates the jiggle (final energy measured at most 7e-5 of the peak).
+    for r in &report.runs {
+        assert!(
+            (r.peak_energy / full.peak_energy - 1.0).abs() < 0.06,
+            "{r:?} vs {full:?}"
+        );
+        assert!(
+            r.final_energy >= 0.0 && r.final_energy < 3e-4 * r.peak_energy,
+            "{r:?}"
+        );
+    }
     std::fs::remove_dir_all(dir).ok();
 }
 
@@ -84,3 +98,42 @@ fn the_demo_reports_every_run_and_writes_its_pictures() {
 /// another motion, 16 modes) and 0.54 (the LiCROM field, k = 16, made rig-orthogonal), the
 /// rigged-subspace accuracy issue 14 is about.
 const BOUND: f64 = 1.0;
+
+/// `demo --mesh`: the comparison on a mesh the user gives (here a box written as MEDIT, long in
+/// y, thin in z): its scenes are written, scaled to unit length, and run.
+#[test]
+fn the_demo_runs_on_a_users_mesh() {
+    let dir = std::env::temp_dir().join(format!("romflex-demo-mesh-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let mesh = romflex::mesh::generate::box_mesh([0.3, 2.0, 0.15], [3, 16, 2]).unwrap();
+    let file = dir.join("slab.mesh");
+    std::fs::write(&file, romflex::mesh::io::medit::write(&mesh, None)).unwrap();
+    let out = dir.join("out");
+    let case = romflex::demo::own_mesh::case(&file, &out, false, |_| {}).unwrap();
+    let scored = romflex::scene::Scene::load(&out.join("scored.toml")).unwrap();
+    assert_eq!(scored.spec.mesh.scale, 0.5);
+    assert_eq!(case.view.up_axis, 2);
+    for f in ["pod_training.toml", "flick.toml"] {
+        romflex::scene::Scene::load(&out.join(f)).unwrap();
+    }
+    let report = romflex::demo::run_case(&case, &out, |_| {}).unwrap();
+    let kinds: Vec<&str> = report.runs.iter().map(|r| r.kind.as_str()).collect();
+    assert_eq!(
+        kinds,
+        ["full space", "skinning eigenmodes", "POD (other motion)"]
+    );
+    assert_eq!(report.tets, mesh.num_tets());
+    for r in &report.runs[1..] {
+        assert_eq!(r.unconverged_steps, 0, "{r:?}");
+        assert!(r.trajectory_error < OWN_MESH_BOUND, "{r:?}");
+    }
+    // A mesh that is not there is an error that names it.
+    let missing = dir.join("none.mesh");
+    let err = romflex::demo::own_mesh::case(&missing, &out, false, |_| {}).unwrap_err();
+    assert!(err.to_string().contains("none.mesh"), "{err}");
+    std::fs::remove_dir_all(dir).ok();
+}
+
+/// Trajectory error of the slab's reduced rows: measured 0.69 (skinning) and 0.86 (POD of
+/// the sway), the rigged-subspace accuracy of issue 14.
+const OWN_MESH_BOUND: f64 = 1.0;

@@ -9,7 +9,7 @@
 //! animation of the reduced run.
 
 use crate::bench::space_time_difference;
-use crate::body::Body;
+use crate::body::{Body, Energy, EnergyMeter};
 use crate::error::Result;
 use crate::io::gltf;
 use crate::io::render::{Camera, Canvas, Image, View, colormap, save_gif};
@@ -22,6 +22,8 @@ use crate::subspace::ModeKind;
 use faer::Mat;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
+
+pub mod own_mesh;
 use std::time::Instant;
 
 /// Every this many steps a picture is taken.
@@ -40,6 +42,10 @@ pub struct DemoRun {
     /// (Σ_t ‖u_t − u_t^full‖²_M / Σ_t ‖u_t^full‖²_M)^½ of the secondary motion; 0 for full space.
     pub trajectory_error: f64,
     pub unconverged_steps: usize,
+    /// Largest and last energy of the run (kinetic + elastic − load work, measured on the
+    /// full-space model for every run; the plot is energy_over_time.png).
+    pub peak_energy: f64,
+    pub final_energy: f64,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -57,67 +63,90 @@ pub struct DemoReport {
     pub files: Vec<PathBuf>,
 }
 
+/// A scene's text and the path it is read as (relative paths in it resolve against that path's
+/// folder; errors name it).
+#[derive(Debug, Clone)]
+pub struct SceneText {
+    pub text: String,
+    pub path: PathBuf,
+}
+
+impl SceneText {
+    fn shipped(text: &str, name: &str) -> Self {
+        SceneText {
+            text: text.to_string(),
+            path: Path::new("data/demo").join(name),
+        }
+    }
+}
+
 /// What a demo runs: the scene it scores, the scene of POD's training motion (same mesh and
-/// rig), and a trained field for the neural row (scene texts and names, data/demo/).
+/// rig), and a trained field for the neural row.
+#[derive(Debug, Clone)]
 pub struct Case {
-    pub shape: &'static str,
-    pub scored: (&'static str, &'static str),
-    pub pod_training: (&'static str, &'static str),
+    pub shape: String,
+    pub scored: SceneText,
+    pub pod_training: SceneText,
     pub pod_modes: usize,
-    /// The field's JSON, its name and what it was trained on.
-    pub field: Option<(&'static str, &'static str)>,
+    /// The field's JSON and what it is (its file and what it was trained on).
+    pub field: Option<(String, String)>,
     pub view: View,
 }
 
 /// `romflex demo`: the rigged tail whipping, scored against full space; POD trained on a sway,
 /// the neural field on three other motions (data/demo/train_tail.toml).
-pub const TAIL: Case = Case {
-    shape: "tail (tapered, curled cylinder), two-bone rig",
-    scored: (
-        include_str!("../data/demo/tail_whip.toml"),
-        "tail_whip.toml",
-    ),
-    pod_training: (
-        include_str!("../data/demo/tail_sway.toml"),
-        "tail_sway.toml",
-    ),
-    pod_modes: 16,
-    field: Some((
-        include_str!("../data/demo/tail_field.json"),
-        "data/demo/tail_field.json (k = 16, trained on tail_sway, tail_flick, tail_twist)",
-    )),
-    view: View {
-        up_axis: 2,
-        azimuth_deg: -35.0,
-        elevation_deg: 50.0,
-        width: 360,
-        height: 300,
-    },
-};
+pub fn tail() -> Case {
+    Case {
+        shape: "tail (tapered, curled cylinder), two-bone rig".into(),
+        scored: SceneText::shipped(
+            include_str!("../../data/demo/tail_whip.toml"),
+            "tail_whip.toml",
+        ),
+        pod_training: SceneText::shipped(
+            include_str!("../../data/demo/tail_sway.toml"),
+            "tail_sway.toml",
+        ),
+        pod_modes: 16,
+        field: Some((
+            include_str!("../../data/demo/tail_field.json").into(),
+            "data/demo/tail_field.json (k = 16, trained on tail_sway, tail_flick, tail_twist)"
+                .into(),
+        )),
+        view: View {
+            up_axis: 2,
+            azimuth_deg: -35.0,
+            elevation_deg: 50.0,
+            width: 360,
+            height: 300,
+        },
+    }
+}
 
 /// `romflex demo --rig`: the rigged bar of data/demo_rig.toml, POD trained on a twist of its
 /// right end (data/demo/bar_twist.toml).
-pub const BAR: Case = Case {
-    shape: "bar, two-bone rig",
-    scored: (include_str!("../data/demo_rig.toml"), "../demo_rig.toml"),
-    pod_training: (
-        include_str!("../data/demo/bar_twist.toml"),
-        "bar_twist.toml",
-    ),
-    pod_modes: 16,
-    field: None,
-    view: View {
-        up_axis: 2,
-        azimuth_deg: -30.0,
-        elevation_deg: 25.0,
-        width: 360,
-        height: 240,
-    },
-};
+pub fn bar() -> Case {
+    Case {
+        shape: "bar, two-bone rig".into(),
+        scored: SceneText::shipped(include_str!("../../data/demo_rig.toml"), "../demo_rig.toml"),
+        pod_training: SceneText::shipped(
+            include_str!("../../data/demo/bar_twist.toml"),
+            "bar_twist.toml",
+        ),
+        pod_modes: 16,
+        field: None,
+        view: View {
+            up_axis: 2,
+            azimuth_deg: -30.0,
+            elevation_deg: 25.0,
+            width: 360,
+            height: 240,
+        },
+    }
+}
 
 /// A demo scene, prepared (the rigged tail of `mesh.tail`, see data/demo/).
-fn scene_body(text: &str, name: &str) -> Result<(Scene, Body)> {
-    let scene = Scene::from_str(text, &Path::new("data/demo").join(name))?;
+fn scene_body(scene: &SceneText) -> Result<(Scene, Body)> {
+    let scene = Scene::from_str(&scene.text, &scene.path)?;
     let body = prepare(&scene)?;
     Ok((scene, body))
 }
@@ -129,15 +158,24 @@ struct Record {
     surface: Surface,
     step_s: Vec<f64>,
     unconverged: usize,
+    /// After each step, measured on the full-space model (outside the timed step).
+    energy: Vec<Energy>,
 }
 
-fn record(body: &Body, mut sim: Simulator, steps: usize) -> Result<Record> {
+fn record(
+    body: &Body,
+    meter: &EnergyMeter,
+    mut sim: Simulator,
+    steps: usize,
+    dt: f64,
+) -> Result<Record> {
     let n3 = 3 * body.mesh.num_vertices();
     let mut rec = Record {
         secondary: Mat::zeros(n3, steps),
         surface: Surface::of(&body.mesh),
         step_s: Vec::with_capacity(steps),
         unconverged: 0,
+        energy: Vec::with_capacity(steps),
     };
     rec.surface.push(0.0, &sim.positions());
     for s in 0..steps {
@@ -148,8 +186,10 @@ fn record(body: &Body, mut sim: Simulator, steps: usize) -> Result<Record> {
         for i in 0..n3 {
             rec.secondary[(i, s)] = u[i];
         }
+        let x = sim.positions();
+        rec.energy.push(meter.measure(&x, &sim.velocities())?);
         if (s + 1) % PICTURE_EVERY == 0 {
-            rec.surface.push((s + 1) as f64 * 0.01, &sim.positions());
+            rec.surface.push((s + 1) as f64 * dt, &x);
         }
     }
     Ok(rec)
@@ -161,15 +201,15 @@ fn median(v: &[f64]) -> f64 {
     s[s.len() / 2]
 }
 
-/// Runs the tail demo ([`TAIL`]), writing its pictures to `out`; `progress` hears what runs.
+/// Runs the tail demo ([`tail`]), writing its pictures to `out`; `progress` hears what runs.
 pub fn run(out: &Path, progress: impl FnMut(&str)) -> Result<DemoReport> {
-    run_case(&TAIL, out, progress)
+    run_case(&tail(), out, progress)
 }
 
 /// Runs a demo case, writing its pictures to `out`.
 pub fn run_case(case: &Case, out: &Path, mut progress: impl FnMut(&str)) -> Result<DemoReport> {
     std::fs::create_dir_all(out).map_err(|e| crate::error::Error::io(out, e))?;
-    let (whip, body) = scene_body(case.scored.0, case.scored.1)?;
+    let (whip, body) = scene_body(&case.scored)?;
     let config = whip.spec.sim_config();
     // The whip lasts 1.2 s, the jiggle after it 0.8 s.
     let steps = whip.spec.solve.steps;
@@ -179,12 +219,14 @@ pub fn run_case(case: &Case, out: &Path, mut progress: impl FnMut(&str)) -> Resu
         .as_ref()
         .expect("the whip scene has a subspace");
     let dof_mass = body.dof_mass()?;
+    let meter = body.energy_meter()?;
+    let dt = config.dt;
 
     progress("full space");
     let t0 = Instant::now();
     let full = body.full_space_sim(config)?;
     let full_pre = t0.elapsed().as_secs_f64();
-    let full_rec = record(&body, Simulator::Full(Box::new(full)), steps)?;
+    let full_rec = record(&body, &meter, Simulator::Full(Box::new(full)), steps, dt)?;
 
     progress("skinning eigenmodes");
     let t0 = Instant::now();
@@ -193,11 +235,11 @@ pub fn run_case(case: &Case, out: &Path, mut progress: impl FnMut(&str)) -> Resu
     let skin = body.reduced_sim(modes.basis.clone(), &clusters, config)?;
     let skin_pre = t0.elapsed().as_secs_f64();
     let skin_dim = skin.dim();
-    let skin_rec = record(&body, Simulator::Reduced(Box::new(skin)), steps)?;
+    let skin_rec = record(&body, &meter, Simulator::Reduced(Box::new(skin)), steps, dt)?;
 
     progress("POD, trained on another motion");
     let t0 = Instant::now();
-    let (sway, other) = scene_body(case.pod_training.0, case.pod_training.1)?;
+    let (sway, other) = scene_body(&case.pod_training)?;
     let training = full_space_run_of(&other, config, sway.spec.solve.steps)?;
     let pod_training_s = t0.elapsed().as_secs_f64();
     let t0 = Instant::now();
@@ -206,10 +248,16 @@ pub fn run_case(case: &Case, out: &Path, mut progress: impl FnMut(&str)) -> Resu
     let pod_sim = body.reduced_sim(pod.basis.clone(), &pod_clusters, config)?;
     let pod_pre = t0.elapsed().as_secs_f64();
     let pod_dim = pod_sim.dim();
-    let pod_rec = record(&body, Simulator::Reduced(Box::new(pod_sim)), steps)?;
+    let pod_rec = record(
+        &body,
+        &meter,
+        Simulator::Reduced(Box::new(pod_sim)),
+        steps,
+        dt,
+    )?;
 
     let mut neural = None;
-    if let Some((json, name)) = case.field {
+    if let Some((json, name)) = &case.field {
         progress("neural field (LiCROM, trained offline on other motions)");
         let t0 = Instant::now();
         let field = FieldWeights::parse(name, json)?;
@@ -224,7 +272,7 @@ pub fn run_case(case: &Case, out: &Path, mut progress: impl FnMut(&str)) -> Resu
         neural = Some((
             dim,
             pre,
-            record(&body, Simulator::Reduced(Box::new(sim)), steps)?,
+            record(&body, &meter, Simulator::Reduced(Box::new(sim)), steps, dt)?,
         ));
     }
 
@@ -244,6 +292,12 @@ pub fn run_case(case: &Case, out: &Path, mut progress: impl FnMut(&str)) -> Resu
                 &dof_mass,
             ),
             unconverged_steps: rec.unconverged,
+            peak_energy: rec
+                .energy
+                .iter()
+                .map(Energy::total)
+                .fold(f64::NEG_INFINITY, f64::max),
+            final_energy: rec.energy.last().map_or(0.0, Energy::total),
         }
     };
     let mut runs = vec![
@@ -258,10 +312,10 @@ pub fn run_case(case: &Case, out: &Path, mut progress: impl FnMut(&str)) -> Resu
     }
 
     progress("pictures");
-    let files = pictures(out, &body, &full_rec, &pictured, case.view)?;
+    let files = pictures(out, &body, &full_rec, &pictured, case.view, dt)?;
     Ok(DemoReport {
-        shape: case.shape.into(),
-        neural_model: case.field.map(|f| f.1.to_string()),
+        shape: case.shape.clone(),
+        neural_model: case.field.as_ref().map(|f| f.1.clone()),
         vertices: body.mesh.num_vertices(),
         tets: body.mesh.num_tets(),
         steps,
@@ -310,6 +364,7 @@ fn pictures(
     full: &Record,
     runs: &[(&str, &Record)],
     view: View,
+    dt: f64,
 ) -> Result<Vec<PathBuf>> {
     let mut files = Vec::new();
     // One camera for every picture, fitted to the whole motion of every run.
@@ -378,7 +433,7 @@ fn pictures(
             (
                 name.to_string(),
                 (0..diff.ncols())
-                    .map(|s| ((s + 1) as f64 * 0.01, norm(&diff, s) / rms))
+                    .map(|s| ((s + 1) as f64 * dt, norm(&diff, s) / rms))
                     .collect(),
             )
         })
@@ -393,6 +448,28 @@ fn pictures(
         "romflex demo: secondary-motion error against full space",
         "time (s)",
         "error / RMS of the full-space motion",
+        &series,
+    )?;
+    files.push(plot);
+    // Energy over time, every run measured on the same full-space model.
+    let curves: Vec<(String, Vec<(f64, f64)>)> = std::iter::once(("full space", full))
+        .chain(runs.iter().copied())
+        .map(|(name, r)| {
+            let pts = r.energy.iter().enumerate();
+            let pts = pts.map(|(s, e)| ((s + 1) as f64 * dt, e.total())).collect();
+            (name.to_string(), pts)
+        })
+        .collect();
+    let series: Vec<crate::plot::Series> = curves
+        .iter()
+        .map(|(name, pts)| crate::plot::Series { name, points: pts })
+        .collect();
+    let plot = out.join("energy_over_time.png");
+    crate::plot::line_plot(
+        &plot,
+        "romflex demo: energy (kinetic + elastic - load work), on the full-space model",
+        "time (s)",
+        "energy (J)",
         &series,
     )?;
     files.push(plot);
