@@ -500,6 +500,18 @@ fn simulate(path: &Path, json: bool, out: Option<PathBuf>) -> Result<()> {
         );
     } else {
         warn(false, &report.warnings);
+        if let Some(a) = &report.auto_subspace {
+            println!(
+                "modes = \"auto\": {} modes, {} clusters (error {:.3} <= {} on a {}-step full-space reference; {} settings tried in {:.1} s)",
+                a.modes,
+                a.clusters,
+                a.trajectory_rel_error,
+                a.target_error,
+                a.reference_steps,
+                a.settings_tried,
+                a.seconds
+            );
+        }
         println!(
             "{} steps on {} vertices / {} tets: precompute {:.3} s, median step {:.4} s, total {:.3} s",
             report.steps,

@@ -45,6 +45,8 @@ pub struct RunReport {
     pub iterations: usize,
     pub unconverged_steps: usize,
     pub subspace: Option<SubspaceReport>,
+    /// What `modes = "auto"` chose (its cost is not in `seconds`).
+    pub auto_subspace: Option<crate::tune::AutoChoice>,
     pub rig: Option<RigReport>,
     pub warnings: Vec<String>,
 }
@@ -186,7 +188,7 @@ pub fn build_simulator(scene: &Scene, prep: &Body) -> Result<(Simulator, Option<
                 prep,
                 spec,
                 sub.kind,
-                sub.modes,
+                sub.modes.count()?,
                 cache.as_deref(),
                 None,
                 sub.snapshot_steps.unwrap_or(spec.solve.steps),
@@ -224,6 +226,8 @@ pub fn run_scene(
     mut observe: impl FnMut(StepView),
     progress: &indicatif::ProgressBar,
 ) -> Result<RunReport> {
+    let auto = crate::tune::resolve_auto(scene, |m| progress.set_message(m.to_string()))?;
+    let scene = auto.as_ref().map_or(scene, |(s, _)| s);
     let t0 = Instant::now();
     let spec = &scene.spec;
     let prep = prepare(scene)?;
@@ -298,6 +302,7 @@ pub fn run_scene(
         iterations,
         unconverged_steps: unconverged,
         subspace,
+        auto_subspace: auto.as_ref().map(|a| a.1.clone()),
         rig: prep
             .rig
             .as_ref()

@@ -17,7 +17,7 @@ use crate::bench::space_time_difference;
 use crate::body::{Body, BuiltSubspace};
 use crate::error::{Error, Result};
 use crate::scene::reduced::full_space_run_cached;
-use crate::scene::{Scene, SceneSpec, SubspaceKind, prepare};
+use crate::scene::{ModeCount, Scene, SceneSpec, SubspaceKind, prepare};
 use crate::subspace::{ModeKind, Modes, Subspace};
 use serde::Serialize;
 use std::collections::BTreeMap;
@@ -318,4 +318,83 @@ fn run_setting(
         cost: mean_iterations * k * r + k * k,
         unconverged_steps: run.unconverged_steps,
     })
+}
+
+/// `modes = "auto"`: the reference's length when `tune_steps` is not given, and the default
+/// target. A short reference keeps the choice cheap next to the run it serves; a scene whose
+/// hard part comes late should give `tune_steps`.
+pub const AUTO_STEPS: usize = 60;
+pub const AUTO_TARGET: f64 = 0.05;
+
+/// What `modes = "auto"` chose, and what choosing cost.
+#[derive(Debug, Clone, Serialize)]
+pub struct AutoChoice {
+    pub modes: usize,
+    pub clusters: usize,
+    pub target_error: f64,
+    /// The chosen setting's error on the reference.
+    pub trajectory_rel_error: f64,
+    pub reference_steps: usize,
+    pub settings_tried: usize,
+    /// Reference, eigensolve and search together.
+    pub seconds: f64,
+}
+
+/// The scene with `modes = "auto"` replaced by [`tune`]'s choice on a reference of
+/// `tune_steps` steps (None when the scene names its modes). No setting of the grids meeting
+/// the target is an error that gives the best error reached.
+pub fn resolve_auto(
+    scene: &Scene,
+    progress: impl FnMut(&str),
+) -> Result<Option<(Scene, AutoChoice)>> {
+    let Some(sub) = scene
+        .spec
+        .subspace
+        .as_ref()
+        .filter(|s| s.modes == ModeCount::Auto)
+    else {
+        return Ok(None);
+    };
+    let t0 = Instant::now();
+    let target = sub.target_error.unwrap_or(AUTO_TARGET);
+    let mut short = scene.clone();
+    let steps = sub
+        .tune_steps
+        .unwrap_or(AUTO_STEPS)
+        .min(scene.spec.solve.steps);
+    short.spec.solve.steps = steps;
+    let report = tune(&short, target, sub.budget_ms, None, false, progress)?;
+    let chosen = report.chosen.ok_or_else(|| {
+        let best = report
+            .evaluated
+            .iter()
+            .map(|c| c.trajectory_rel_error)
+            .fold(f64::INFINITY, f64::min);
+        Error::param(
+            "subspace.target_error",
+            format!(
+                "no grid setting meets {target} (best {best:.3} with {} modes); raise the target",
+                MODE_GRID[MODE_GRID.len() - 1]
+            ),
+        )
+    })?;
+    let mut resolved = scene.clone();
+    let s = resolved.spec.subspace.as_mut().expect("checked above");
+    s.modes = ModeCount::Count(chosen.modes);
+    s.clusters = chosen.clusters;
+    s.target_error = None;
+    s.budget_ms = None;
+    s.tune_steps = None;
+    Ok(Some((
+        resolved,
+        AutoChoice {
+            modes: chosen.modes,
+            clusters: chosen.clusters,
+            target_error: target,
+            trajectory_rel_error: chosen.trajectory_rel_error,
+            reference_steps: steps,
+            settings_tried: report.evaluated.len(),
+            seconds: t0.elapsed().as_secs_f64(),
+        },
+    )))
 }

@@ -87,3 +87,61 @@ fn tune_matches_an_exhaustive_sweep_on_a_rigged_bar() {
         .replace("clusters = 50", &format!("clusters = {}", chosen.clusters));
     common::load(&replaced);
 }
+
+/// `modes = "auto"`: a run picks the modes and clusters tune picks on a reference of
+/// `tune_steps` steps, says so in its report, and simulates with them; impossible targets and
+/// "auto" where it means nothing are errors naming the key.
+#[test]
+fn simulate_resolves_auto_modes_with_tune() {
+    let text = std::fs::read_to_string(
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("data/demo_rig.toml"),
+    )
+    .unwrap()
+    .replace("cells = [20, 4, 4]", "cells = [10, 2, 2]")
+    .replace("steps = 250", "steps = 50");
+    let auto = text.replace(
+        "modes = 12",
+        "modes = \"auto\"\ntarget_error = 0.5\ntune_steps = 40",
+    );
+    let (mut scene, _) = common::load(&auto);
+    let out = std::env::temp_dir().join(format!("romflex-auto-{}", std::process::id()));
+    scene.spec.output.dir = out.clone();
+    let report =
+        romflex::run::run_scene(&scene, |_| {}, &indicatif::ProgressBar::hidden()).unwrap();
+    let choice = report.auto_subspace.expect("modes = \"auto\" was resolved");
+    // The same choice as tune on the first 40 steps of the scene with its modes named.
+    let (short, _) = common::load(&text.replace("steps = 50", "steps = 40"));
+    let tuned = romflex::tune::tune(&short, 0.5, None, None, false, |_| {})
+        .unwrap()
+        .chosen
+        .unwrap();
+    assert_eq!(
+        (choice.modes, choice.clusters),
+        (tuned.modes, tuned.clusters)
+    );
+    assert_eq!(choice.reference_steps, 40);
+    assert!(choice.trajectory_rel_error <= 0.5);
+    let sub = report.subspace.expect("a reduced run");
+    assert_eq!(sub.dim, 12 * choice.modes);
+    assert_eq!(report.steps, 50);
+    std::fs::remove_dir_all(out).ok();
+
+    let err = |t: &str| {
+        let (s, _) = common::load(t);
+        romflex::run::run_scene(&s, |_| {}, &indicatif::ProgressBar::hidden())
+            .unwrap_err()
+            .to_string()
+    };
+    let impossible = auto.replace("target_error = 0.5", "target_error = 1e-9");
+    assert!(err(&impossible).contains("subspace.target_error"));
+    let parse_err = |t: &str| {
+        romflex::scene::Scene::from_str(t, std::path::Path::new("t.toml"))
+            .unwrap_err()
+            .to_string()
+    };
+    assert!(
+        parse_err(&text.replace("modes = 12", "modes = 12\ntarget_error = 0.1"))
+            .contains("subspace.target_error")
+    );
+    assert!(parse_err(&text.replace("modes = 12", "modes = \"many\"")).contains("\"auto\""));
+}

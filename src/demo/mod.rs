@@ -230,7 +230,7 @@ pub fn run_case(case: &Case, out: &Path, mut progress: impl FnMut(&str)) -> Resu
 
     progress("skinning eigenmodes");
     let t0 = Instant::now();
-    let modes = body.eigenmodes(ModeKind::Skinning, sub.modes, config.mass, None)?;
+    let modes = body.eigenmodes(ModeKind::Skinning, sub.modes.count()?, config.mass, None)?;
     let clusters = body.clusters(&modes, sub.clusters, sub.seed)?;
     let skin = body.reduced_sim(modes.basis.clone(), &clusters, config)?;
     let skin_pre = t0.elapsed().as_secs_f64();

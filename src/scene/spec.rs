@@ -106,9 +106,17 @@ pub enum SubspaceKind {
 pub struct SubspaceSpec {
     pub kind: SubspaceKind,
     /// Skinning: weight functions (12 DOFs each); displacement and POD: basis vectors;
-    /// neural: the field's k (may be omitted).
+    /// neural: the field's k (may be omitted). `"auto"` (skinning, displacement): `romflex
+    /// tune` chooses the modes and clusters for `target_error` before the run.
     #[serde(default)]
-    pub modes: usize,
+    pub modes: ModeCount,
+    /// With `modes = "auto"`: the trajectory error the chosen subspace must meet on a short
+    /// full-space reference (`tune_steps` steps of this scene); default 0.05.
+    pub target_error: Option<f64>,
+    /// With `modes = "auto"`: also require the median step to take at most this long.
+    pub budget_ms: Option<f64>,
+    /// With `modes = "auto"`: the length of the reference run (default: min(solve.steps, 60)).
+    pub tune_steps: Option<usize>,
     /// Neural: the trained field written by `romflex train` (relative to the scene file).
     pub model: Option<PathBuf>,
     #[serde(default = "default_clusters")]
@@ -133,6 +141,73 @@ pub struct SubspaceSpec {
 
 fn default_clusters() -> usize {
     100
+}
+
+/// `subspace.modes`: a count, or `"auto"` (chosen by [`crate::tune`] before a run).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ModeCount {
+    Count(usize),
+    Auto,
+}
+
+impl Default for ModeCount {
+    /// No count given (a neural field's k is read from its file).
+    fn default() -> Self {
+        ModeCount::Count(0)
+    }
+}
+
+impl ModeCount {
+    /// The count; an error for `"auto"`, which a run resolves first ([`crate::tune::resolve_auto`]).
+    pub fn count(self) -> Result<usize> {
+        match self {
+            ModeCount::Count(m) => Ok(m),
+            ModeCount::Auto => Err(Error::param(
+                "subspace.modes",
+                "\"auto\" is chosen by tune before a run (romflex::tune::resolve_auto)",
+            )),
+        }
+    }
+}
+
+impl Serialize for ModeCount {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {
+        match self {
+            ModeCount::Count(m) => s.serialize_u64(*m as u64),
+            ModeCount::Auto => s.serialize_str("auto"),
+        }
+    }
+}
+
+impl<'de> Deserialize<'de> for ModeCount {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> std::result::Result<Self, D::Error> {
+        struct Visitor;
+        impl serde::de::Visitor<'_> for Visitor {
+            type Value = ModeCount;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                f.write_str("a mode count or \"auto\"")
+            }
+            fn visit_u64<E: serde::de::Error>(self, v: u64) -> std::result::Result<ModeCount, E> {
+                usize::try_from(v)
+                    .map(ModeCount::Count)
+                    .map_err(|_| E::custom(format!("{v} modes is too many")))
+            }
+            fn visit_i64<E: serde::de::Error>(self, v: i64) -> std::result::Result<ModeCount, E> {
+                u64::try_from(v)
+                    .map_err(|_| E::custom(format!("a mode count cannot be negative ({v})")))
+                    .and_then(|v| self.visit_u64(v))
+            }
+            fn visit_str<E: serde::de::Error>(self, v: &str) -> std::result::Result<ModeCount, E> {
+                match v {
+                    "auto" => Ok(ModeCount::Auto),
+                    _ => Err(E::custom(format!(
+                        "expected a mode count or \"auto\", got \"{v}\""
+                    ))),
+                }
+            }
+        }
+        d.deserialize_any(Visitor)
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -516,8 +591,35 @@ impl SceneSpec {
                     "the reduced integrator supports mass-proportional damping only",
                 ));
             }
-            if sub.modes == 0 && sub.kind != SubspaceKind::Neural {
-                return Err(Error::param("subspace.modes", "must be ≥ 1"));
+            match sub.modes {
+                ModeCount::Count(0) if sub.kind != SubspaceKind::Neural => {
+                    return Err(Error::param("subspace.modes", "must be ≥ 1"));
+                }
+                ModeCount::Auto
+                    if !matches!(
+                        sub.kind,
+                        SubspaceKind::Skinning | SubspaceKind::Displacement
+                    ) =>
+                {
+                    return Err(Error::param(
+                        "subspace.modes",
+                        "\"auto\" chooses eigenmode subspaces (skinning or displacement)",
+                    ));
+                }
+                _ => {}
+            }
+            let auto = sub.modes == ModeCount::Auto;
+            for (name, given) in [
+                ("subspace.target_error", sub.target_error),
+                ("subspace.budget_ms", sub.budget_ms),
+                ("subspace.tune_steps", sub.tune_steps.map(|s| s as f64)),
+            ] {
+                if let Some(v) = given {
+                    if !auto {
+                        return Err(Error::param(name, "is read only with modes = \"auto\""));
+                    }
+                    require_positive(name, v)?;
+                }
             }
             if sub.model.is_some() != (sub.kind == SubspaceKind::Neural) {
                 return Err(Error::param(
