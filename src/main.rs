@@ -887,6 +887,7 @@ fn convert(input: &Path, output: &Path, reorient: bool) -> Result<()> {
                 frames: &surface.frames,
                 times: &surface.times,
                 color: [0.75, 0.78, 0.85, 1.0],
+                texture: None,
             },
         )?;
         println!(

@@ -23,12 +23,18 @@ pub struct FrameWriter {
     h5: Option<crate::io::hdf5::TrajectoryWriter>,
 }
 
-/// The boundary surface as its own small mesh, and its frames.
+/// The surface pictures and glTF show, as its own small mesh, and its frames: the tet mesh's
+/// boundary, or a render surface embedded in the tet mesh (positions carried barycentrically).
 pub struct Surface {
+    /// Boundary: the mesh vertex of each surface vertex (empty for an embedded surface).
     pub vertices: Vec<usize>,
     pub faces: Vec<[u32; 3]>,
     pub frames: Vec<Vec<[f64; 3]>>,
     pub times: Vec<f64>,
+    /// An embedded surface: its stencils in the tet mesh.
+    embedding: Option<crate::mesh::transfer::BarycentricMap>,
+    /// The texture of an embedded surface: per-vertex coordinates and the PNG file's bytes.
+    pub texture: Option<(Vec<[f64; 2]>, Vec<u8>)>,
 }
 
 impl Surface {
@@ -55,17 +61,46 @@ impl Surface {
             faces,
             frames: Vec::new(),
             times: Vec::new(),
+            embedding: None,
+            texture: None,
         }
+    }
+
+    /// A textured surface (given in the mesh file's units, scaled by `scale` as the mesh was)
+    /// embedded in `mesh`, with the PNG it is painted with.
+    pub fn embedded(
+        mesh: &TetMesh,
+        surface: &obj::TexturedSurface,
+        scale: f64,
+        png: Vec<u8>,
+        png_path: &Path,
+    ) -> Result<Self> {
+        let png = crate::io::gltf::png_for_gltf(&png, png_path)?;
+        let rest: Vec<[f64; 3]> = surface
+            .positions
+            .iter()
+            .map(|p| p.map(|c| c * scale))
+            .collect();
+        Ok(Surface {
+            vertices: Vec::new(),
+            faces: surface.faces.clone(),
+            frames: Vec::new(),
+            times: Vec::new(),
+            embedding: Some(crate::mesh::transfer::BarycentricMap::new(mesh, &rest)?),
+            texture: Some((surface.uvs.clone(), png)),
+        })
     }
 
     /// Records the surface's positions from flat 3n mesh positions.
     pub fn push(&mut self, time: f64, x: &[f64]) {
-        self.frames.push(
-            self.vertices
+        self.frames.push(match &self.embedding {
+            Some(map) => map.map_positions(x),
+            None => self
+                .vertices
                 .iter()
                 .map(|&v| [x[3 * v], x[3 * v + 1], x[3 * v + 2]])
                 .collect(),
-        );
+        });
         self.times.push(time);
     }
 }
@@ -120,6 +155,14 @@ impl FrameWriter {
         })
     }
 
+    /// Pictures and glTF show `surface` instead of the mesh's boundary.
+    pub fn with_surface(mut self, surface: Surface) -> Self {
+        if self.surface.is_some() {
+            self.surface = Some(surface);
+        }
+        self
+    }
+
     /// Writes what needs every frame: PNG pictures (`frame_XXXXX.png`), the GIF (`motion.gif`,
     /// one frame per written frame, 40 ms each) and the glTF animation (`motion.glb`). Returns
     /// the files written.
@@ -159,6 +202,10 @@ impl FrameWriter {
                     frames: &surface.frames,
                     times: &surface.times,
                     color: [0.75, 0.78, 0.85, 1.0],
+                    texture: surface
+                        .texture
+                        .as_ref()
+                        .map(|(uvs, png)| gltf::Texture { uvs, png }),
                 },
             )?;
             written.push(path);

@@ -3,7 +3,7 @@
 
 use crate::body::Body;
 use crate::error::{Error, Result};
-use crate::output::FrameWriter;
+use crate::output::{FrameWriter, Surface};
 use crate::rig::playback::RigPlayback;
 use crate::scene::reduced::{build_clusters, build_subspace};
 use crate::scene::{Integrator, Scene, SceneSpec, SolveKind, prepare};
@@ -239,6 +239,18 @@ pub fn run_scene(
         prep.materials.youngs(),
         prep.labels.clone(),
     )?;
+    if let (Some(obj), Some(png)) = (&spec.output.surface, &spec.output.texture) {
+        let (obj, png) = (scene.resolve(obj), scene.resolve(png));
+        let surface = crate::mesh::io::obj::read_textured(&obj)?;
+        let bytes = std::fs::read(&png).map_err(|e| Error::io(&png, e))?;
+        writer = writer.with_surface(Surface::embedded(
+            &prep.mesh,
+            &surface,
+            spec.mesh.scale,
+            bytes,
+            &png,
+        )?);
+    }
     let precompute = t0.elapsed().as_secs_f64();
 
     let steps = match spec.solve.kind {

@@ -176,6 +176,7 @@ fn gltf_files_reread_to_the_written_positions_and_validate() {
         frames: &frames,
         times: &times,
         color: [0.8, 0.8, 0.8, 1.0],
+        texture: None,
     };
     std::fs::write(&path, glb_bytes(&anim).unwrap()).unwrap();
     let (doc, buffers, _) = gltf::import(&path).unwrap();
@@ -250,5 +251,176 @@ every = 3
     }
     assert!(dir.join("motion.gif").exists());
     common::validate_gltf(&[&dir.join("motion.glb")]);
+    std::fs::remove_dir_all(dir).ok();
+}
+
+/// A scene's render surface: a textured OBJ in the mesh file's units (the scene scales the mesh
+/// by 2), carried by the tet mesh. Its glTF holds the texture coordinates and the PNG, its first
+/// frame is the OBJ's surface at rest, and it passes the Khronos validator.
+#[test]
+fn a_textured_render_surface_reaches_gltf() {
+    let dir = temp_dir("textured");
+    let mesh = romflex::mesh::generate::box_mesh([0.5, 0.1, 0.1], [8, 2, 2]).unwrap();
+    let faces = romflex::mesh::boundary_faces(&mesh);
+    let mut obj = String::from("# box surface, u along x, v along y\n");
+    for p in &mesh.vertices {
+        obj += &format!(
+            "v {} {} {}\nvt {} {}\n",
+            p[0],
+            p[1],
+            p[2],
+            2.0 * p[0],
+            10.0 * p[1]
+        );
+    }
+    for f in &faces {
+        obj += &format!("f {0}/{0} {1}/{1} {2}/{2}\n", f[0] + 1, f[1] + 1, f[2] + 1);
+    }
+    std::fs::write(dir.join("skin.obj"), obj).unwrap();
+    image::RgbImage::from_fn(4, 4, |x, y| image::Rgb([60 * x as u8, 60 * y as u8, 128]))
+        .save(dir.join("skin.png"))
+        .unwrap();
+    std::fs::write(
+        dir.join("box.mesh"),
+        romflex::mesh::io::medit::write(&mesh, None),
+    )
+    .unwrap();
+    let text = format!(
+        r#"
+[mesh]
+path = "box.mesh"
+scale = 2.0
+[material]
+model = "arap"
+youngs = 1e4
+poisson = 0.3
+density = 1000.0
+[[pin]]
+axis = "x"
+below = 0.0
+[solve]
+integrator = "full"
+dt = 0.01
+steps = 6
+[output]
+dir = "{}"
+formats = ["gltf"]
+surface = "skin.obj"
+texture = "skin.png"
+every = 3
+"#,
+        dir.join("out").display()
+    );
+    let scene = romflex::scene::Scene::from_str(&text, &dir.join("t.toml")).unwrap();
+    romflex::run::run_scene(&scene, |_| {}, &indicatif::ProgressBar::hidden()).unwrap();
+    let glb = dir.join("out/motion.glb");
+    common::validate_gltf(&[&glb]);
+    let (doc, buffers, images) = gltf::import(&glb).unwrap();
+    assert_eq!((images.len(), images[0].width, images[0].height), (1, 4, 4));
+    let prim = doc.meshes().next().unwrap().primitives().next().unwrap();
+    let tex = prim
+        .material()
+        .pbr_metallic_roughness()
+        .base_color_texture();
+    assert_eq!(tex.unwrap().tex_coord(), 0);
+    let reader = prim.reader(|b| Some(&buffers[b.index()]));
+    let base: Vec<[f32; 3]> = reader.read_positions().unwrap().collect();
+    let uv: Vec<[f32; 2]> = reader.read_tex_coords(0).unwrap().into_f32().collect();
+    let surface = romflex::mesh::io::obj::read_textured(&dir.join("skin.obj")).unwrap();
+    assert_eq!(base.len(), surface.positions.len());
+    for (v, p) in surface.positions.iter().enumerate() {
+        // At rest, the carried surface is the OBJ's, scaled as the mesh is.
+        for c in 0..3 {
+            assert!((base[v][c] as f64 - 2.0 * p[c]).abs() < 1e-6, "vertex {v}");
+        }
+        assert!((uv[v][0] as f64 - 2.0 * p[0]).abs() < 1e-6);
+        assert!((uv[v][1] as f64 - (1.0 - 10.0 * p[1])).abs() < 1e-6);
+    }
+    // A texture without a surface is an error naming the key.
+    let bad = text.replace("surface = \"skin.obj\"\n", "");
+    let err = romflex::scene::Scene::from_str(&bad, &dir.join("t.toml")).unwrap_err();
+    assert!(err.to_string().contains("output.surface"), "{err}");
+    std::fs::remove_dir_all(dir).ok();
+}
+
+#[test]
+fn the_obj_reader_splits_seams_fans_polygons_and_names_bad_lines() {
+    let dir = temp_dir("obj");
+    let read = |text: &str| {
+        let p = dir.join("s.obj");
+        std::fs::write(&p, text).unwrap();
+        romflex::mesh::io::obj::read_textured(&p)
+    };
+    // A quad (two triangles) whose corner 3 is also used with another coordinate (a seam),
+    // indices 1-based and relative.
+    let s = read("v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nvt 0 0\nvt 1 0\nvt 1 1\nvt 0 1\nvt 0.5 0.5\nf 1/1 2/2 3/3 4/4\nf -2/-1 1/1 2/2\n").unwrap();
+    assert_eq!(s.faces, vec![[0, 1, 2], [0, 2, 3], [4, 0, 1]]);
+    assert_eq!(s.positions.len(), 5);
+    assert_eq!((s.positions[4], s.uvs[4]), ([1.0, 1.0, 0.0], [0.5, 0.5]));
+    assert_eq!(s.uvs[3], [0.0, 0.0]);
+    let e = read("v 0 0 0\nv 1 0 0\nv 1 1 0\nf 1 2 3\n")
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("line 4") && e.contains("texture coordinate"),
+        "{e}"
+    );
+    let e = read("v 0 0 0\nvt 0 0\nf 1/1 2/1 1/1\n")
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("line 3") && e.contains("out of range"), "{e}");
+    let e = read("v 0 nan 0\n").unwrap_err().to_string();
+    assert!(e.contains("line 1"), "{e}");
+    std::fs::remove_dir_all(dir).ok();
+}
+
+/// The rigged fish's glTF shows fast_cody's textured surface: its PNG, a vertex per (position,
+/// texture coordinate) pair of the OBJ, and at rest (swim frame 0) the OBJ's positions scaled as
+/// the scene scales the tet mesh. Surface points off the tet mesh (TetWild's mesh approximates
+/// the surface) are clamped to the nearest tet: measured at most 8.1e-3 (of a unit-height fish)
+/// away.
+#[test]
+fn the_fish_gltf_carries_its_texture() {
+    let (Some(obj), Some(png)) = (
+        common::shared_data("cd_fish/cd_fish_tex.obj"),
+        common::shared_data("cd_fish/cd_fish_tex.png"),
+    ) else {
+        return;
+    };
+    let dir = temp_dir("fish");
+    let mut scene = romflex::scene::Scene::load(
+        &Path::new(env!("CARGO_MANIFEST_DIR")).join("data/bench_fish_rig.toml"),
+    )
+    .unwrap();
+    scene.spec.solve.steps = 20;
+    scene.spec.output.dir = dir.clone();
+    scene.spec.output.formats = vec![romflex::scene::OutputFormat::Gltf];
+    romflex::run::run_scene(&scene, |_| {}, &indicatif::ProgressBar::hidden()).unwrap();
+    let glb = dir.join("motion.glb");
+    common::validate_gltf(&[&glb]);
+    let (doc, buffers, images) = gltf::import(&glb).unwrap();
+    let (w, h) = image::image_dimensions(&png).unwrap();
+    assert_eq!((images.len(), images[0].width, images[0].height), (1, w, h));
+    let prim = doc.meshes().next().unwrap().primitives().next().unwrap();
+    let reader = prim.reader(|b| Some(&buffers[b.index()]));
+    let base: Vec<[f32; 3]> = reader.read_positions().unwrap().collect();
+    let surface = romflex::mesh::io::obj::read_textured(&obj).unwrap();
+    assert_eq!(base.len(), surface.positions.len());
+    assert_eq!(
+        reader.read_tex_coords(0).unwrap().into_f32().count(),
+        base.len()
+    );
+    let s = scene.spec.mesh.scale;
+    let off = base
+        .iter()
+        .zip(&surface.positions)
+        .map(|(b, p)| {
+            (0..3)
+                .map(|c| (b[c] as f64 - s * p[c]).powi(2))
+                .sum::<f64>()
+                .sqrt()
+        })
+        .fold(0.0, f64::max);
+    assert!(off < 1.2e-2, "{off}");
     std::fs::remove_dir_all(dir).ok();
 }

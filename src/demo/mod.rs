@@ -481,6 +481,7 @@ fn pictures(
             frames: &skin.surface.frames,
             times: &skin.surface.times,
             color: [0.85, 0.55, 0.35, 1.0],
+            texture: None,
         },
     )?;
     files.push(glb);

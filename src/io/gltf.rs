@@ -20,8 +20,48 @@ pub struct SurfaceAnimation<'a> {
     pub faces: &'a [[u32; 3]],
     pub frames: &'a [Vec<[f64; 3]>],
     pub times: &'a [f64],
-    /// Base colour (linear RGBA).
+    /// Base colour (linear RGBA; multiplies the texture when there is one).
     pub color: [f64; 4],
+    pub texture: Option<Texture<'a>>,
+}
+
+/// A base-colour texture: one coordinate per vertex (glTF's: v down the image) and a PNG.
+pub struct Texture<'a> {
+    pub uvs: &'a [[f64; 2]],
+    pub png: &'a [u8],
+}
+
+/// A PNG as glTF viewers take it: the critical chunks (header, palette, image data, end) and
+/// transparency kept, every other ancillary chunk (colour-space tags such as cHRM, iCCP, gAMA,
+/// which the Khronos validator flags as unsupported; text; physical size) dropped. Chunks are
+/// copied whole with their CRCs, so the image data is untouched (no decode and re-encode).
+pub fn png_for_gltf(png: &[u8], file: &Path) -> Result<Vec<u8>> {
+    const SIGNATURE: &[u8] = b"\x89PNG\r\n\x1a\n";
+    let bad = |msg: &str| Error::param("output.texture", format!("{}: {msg}", file.display()));
+    if !png.starts_with(SIGNATURE) {
+        return Err(bad("not a PNG file"));
+    }
+    let mut out = SIGNATURE.to_vec();
+    let mut at = SIGNATURE.len();
+    loop {
+        let header = png
+            .get(at..at + 8)
+            .ok_or_else(|| bad("the file ends inside a chunk"))?;
+        let len = u32::from_be_bytes(header[..4].try_into().expect("4 bytes")) as usize;
+        let kind = &header[4..8];
+        let end = at + 12 + len;
+        let chunk = png
+            .get(at..end)
+            .ok_or_else(|| bad("the file ends inside a chunk"))?;
+        let critical = kind[0].is_ascii_uppercase();
+        if critical || kind == b"tRNS" {
+            out.extend_from_slice(chunk);
+        }
+        at = end;
+        if kind == b"IEND" {
+            return Ok(out);
+        }
+    }
 }
 
 /// The frames kept: all up to [`MAX_TARGETS`], else evenly spaced ones with both ends.
@@ -180,6 +220,36 @@ pub fn glb_bytes(anim: &SurfaceAnimation) -> Result<Vec<u8>> {
     let indices = b.indices(anim.faces);
     let position = b.vec3(&base_f, true);
     let normal = b.vec3(&base_nf, false);
+    let mut attributes = json!({"POSITION": position, "NORMAL": normal});
+    let mut material = json!({
+        "pbrMetallicRoughness": {
+            "baseColorFactor": anim.color,
+            "metallicFactor": 0.0,
+            "roughnessFactor": 0.8
+        },
+        "doubleSided": true
+    });
+    let mut textured = None;
+    if let Some(tex) = &anim.texture {
+        if tex.uvs.len() != n || tex.uvs.iter().flatten().any(|c| !c.is_finite()) {
+            return Err(Error::param(
+                "gltf",
+                "a texture needs one finite coordinate per vertex",
+            ));
+        }
+        let uv: Vec<u8> = tex
+            .uvs
+            .iter()
+            .flatten()
+            .flat_map(|&c| (c as f32).to_le_bytes())
+            .collect();
+        let view = b.view(&uv, Some(34962));
+        b.accessors
+            .push(json!({"bufferView": view, "componentType": 5126, "count": n, "type": "VEC2"}));
+        attributes["TEXCOORD_0"] = json!(b.accessors.len() - 1);
+        material["pbrMetallicRoughness"]["baseColorTexture"] = json!({"index": 0});
+        textured = Some(b.view(tex.png, None));
+    }
     let mut targets = Vec::with_capacity(keep.len());
     for &k in &keep {
         let nk = vertex_normals(&frames[k], anim.faces);
@@ -219,17 +289,10 @@ pub fn glb_bytes(anim: &SurfaceAnimation) -> Result<Vec<u8>> {
         "scene": 0,
         "scenes": [{"nodes": [0]}],
         "nodes": [{"mesh": 0, "name": "romflex surface"}],
-        "materials": [{
-            "pbrMetallicRoughness": {
-                "baseColorFactor": anim.color,
-                "metallicFactor": 0.0,
-                "roughnessFactor": 0.8
-            },
-            "doubleSided": true
-        }],
+        "materials": [material],
         "meshes": [{
             "primitives": [{
-                "attributes": {"POSITION": position, "NORMAL": normal},
+                "attributes": attributes,
                 "indices": indices,
                 "material": 0,
                 "mode": 4,
@@ -242,6 +305,12 @@ pub fn glb_bytes(anim: &SurfaceAnimation) -> Result<Vec<u8>> {
         "bufferViews": b.views,
         "buffers": [{"byteLength": 0}],
     });
+    if let Some(view) = textured {
+        doc["images"] = json!([{"bufferView": view, "mimeType": "image/png"}]);
+        // Linear filtering, mipmapped minification, repeat (glTF's defaults, spelled out).
+        doc["samplers"] = json!([{"magFilter": 9729, "minFilter": 9987}]);
+        doc["textures"] = json!([{"sampler": 0, "source": 0}]);
+    }
     if let (Some(input), Some(output)) = (input, output) {
         doc["animations"] = json!([{
             "name": "simulation",

@@ -469,6 +469,11 @@ pub struct OutputSpec {
     /// Write a frame every this many steps (frame 0 and the last step are always written).
     #[serde(default = "one_usize")]
     pub every: usize,
+    /// Pictures and glTF show this OBJ surface (with texture coordinates; in the mesh file's
+    /// units, scaled with it) carried by the tet mesh, instead of the mesh's boundary.
+    pub surface: Option<PathBuf>,
+    /// The PNG the `surface` is painted with (in glTF).
+    pub texture: Option<PathBuf>,
 }
 
 fn default_dir() -> PathBuf {
@@ -650,6 +655,12 @@ impl SceneSpec {
         }
         if let Some(rig) = &self.rig {
             self.validate_rig(rig)?;
+        }
+        if self.output.surface.is_some() != self.output.texture.is_some() {
+            return Err(Error::param(
+                "output.surface",
+                "a render surface and its texture are given together",
+            ));
         }
         if self.output.every == 0 {
             return Err(Error::param("output.every", "must be ≥ 1"));
