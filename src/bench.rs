@@ -39,6 +39,8 @@ pub struct SweepRun {
     pub in_sample: bool,
     /// Steps that stopped at the iteration cap before meeting the tolerance.
     pub unconverged_steps: usize,
+    /// Per step ([`error_over_time`]); plotted by [`error_over_time_plot`].
+    pub error_over_time: Vec<f64>,
     /// Where the error comes from (`--budget`, on by default).
     #[serde(skip_serializing_if = "Option::is_none", flatten)]
     pub budget: Option<ErrorBudget>,
@@ -126,6 +128,24 @@ pub(crate) fn run_reduced(
         dim: sim.dim(),
         clusters_used: sim.num_clusters(),
     })
+}
+
+/// Per step, ‖a_t − ref_t‖_M over the reference's RMS size (Σ_t ‖ref_t‖²_M / T)^½: the
+/// curve whose mean square is the trajectory error's square, so the two read alike.
+pub fn error_over_time(a: &Mat<f64>, reference: &Mat<f64>, dof_mass: &[f64]) -> Vec<f64> {
+    let norm2 = |m: &Mat<f64>, b: Option<&Mat<f64>>, s: usize| -> f64 {
+        (0..m.nrows())
+            .map(|i| dof_mass[i] * (m[(i, s)] - b.map_or(0.0, |b| b[(i, s)])).powi(2))
+            .sum()
+    };
+    let steps = reference.ncols();
+    let rms2 = (0..steps).map(|s| norm2(reference, None, s)).sum::<f64>() / steps.max(1) as f64;
+    (0..steps)
+        .map(|s| match rms2 > 0.0 {
+            true => (norm2(a, Some(reference), s) / rms2).sqrt(),
+            false => 0.0,
+        })
+        .collect()
 }
 
 /// (Σ_t ‖a_t − b_t‖²_M / Σ_t ‖ref_t‖²_M)^½.
@@ -389,6 +409,7 @@ pub fn sweep(
                 ms_per_step: median_ms(run.step_seconds),
                 max_rel_error: max_relative_error(full, &run.frames, &dof_mass),
                 trajectory_rel_error: trajectory_relative_error(full, &run.frames, &dof_mass),
+                error_over_time: error_over_time(&run.frames, full, &dof_mass),
                 projection_rel_error: projection,
                 mean_iterations: run.iterations as f64 / steps as f64,
                 unconverged_steps: run.unconverged_steps,
@@ -447,6 +468,45 @@ pub fn pareto_plot(report: &SweepReport, path: &std::path::Path) -> Result<()> {
         "romflex bench: error against run time (clusters vary along each line)",
         "ms per step",
         "log10 max relative error",
+        &series,
+    )
+}
+
+/// Error over time, one line per kind and mode count at its largest cluster count, against
+/// the step number.
+pub fn error_over_time_plot(report: &SweepReport, path: &std::path::Path) -> Result<()> {
+    let mut best: Vec<&SweepRun> = Vec::new();
+    for r in &report.runs {
+        match best
+            .iter_mut()
+            .find(|b| b.kind == r.kind && b.modes == r.modes)
+        {
+            Some(b) if b.clusters < r.clusters => *b = r,
+            Some(_) => {}
+            None => best.push(r),
+        }
+    }
+    let names: Vec<String> = best
+        .iter()
+        .map(|r| format!("{:?} {} modes, {} clusters", r.kind, r.modes, r.clusters))
+        .collect();
+    let points: Vec<Vec<(f64, f64)>> = best
+        .iter()
+        .map(|r| {
+            let e = r.error_over_time.iter().enumerate();
+            e.map(|(s, &e)| ((s + 1) as f64, e)).collect()
+        })
+        .collect();
+    let series: Vec<crate::plot::Series> = names
+        .iter()
+        .zip(&points)
+        .map(|(n, p)| crate::plot::Series { name: n, points: p })
+        .collect();
+    crate::plot::line_plot(
+        path,
+        "romflex bench: error against full space over time (most clusters of each line)",
+        "step",
+        "error / RMS of the full-space motion",
         &series,
     )
 }

@@ -315,9 +315,16 @@ fn bench(
     })?;
     spinner.finish_and_clear();
     romflex::bench::pareto_plot(&report, plot)?;
+    let stem = plot
+        .file_stem()
+        .and_then(|s| s.to_str())
+        .unwrap_or("pareto");
+    let error_plot = plot.with_file_name(format!("{stem}_error_over_time.png"));
+    romflex::bench::error_over_time_plot(&report, &error_plot)?;
     if json {
         let mut v = serde_json::to_value(&report).expect("report serializes");
         v["plot"] = json!(plot);
+        v["error_plot"] = json!(error_plot);
         println!("{v}");
     } else {
         println!(

@@ -335,9 +335,29 @@ fn bench_json_has_the_sweep_and_writes_a_plot() {
             "{r}"
         );
         assert_eq!(r["unconverged_steps"], 0, "{r}");
+        // Error over time: one value a step, whose mean square is the trajectory error's.
+        let e: Vec<f64> = r["error_over_time"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_f64().unwrap())
+            .collect();
+        assert_eq!(e.len() as u64, v["steps"].as_u64().unwrap());
+        let ms = e.iter().map(|x| x * x).sum::<f64>() / e.len() as f64;
+        assert!(
+            (ms.sqrt() / f("trajectory_rel_error") - 1.0).abs() < 1e-9,
+            "{r}"
+        );
     }
     assert_eq!(v["reference_unconverged_steps"], 0);
     assert!(std::fs::metadata(dir.join("p.png")).unwrap().len() > 1000);
+    assert_eq!(v["error_plot"], "p_error_over_time.png");
+    assert!(
+        std::fs::metadata(dir.join("p_error_over_time.png"))
+            .unwrap()
+            .len()
+            > 1000
+    );
 
     // A sweep of one setting is one point per line: it plots (it failed with "no finite data
     // to plot" before), and a stored reference is reused (same errors, bit for bit).

@@ -8,7 +8,7 @@
 //! run's error), a still of the moment of largest motion, the error over time, and a glTF
 //! animation of the reduced run.
 
-use crate::bench::space_time_difference;
+use crate::bench::{error_over_time, space_time_difference};
 use crate::body::{Body, Energy, EnergyMeter};
 use crate::error::Result;
 use crate::io::gltf;
@@ -415,27 +415,12 @@ fn pictures(
     files.push(still);
     // Error over time, per reduced run.
     let dof_mass = body.dof_mass()?;
-    let norm = |m: &Mat<f64>, s: usize| -> f64 {
-        (0..m.nrows())
-            .map(|i| dof_mass[i] * m[(i, s)].powi(2))
-            .sum::<f64>()
-            .sqrt()
-    };
-    let rms = ((0..full.secondary.ncols())
-        .map(|s| norm(&full.secondary, s).powi(2))
-        .sum::<f64>()
-        / full.secondary.ncols() as f64)
-        .sqrt();
     let curves: Vec<(String, Vec<(f64, f64)>)> = runs
         .iter()
         .map(|(name, r)| {
-            let diff = &r.secondary - &full.secondary;
-            (
-                name.to_string(),
-                (0..diff.ncols())
-                    .map(|s| ((s + 1) as f64 * dt, norm(&diff, s) / rms))
-                    .collect(),
-            )
+            let e = error_over_time(&r.secondary, &full.secondary, &dof_mass);
+            let pts = e.iter().enumerate().map(|(s, &e)| ((s + 1) as f64 * dt, e));
+            (name.to_string(), pts.collect())
         })
         .collect();
     let series: Vec<crate::plot::Series> = curves
