@@ -88,6 +88,50 @@ impl Clusters {
         })
     }
 
+    /// One cubature tet per cluster, as subspace mixed FEM does (Trusty et al. 2023): the member
+    /// whose feature vector (`f` per tet, row-major) is nearest the cluster's volume-weighted
+    /// feature centroid, with weight 1, carrying the cluster's whole volume (`totals`).
+    pub fn representatives(
+        &self,
+        tet_features: &[f64],
+        f: usize,
+        volume: &[f64],
+    ) -> Result<ClusterAverage> {
+        if tet_features.len() != f * self.of_tet.len() || volume.len() != self.of_tet.len() {
+            return Err(Error::param(
+                "cubature",
+                "one feature vector and one volume per tet",
+            ));
+        }
+        let avg = self.averaging_operator(volume)?;
+        let mut tets = Vec::with_capacity(self.count);
+        for c in 0..self.count {
+            let members = avg.ptr[c]..avg.ptr[c + 1];
+            let mut centroid = vec![0.0; f];
+            for q in members.clone() {
+                let t = avg.tets[q] as usize;
+                for (m, x) in centroid.iter_mut().zip(&tet_features[f * t..f * t + f]) {
+                    *m += avg.weights[q] * x;
+                }
+            }
+            let distance = |q: usize| -> f64 {
+                let t = avg.tets[q] as usize;
+                let x = &tet_features[f * t..f * t + f];
+                x.iter().zip(&centroid).map(|(a, b)| (a - b).powi(2)).sum()
+            };
+            let best = members
+                .min_by(|&a, &b| distance(a).total_cmp(&distance(b)))
+                .expect("averaging_operator rejects empty clusters");
+            tets.push(avg.tets[best]);
+        }
+        Ok(ClusterAverage {
+            ptr: (0..=self.count).collect(),
+            tets,
+            weights: vec![1.0; self.count],
+            totals: avg.totals,
+        })
+    }
+
     /// Splits every cluster into its vertex-connected components (tets sharing a vertex).
     pub fn split_connected(&self, mesh: &TetMesh) -> Clusters {
         let nt = mesh.num_tets();

@@ -5,7 +5,9 @@ pub mod anderson;
 pub mod full;
 pub mod gradient_map;
 pub mod input;
+pub mod mixed;
 pub mod reduced;
+pub mod stretch;
 
 pub use full::{FullSpaceSim, FullState, MassKind, SimConfig, StepStats};
 pub use input::StepInput;

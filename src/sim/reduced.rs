@@ -868,7 +868,7 @@ fn norm(a: &[f64]) -> f64 {
 }
 
 /// The basis must vanish at pinned vertices (pins live in the subspace).
-fn check_pins(basis: &dyn Subspace, pinned: &[bool]) -> Result<()> {
+pub(crate) fn check_pins(basis: &dyn Subspace, pinned: &[bool]) -> Result<()> {
     if pinned.len() != basis.num_vertices() {
         return Err(Error::param("pin", "one flag per vertex"));
     }

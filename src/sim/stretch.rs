@@ -1,0 +1,81 @@
+//! The symmetric stretch of mixed FEM: S(F) of the polar decomposition F = R S as six numbers
+//! s = (S₀₀, S₁₁, S₂₂, S₀₁, S₀₂, S₁₂), its derivative ∂s/∂F, and an isotropic energy Ψ
+//! written on s (value, gradient, PSD Hessian in those six numbers).
+//!
+//! ∂S/∂F comes from the signed SVD F = U Σ Vᵀ (R = U Vᵀ, S = V Σ Vᵀ): with Â = Uᵀ dF V,
+//! dŜᵢᵢ = Âᵢᵢ and dŜᵢⱼ = (σᵢ Âᵢⱼ + σⱼ Âⱼᵢ)/(σᵢ + σⱼ), dS = V dŜ Vᵀ (from Rᵀ dF = Ω S + dS with Ω
+//! skew). The denominators vanish only for a tet flattened to a line, where they are bounded away
+//! from zero as the energies' twist terms are.
+
+use crate::fem::{EnergyModel, Lame};
+use crate::linalg::small::signed_svd;
+use nalgebra::{Matrix3, SMatrix, SVector};
+
+pub type Vec6 = SVector<f64, 6>;
+pub type Mat6 = SMatrix<f64, 6, 6>;
+/// ∂s/∂vec(F), vec column-major (index i + 3j for Fᵢⱼ).
+pub type Jacobian69 = SMatrix<f64, 6, 9>;
+
+/// Index pairs of s's six entries.
+const ENTRIES: [(usize, usize); 6] = [(0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2)];
+
+/// The six numbers of a symmetric matrix.
+pub fn to_six(s: &Matrix3<f64>) -> Vec6 {
+    Vec6::from_fn(|e, _| s[ENTRIES[e]])
+}
+
+/// The symmetric matrix of six numbers.
+pub fn from_six(s: &Vec6) -> Matrix3<f64> {
+    let mut m = Matrix3::zeros();
+    for (e, &(i, j)) in ENTRIES.iter().enumerate() {
+        m[(i, j)] = s[e];
+        m[(j, i)] = s[e];
+    }
+    m
+}
+
+/// S(F) and ∂s/∂vec(F); None for non-finite F.
+pub fn stretch_and_jacobian(f: &Matrix3<f64>) -> Option<(Vec6, Jacobian69)> {
+    const TINY: f64 = 1e-12;
+    let svd = signed_svd(f)?;
+    let (u, sig, v) = (svd.u, svd.sigma, svd.v);
+    let s = to_six(&(v * Matrix3::from_diagonal(&sig) * v.transpose()));
+    let mut jac = Jacobian69::zeros();
+    for col in 0..9 {
+        let mut df = Matrix3::zeros();
+        df[(col % 3, col / 3)] = 1.0;
+        let a = u.transpose() * df * v;
+        let mut ds_hat = Matrix3::zeros();
+        for i in 0..3 {
+            ds_hat[(i, i)] = a[(i, i)];
+            for j in i + 1..3 {
+                let mut den = sig[i] + sig[j];
+                if den.abs() < TINY {
+                    den = TINY.copysign(if den == 0.0 { 1.0 } else { den });
+                }
+                let d = (sig[i] * a[(i, j)] + sig[j] * a[(j, i)]) / den;
+                ds_hat[(i, j)] = d;
+                ds_hat[(j, i)] = d;
+            }
+        }
+        let ds = v * ds_hat * v.transpose();
+        jac.set_column(col, &to_six(&ds));
+    }
+    Some((s, jac))
+}
+
+/// Ψ at the symmetric stretch s, its gradient in the six numbers (an off-diagonal entry stands
+/// for two matrix entries) and its PSD-projected Hessian; None where the energy is undefined.
+pub fn energy_on_stretch(model: EnergyModel, l: Lame, s: &Vec6) -> Option<(f64, Vec6, Mat6)> {
+    let m = from_six(s);
+    let (psi, p) = model.density_and_stress(&m, l)?;
+    let h9 = model.hessian(&m, l, true)?;
+    // vec(S) = E s: column e of E has ones at the (i, j) and (j, i) entries.
+    let mut e = SMatrix::<f64, 9, 6>::zeros();
+    for (k, &(i, j)) in ENTRIES.iter().enumerate() {
+        e[(i + 3 * j, k)] = 1.0;
+        e[(j + 3 * i, k)] = 1.0;
+    }
+    let pv = SVector::<f64, 9>::from_column_slice(p.as_slice());
+    Some((psi, e.transpose() * pv, e.transpose() * h9 * e))
+}

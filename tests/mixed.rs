@@ -1,0 +1,207 @@
+//! Subspace mixed FEM: the stretch and its derivative against finite differences, the energy on
+//! the stretch against the energy on F, and the mixed and standard steps with the full basis
+//! and every tet a cubature point against the full-space implicit Euler step of the same energy.
+
+mod common;
+
+use nalgebra::Matrix3;
+use romflex::fem::{ElementGeometry, EnergyModel, Lame, Material};
+use romflex::sim::mixed::{Cubature, Formulation, MixedSim};
+use romflex::sim::stretch::{Vec6, energy_on_stretch, from_six, stretch_and_jacobian, to_six};
+use romflex::sim::{FullSpaceSim, SimConfig};
+use romflex::subspace::DenseBasis;
+use std::sync::Arc;
+
+fn random_f(rng: &mut common::Rng, spread: f64) -> Matrix3<f64> {
+    loop {
+        let f = Matrix3::identity() + Matrix3::from_fn(|_, _| spread * rng.sym());
+        if f.determinant() > 0.2 {
+            return f;
+        }
+    }
+}
+
+#[test]
+fn the_stretch_and_its_derivative_match_finite_differences() {
+    let mut rng = common::Rng(3);
+    for _ in 0..50 {
+        // A stretch, then a large rotation: S must not see the rotation.
+        let f = random_f(&mut rng, 0.4);
+        let axis = nalgebra::Vector3::new(rng.sym(), rng.sym(), rng.sym()) * 2.0;
+        let rot = nalgebra::Rotation3::new(axis).into_inner();
+        let (s, jac) = stretch_and_jacobian(&(rot * f)).unwrap();
+        let (s0, _) = stretch_and_jacobian(&f).unwrap();
+        assert!((s - s0).amax() < 1e-12, "S is rotation invariant");
+        // F = R S with R a rotation and S symmetric positive definite.
+        let sm = from_six(&s);
+        let r = rot * f * sm.try_inverse().unwrap();
+        assert!((r.transpose() * r - Matrix3::identity()).amax() < 1e-10);
+        assert!(sm.symmetric_eigenvalues().min() > 0.0);
+        let fr = rot * f;
+        for col in 0..9 {
+            let mut d = Matrix3::zeros();
+            d[(col % 3, col / 3)] = 1.0;
+            let eps = 1e-6;
+            let (sp, _) = stretch_and_jacobian(&(fr + d * eps)).unwrap();
+            let (sm_, _) = stretch_and_jacobian(&(fr - d * eps)).unwrap();
+            let fd = (sp - sm_) / (2.0 * eps);
+            assert!(
+                (fd - jac.column(col)).amax() < 1e-7,
+                "{fd} vs {}",
+                jac.column(col)
+            );
+        }
+    }
+}
+
+#[test]
+fn the_energy_on_the_stretch_matches_the_energy_on_f() {
+    let mut rng = common::Rng(5);
+    let l = Material {
+        youngs: 1e5,
+        poisson: 0.45,
+        density: 1e3,
+    }
+    .lame();
+    for model in [EnergyModel::Arap, EnergyModel::StableNeoHookean] {
+        for trial in 0..40 {
+            // Large stretches for the value and gradient; near rest (where Ψ is convex, so the
+            // PSD projection changes nothing) for the Hessian.
+            let near_rest = trial % 2 == 1;
+            let f = random_f(&mut rng, if near_rest { 0.02 } else { 0.15 });
+            let (s, _) = stretch_and_jacobian(&f).unwrap();
+            let (psi, g, h) = energy_on_stretch(model, l, &s).unwrap();
+            // Ψ(S(F)) = Ψ(F): isotropic energies see F only through its stretch.
+            let psi_f = model.density(&f, l).unwrap();
+            assert!(
+                (psi - psi_f).abs() <= 1e-10 * psi_f.abs().max(1.0),
+                "{psi} vs {psi_f}"
+            );
+            let e = |s: &Vec6| model.density(&from_six(s), l).unwrap();
+            for i in 0..6 {
+                let mut d = Vec6::zeros();
+                d[i] = 1e-6;
+                let fd = (e(&(s + d)) - e(&(s - d))) / 2e-6;
+                assert!(
+                    (fd - g[i]).abs() <= 1e-6 * g.amax().max(l.mu),
+                    "{model:?} {i}"
+                );
+                if !near_rest {
+                    continue;
+                }
+                let (_, gp, _) = energy_on_stretch(model, l, &(s + d)).unwrap();
+                let (_, gm, _) = energy_on_stretch(model, l, &(s - d)).unwrap();
+                let hd = (gp - gm) / 2e-6;
+                assert!(
+                    (hd - h.column(i)).amax() <= 1e-5 * h.amax(),
+                    "{model:?} {i}: {hd} vs {}",
+                    h.column(i)
+                );
+            }
+            // Projected: positive semidefinite everywhere.
+            let ev = h.symmetric_eigenvalues();
+            assert!(ev.min() >= -1e-9 * ev.amax(), "{model:?}: {ev}");
+        }
+    }
+    assert_eq!(
+        to_six(&from_six(&Vec6::new(1., 2., 3., 4., 5., 6.))),
+        Vec6::new(1., 2., 3., 4., 5., 6.)
+    );
+}
+
+/// A small pinned bar, its full basis (every free DOF a column) and every tet a cubature point.
+fn full_basis_problem(
+    model: EnergyModel,
+    e: f64,
+) -> (romflex::mesh::TetMesh, Vec<bool>, Vec<Lame>, Vec<f64>) {
+    let mesh = romflex::mesh::generate::box_mesh([1.0, 0.25, 0.25], [4, 1, 1]).unwrap();
+    let pinned: Vec<bool> = mesh.vertices.iter().map(|p| p[0] == 0.0).collect();
+    let mat = Material {
+        youngs: e,
+        poisson: if model == EnergyModel::Arap { 0.0 } else { 0.4 },
+        density: 1000.0,
+    };
+    let lame = vec![mat.lame(); mesh.num_tets()];
+    let density = vec![mat.density; mesh.num_tets()];
+    (mesh, pinned, lame, density)
+}
+
+fn mixed_sim(
+    mesh: &romflex::mesh::TetMesh,
+    pinned: &[bool],
+    lame: &[Lame],
+    density: &[f64],
+    model: EnergyModel,
+    formulation: Formulation,
+    config: SimConfig,
+) -> MixedSim {
+    let n = mesh.num_vertices();
+    let free: Vec<usize> = (0..3 * n).filter(|&i| !pinned[i / 3]).collect();
+    let columns = faer::Mat::from_fn(
+        3 * n,
+        free.len(),
+        |i, j| if free[j] == i { 1.0 } else { 0.0 },
+    );
+    let basis = Arc::new(DenseBasis { columns });
+    let geom = ElementGeometry::new(mesh).unwrap();
+    let per_tet = romflex::cubature::Clusters::per_tet(mesh.num_tets());
+    let avg = per_tet.averaging_operator(&geom.volume).unwrap();
+    let cub = Cubature::new(mesh, &geom, basis.as_ref(), &avg, lame).unwrap();
+    MixedSim::new(
+        mesh,
+        model,
+        density,
+        basis,
+        cub,
+        None,
+        Some(pinned),
+        formulation,
+        config,
+    )
+    .unwrap()
+}
+
+#[test]
+fn with_the_full_basis_both_steps_are_full_space_implicit_euler() {
+    for model in [EnergyModel::Arap, EnergyModel::StableNeoHookean] {
+        let (mesh, pinned, lame, density) = full_basis_problem(model, 1e5);
+        let config = SimConfig {
+            dt: 0.02,
+            gravity: [0.0, 0.0, -9.81],
+            newton_tol: 1e-10,
+            max_newton_iters: 200,
+            ..SimConfig::default()
+        };
+        let mut full =
+            FullSpaceSim::new(&mesh, model, lame.clone(), &density, &pinned, None, config).unwrap();
+        let mut sims = [Formulation::Mixed, Formulation::Standard]
+            .map(|f| mixed_sim(&mesh, &pinned, &lame, &density, model, f, config));
+        for step in 0..15 {
+            assert!(full.step().unwrap().converged);
+            let x = &full.x;
+            let scale = full
+                .displacement()
+                .iter()
+                .fold(0.0f64, |a, b| a.max(b.abs()));
+            for sim in sims.iter_mut() {
+                let st = sim.step().unwrap();
+                assert!(
+                    st.converged,
+                    "{model:?} {:?} step {step}: {st:?}",
+                    sim.formulation
+                );
+                let diff = sim
+                    .positions()
+                    .iter()
+                    .zip(x)
+                    .fold(0.0f64, |a, (p, q)| a.max((p - q).abs()));
+                assert!(
+                    diff <= 1e-6 * scale,
+                    "{model:?} {:?} step {step}: {diff} of {scale}",
+                    sim.formulation
+                );
+                assert!(st.constraint_residual <= 1e-7, "{st:?}");
+            }
+        }
+    }
+}
