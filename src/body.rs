@@ -28,7 +28,7 @@
 //! # let _ = Leak::Off;
 //! ```
 
-use crate::cubature::{Clusters, KMeansOptions, basis_features, cluster_tets};
+use crate::cubature::{Clusters, KMeansOptions, basis_features, cluster_tets, tet_features};
 use crate::error::{Error, Result};
 use crate::fem::{ElasticModel, ElementGeometry, EnergyModel, Material, MaterialField, mass};
 use crate::mesh::io::LoadedMesh;
@@ -36,8 +36,10 @@ use crate::mesh::{TetMesh, ValidationOptions, ValidationReport, validate};
 use crate::rig::diffusion::Diffusion;
 use crate::rig::{Animation, IDENTITY, Rig, Track};
 use crate::sim::input::check_vector;
+use crate::sim::mixed::{Cubature, CubatureKind, Formulation, MixedSim};
 use crate::sim::{FullSpaceSim, MassKind, ReducedSim, SimConfig};
 use crate::subspace::cache::{CacheFormat, compute_modes_cached};
+use crate::subspace::constrained::ConstrainedBasis;
 use crate::subspace::{
     DenseBasis, ModeKind, ModeOptions, Modes, RigOrthogonality, Subspace, compute_modes, pod::pod,
 };
@@ -89,6 +91,17 @@ pub struct BuiltSubspace {
     pub feature_dim: usize,
     pub seconds: f64,
     pub from_cache: bool,
+}
+
+/// How a subspace holds the pinned vertices.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum PinHandling {
+    /// The modes vanish there (Dirichlet in the eigenproblem).
+    #[default]
+    Basis,
+    /// The free body's modes, constrained linearly at the pins (a few pins only).
+    Constraint,
 }
 
 /// Fills a [`Body`] stage by stage; [`BodyBuilder::build`] checks that the stages agree.
@@ -171,6 +184,54 @@ impl Body {
         Ok(sim)
     }
 
+    /// The mixed-FEM integrator (or its standard reduced FEM baseline) in `sub`, sampling the
+    /// energy at `clusters` as `cubature` says.
+    pub fn mixed_sim(
+        &self,
+        sub: &BuiltSubspace,
+        clusters: &Clusters,
+        cubature: CubatureKind,
+        formulation: Formulation,
+        config: SimConfig,
+    ) -> Result<MixedSim> {
+        if self.rig.is_some() {
+            return Err(Error::param(
+                "rig",
+                "the mixed integrator does not simulate rigs yet",
+            ));
+        }
+        let geom = ElementGeometry::new(&self.mesh)?;
+        let avg = match cubature {
+            CubatureKind::Representative => {
+                let features = tet_features(&self.mesh, &sub.features, sub.feature_dim);
+                clusters.representatives(&features, sub.feature_dim, &geom.volume)?
+            }
+            CubatureKind::Averaged => clusters.averaging_operator(&geom.volume)?,
+        };
+        let points = Cubature::new(
+            &self.mesh,
+            &geom,
+            sub.basis.as_ref(),
+            &avg,
+            &self.materials.lame(),
+        )?;
+        let mut sim = MixedSim::new(
+            &self.mesh,
+            self.energy,
+            &self.materials.density(),
+            sub.basis.clone(),
+            points,
+            Some(&self.loads),
+            Some(&self.pinned),
+            formulation,
+            config,
+        )?;
+        if self.velocity.iter().any(|&v| v != 0.0) {
+            sim.set_velocity(&self.velocity)?;
+        }
+        Ok(sim)
+    }
+
     /// `count` eigenmodes of `kind` with the body's pins (and, when rigged, orthogonal to the
     /// rig), read from or written to `cache` (a directory and format) when given.
     pub fn eigenmodes(
@@ -180,14 +241,37 @@ impl Body {
         mass: MassKind,
         cache: Option<(&Path, CacheFormat)>,
     ) -> Result<BuiltSubspace> {
+        self.eigenmodes_with(kind, count, mass, cache, PinHandling::Basis)
+    }
+
+    /// [`Body::eigenmodes`], the pins built into the modes or, with
+    /// [`PinHandling::Constraint`], the free body's modes held at the pins by linear
+    /// constraints ([`ConstrainedBasis`]).
+    pub fn eigenmodes_with(
+        &self,
+        kind: ModeKind,
+        count: usize,
+        mass: MassKind,
+        cache: Option<(&Path, CacheFormat)>,
+        pins: PinHandling,
+    ) -> Result<BuiltSubspace> {
         let t0 = Instant::now();
         let n = self.mesh.num_vertices();
-        let (m, from_cache) = self.modes(kind, count, mass, cache)?;
+        let pinned = self.pinned.iter().any(|&p| p);
+        let (m, from_cache) = match pins {
+            PinHandling::Constraint if pinned => {
+                self.modes_pinned(kind, count, mass, cache, None)?
+            }
+            _ => self.modes(kind, count, mass, cache)?,
+        };
         let (features, feature_dim) = m.cluster_features(n);
-        let basis: Arc<dyn Subspace> = match kind {
+        let mut basis: Arc<dyn Subspace> = match kind {
             ModeKind::Skinning => Arc::new(m.skinning_basis(&self.mesh)),
             ModeKind::Displacement => Arc::new(m.displacement_basis(n)),
         };
+        if pins == PinHandling::Constraint && pinned {
+            basis = Arc::new(ConstrainedBasis::new(basis, &self.pinned)?);
+        }
         Ok(BuiltSubspace {
             basis,
             features,
@@ -206,11 +290,23 @@ impl Body {
         mass: MassKind,
         cache: Option<(&Path, CacheFormat)>,
     ) -> Result<(Modes, bool)> {
+        let pinned = self.pinned.iter().any(|&p| p).then(|| self.pinned.clone());
+        self.modes_pinned(kind, count, mass, cache, pinned)
+    }
+
+    fn modes_pinned(
+        &self,
+        kind: ModeKind,
+        count: usize,
+        mass: MassKind,
+        cache: Option<(&Path, CacheFormat)>,
+        pinned: Option<Vec<bool>>,
+    ) -> Result<(Modes, bool)> {
         let opts = ModeOptions {
             kind,
             mass,
             count,
-            pinned: self.pinned.iter().any(|&p| p).then(|| self.pinned.clone()),
+            pinned,
             rig: self.rig.as_ref().map(|r| RigOrthogonality {
                 handle_weights: r.rig.weights.clone(),
                 leak_weight: r.leak.clone(),

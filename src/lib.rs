@@ -20,6 +20,7 @@ pub mod rng;
 pub mod scene;
 pub mod sim;
 pub mod subspace;
+pub mod swing;
 pub mod tune;
 
 pub use error::{Error, Result};

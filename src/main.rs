@@ -139,6 +139,19 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// A heterogeneous pendulum's physics per integrator (default: mfem against reduced-fem):
+    /// swing amplitude per half-swing, peak angular momentum about the pin, energy change, the
+    /// stiff part's rotation, time per step; with `full` in the list, errors against it.
+    Swing {
+        scene: PathBuf,
+        #[arg(long, value_delimiter = ',', default_value = "mfem,reduced-fem")]
+        integrators: Vec<String>,
+        /// Steps per run (default: the scene's).
+        #[arg(long)]
+        steps: Option<usize>,
+        #[arg(long)]
+        json: bool,
+    },
     /// Train a neural (LiCROM) subspace from a config TOML: snapshots from training scenes or
     /// a dataset, then the field, its loss curve and a report. Needs the `train` feature.
     Train {
@@ -707,6 +720,54 @@ fn tune(
     Ok(())
 }
 
+fn swing(path: &Path, integrators: &[String], steps: Option<usize>, json: bool) -> Result<()> {
+    let scene = Scene::load(path)?;
+    let integrators: Vec<romflex::scene::Integrator> = integrators
+        .iter()
+        .map(|name| {
+            serde_json::from_value(json!(name)).map_err(|_| {
+                Error::param(
+                    "integrators",
+                    format!("unknown integrator `{name}` (full | reduced | mfem | reduced-fem)"),
+                )
+            })
+        })
+        .collect::<Result<_>>()?;
+    let steps = steps.unwrap_or(scene.spec.solve.steps);
+    let report = romflex::swing::swing(&scene, &integrators, steps)?;
+    if json {
+        println!(
+            "{}",
+            serde_json::to_value(&report).expect("report serializes")
+        );
+        return Ok(());
+    }
+    println!(
+        "{} vertices / {} tets ({} in the stiff part), {} steps of {} s",
+        report.vertices, report.tets, report.stiff_vertices, report.steps, report.dt
+    );
+    for r in &report.runs {
+        let amps: Vec<String> = r.amplitudes_deg.iter().map(|a| format!("{a:.1}")).collect();
+        println!(
+            "{:<12} dim {:>4}, {:>4} points: {:.3} ms/step (precompute {:.2} s), {} unconverged; \
+             amplitudes {} deg; peak |L| {:.4e}; energy change {:+.3}; stiff part turned {:.1} deg{}",
+            format!("{:?}", r.integrator),
+            r.dim,
+            r.cubature_points,
+            r.ms_per_step,
+            r.precompute_s,
+            r.unconverged_steps,
+            amps.join(" -> "),
+            r.peak_angular_momentum,
+            r.energy_change,
+            r.stiff_rotation_deg,
+            r.trajectory_error
+                .map_or(String::new(), |e| format!("; error vs full {e:.3}"))
+        );
+    }
+    Ok(())
+}
+
 /// The tail demo (`romflex::demo`), or the same on the user's mesh: its table, or its report
 /// as JSON.
 fn tail_demo(out: &Path, json: bool, mesh: Option<&Path>) -> Result<()> {
@@ -967,6 +1028,12 @@ fn main() {
                 tail_demo(&out, json, mesh.as_deref())
             }
         }
+        Command::Swing {
+            scene,
+            integrators,
+            steps,
+            json,
+        } => swing(&scene, &integrators, steps, json),
         Command::Tune {
             scene,
             target_error,

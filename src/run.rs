@@ -7,6 +7,7 @@ use crate::output::{FrameWriter, Surface};
 use crate::rig::playback::RigPlayback;
 use crate::scene::reduced::{build_clusters, build_subspace};
 use crate::scene::{Integrator, Scene, SceneSpec, SolveKind, prepare};
+use crate::sim::mixed::MixedSim;
 use crate::sim::{FullSpaceSim, ReducedSim};
 use serde::Serialize;
 use std::borrow::Cow;
@@ -65,6 +66,7 @@ pub struct RigReport {
 pub enum Simulator {
     Full(Box<FullSpaceSim>),
     Reduced(Box<ReducedSim>),
+    Mixed(Box<MixedSim>),
     Rig(Box<RigPlayback>),
 }
 
@@ -100,6 +102,18 @@ impl Simulator {
                     converged: st.converged,
                 })
             }
+            Simulator::Mixed(s) => {
+                if kind == SolveKind::Static {
+                    return Err(Error::Unsupported(
+                        "static solves with the mixed integrator".into(),
+                    ));
+                }
+                let st = s.step()?;
+                Ok(StepSummary {
+                    iterations: st.iterations,
+                    converged: st.converged,
+                })
+            }
             Simulator::Rig(s) => {
                 s.step();
                 Ok(StepSummary {
@@ -114,6 +128,7 @@ impl Simulator {
         match self {
             Simulator::Full(s) => s.time,
             Simulator::Reduced(s) => s.time,
+            Simulator::Mixed(s) => s.time,
             Simulator::Rig(s) => s.time,
         }
     }
@@ -123,6 +138,7 @@ impl Simulator {
         match self {
             Simulator::Full(s) => Cow::Borrowed(&s.x),
             Simulator::Reduced(s) => Cow::Owned(s.positions()),
+            Simulator::Mixed(s) => Cow::Owned(s.positions()),
             Simulator::Rig(s) => Cow::Owned(s.positions()),
         }
     }
@@ -131,6 +147,7 @@ impl Simulator {
         match self {
             Simulator::Full(s) => Cow::Borrowed(&s.v),
             Simulator::Reduced(s) => Cow::Owned(s.velocities()),
+            Simulator::Mixed(s) => Cow::Owned(s.velocities()),
             Simulator::Rig(s) => Cow::Owned(s.velocities()),
         }
     }
@@ -139,6 +156,7 @@ impl Simulator {
         match self {
             Simulator::Full(s) => s.displacement(),
             Simulator::Reduced(s) => s.displacement(),
+            Simulator::Mixed(s) => s.displacement(),
             Simulator::Rig(s) => s.displacement_at(s.time),
         }
     }
@@ -149,6 +167,7 @@ impl Simulator {
         match self {
             Simulator::Full(s) => s.total_energy().map(Some),
             Simulator::Reduced(s) => s.total_energy().map(Some),
+            Simulator::Mixed(s) => s.total_energy().map(Some),
             Simulator::Rig(_) => Ok(None),
         }
     }
@@ -159,6 +178,7 @@ impl Simulator {
         match self {
             Simulator::Full(s) => s.secondary_displacement(),
             Simulator::Reduced(s) => s.secondary_displacement(),
+            Simulator::Mixed(s) => s.displacement(),
             Simulator::Rig(s) => vec![0.0; s.positions().len()],
         }
     }
@@ -208,6 +228,48 @@ pub fn build_simulator(scene: &Scene, prep: &Body) -> Result<(Simulator, Option<
                 reduced_matrices_s: t.elapsed().as_secs_f64(),
             };
             Ok((Simulator::Reduced(Box::new(sim)), Some(report)))
+        }
+        Integrator::Mfem | Integrator::ReducedFem => {
+            let sub = spec
+                .subspace
+                .as_ref()
+                .expect("validated: the mixed integrator has a [subspace]");
+            let cache = sub.cache.as_ref().map(|c| scene.resolve(c));
+            let built = build_subspace(
+                prep,
+                spec,
+                sub.kind,
+                sub.modes.count()?,
+                cache.as_deref(),
+                None,
+                spec.solve.steps,
+            )?;
+            let t = Instant::now();
+            let clusters = prep.clusters(&built, sub.clusters, sub.seed)?;
+            let clusters_s = t.elapsed().as_secs_f64();
+            let t = Instant::now();
+            let formulation = spec
+                .solve
+                .integrator
+                .mixed_formulation()
+                .expect("mfem and reduced-fem have one");
+            let sim = prep.mixed_sim(
+                &built,
+                &clusters,
+                sub.cubature.unwrap_or_default(),
+                formulation,
+                spec.sim_config(),
+            )?;
+            let report = SubspaceReport {
+                kind: sub.kind,
+                dim: sim.dim(),
+                clusters: sim.num_points(),
+                from_cache: built.from_cache,
+                subspace_s: built.seconds,
+                clusters_s,
+                reduced_matrices_s: t.elapsed().as_secs_f64(),
+            };
+            Ok((Simulator::Mixed(Box::new(sim)), Some(report)))
         }
     }
 }

@@ -205,3 +205,125 @@ fn with_the_full_basis_both_steps_are_full_space_implicit_euler() {
         }
     }
 }
+
+/// A small heterogeneous pendulum: a bar whose first fifth is 1e4 times stiffer, hanging from
+/// one vertex at the stiff end, released at 45° from rest, gravity −y.
+fn pendulum(integrator: &str, pins: &str, extra: &str) -> String {
+    format!(
+        r#"
+[mesh]
+box = {{ size = [1.0, 0.1, 0.1], cells = [10, 2, 2] }}
+[material]
+model = "arap"
+youngs = 1e5
+poisson = 0.0
+density = 1000.0
+[[material.region]]
+box = {{ min = [-1.0, -1.0, -1.0], max = [0.2, 1.0, 1.0] }}
+youngs = 1e9
+[[pin]]
+center = [0.0, 0.05, 0.05]
+radius = 1e-6
+[solve]
+integrator = "{integrator}"
+dt = 0.01
+steps = 120
+gravity = [6.9367, -6.9367, 0.0]
+max_iters = 20
+tol = 1e-8
+[subspace]
+kind = "skinning"
+modes = 6
+clusters = 20
+pins = "{pins}"
+{extra}
+"#
+    )
+}
+
+/// With the pin built into the modes the stiff part's weights are nearly zero, so it cannot
+/// turn and the bar hangs bent at the stiff-soft joint; with the pin as a constraint on the
+/// free body's modes the whole bar swings about the pin, as in full space. Measured (120
+/// steps, 6 modes, 20 cubature tets): the second amplitude 40.418° in both mixed and standard
+/// reduced FEM against 40.439° in full space; the stiff part's largest rotation 93.7° against
+/// 82.5° (the reduced bar bends less at the joint); trajectory error 0.071; with built-in pins
+/// the stiff part turns 0.0°.
+#[test]
+fn a_stiff_part_at_a_single_pin_turns_with_constrained_pins() {
+    let load =
+        |t: &str| romflex::scene::Scene::from_str(t, std::path::Path::new("p.toml")).unwrap();
+    use romflex::scene::Integrator::{Full, Mfem, ReducedFem};
+    let free = romflex::swing::swing(
+        &load(&pendulum("mfem", "constraint", "")),
+        &[Full, Mfem, ReducedFem],
+        120,
+    )
+    .unwrap();
+    let built_in =
+        romflex::swing::swing(&load(&pendulum("mfem", "basis", "")), &[Mfem], 120).unwrap();
+    let full = &free.runs[0];
+    assert_eq!(full.amplitudes_deg.len(), 2, "{full:?}");
+    for r in &free.runs[1..] {
+        assert_eq!(r.unconverged_steps, 0);
+        assert_eq!(r.amplitudes_deg.len(), 2, "{r:?}");
+        assert!(
+            (r.amplitudes_deg[1] / full.amplitudes_deg[1] - 1.0).abs() < 2e-3,
+            "{r:?}"
+        );
+        let ratio = r.stiff_rotation_deg / full.stiff_rotation_deg;
+        assert!((0.8..1.3).contains(&ratio), "{r:?}");
+        assert!(r.trajectory_error.unwrap() < 0.2, "{r:?}");
+    }
+    assert!(
+        built_in.runs[0].stiff_rotation_deg < 1.0,
+        "{:?}",
+        built_in.runs[0]
+    );
+}
+
+#[test]
+fn bad_mixed_scenes_are_errors_naming_the_key() {
+    let parse = |t: &str| {
+        romflex::scene::Scene::from_str(t, std::path::Path::new("p.toml"))
+            .map(|_| ())
+            .unwrap_err()
+            .to_string()
+    };
+    let ok = pendulum("mfem", "constraint", "");
+    // A ball that selects nothing, and one with a bad radius.
+    let nothing = ok.replace("center = [0.0, 0.05, 0.05]", "center = [5.0, 5.0, 5.0]");
+    let scene = romflex::scene::Scene::from_str(&nothing, std::path::Path::new("p.toml")).unwrap();
+    let e = romflex::scene::prepare(&scene)
+        .map(|_| ())
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("pin[0] selects no vertex"), "{e}");
+    assert!(parse(&ok.replace("radius = 1e-6", "radius = -1.0")).contains("pin[0].radius"));
+    assert!(parse(&ok.replace("radius = 1e-6", "radius = 1e-6\naxis = \"x\"")).contains("pin[0]"));
+    // Impossible materials and the options the integrator does not read.
+    assert!(parse(&ok.replace("youngs = 1e9", "youngs = -1e9")).contains("youngs"));
+    assert!(parse(&ok.replace("poisson = 0.0", "poisson = 0.5")).contains("poisson"));
+    assert!(
+        parse(&ok.replace("model = \"arap\"", "model = \"linear\"")).contains("material.model")
+    );
+    assert!(
+        parse(&pendulum("reduced", "basis", "cubature = \"averaged\""))
+            .contains("subspace.cubature")
+    );
+    assert!(parse(&ok.replace("kind = \"skinning\"", "kind = \"pod\"")).contains("subspace.kind"));
+    // Pins as constraints: one mode (the constant weight: affine maps) held at the eight
+    // vertices of a slab leaves no direction.
+    let face = pendulum("mfem", "constraint", "")
+        .replace(
+            "center = [0.0, 0.05, 0.05]\nradius = 1e-6",
+            "axis = \"x\"\nbelow = 0.1",
+        )
+        .replace("modes = 6", "modes = 1");
+    let scene = romflex::scene::Scene::from_str(&face, std::path::Path::new("p.toml")).unwrap();
+    let body = romflex::scene::prepare(&scene).unwrap();
+    let e = romflex::run::build_simulator(&scene, &body)
+        .map(|_| ())
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("subspace.pins"), "{e}");
+}

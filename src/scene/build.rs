@@ -12,31 +12,46 @@ use crate::rig::{Animation, Track, fast_cody};
 use faer::Mat;
 use std::path::Path;
 
-/// A vertex selection by coordinate threshold.
-pub struct Selector {
-    pub axis: Axis,
-    pub below: Option<f64>,
-    pub above: Option<f64>,
+/// A vertex selection: by coordinate threshold, or a ball.
+pub enum Selector {
+    Threshold {
+        axis: Axis,
+        below: Option<f64>,
+        above: Option<f64>,
+    },
+    Ball {
+        center: [f64; 3],
+        radius: f64,
+    },
 }
 
 impl Selector {
+    /// A validated spec's selection (a ball when it has a centre).
     pub fn from_spec(s: &SelectSpec) -> Self {
-        Selector {
-            axis: s.axis,
-            below: s.below,
-            above: s.above,
+        match (s.center, s.radius, s.axis) {
+            (Some(center), Some(radius), _) => Selector::Ball { center, radius },
+            (_, _, axis) => Selector::Threshold {
+                axis: axis.expect("validated: a threshold selection has an axis"),
+                below: s.below,
+                above: s.above,
+            },
         }
     }
 
-    /// Vertices with x_axis ≤ below + tol and x_axis ≥ above − tol.
+    /// Vertices with x_axis ≤ below + tol and x_axis ≥ above − tol, or within the ball (+ tol).
     pub fn select(&self, mesh: &TetMesh) -> Vec<bool> {
         let tol = 1e-9 * mesh.diameter();
-        let d = self.axis.index();
         mesh.vertices
             .iter()
-            .map(|p| {
-                self.below.is_none_or(|b| p[d] <= b + tol)
-                    && self.above.is_none_or(|a| p[d] >= a - tol)
+            .map(|p| match *self {
+                Selector::Threshold { axis, below, above } => {
+                    let d = axis.index();
+                    below.is_none_or(|b| p[d] <= b + tol) && above.is_none_or(|a| p[d] >= a - tol)
+                }
+                Selector::Ball { center, radius } => {
+                    let d2: f64 = (0..3).map(|d| (p[d] - center[d]).powi(2)).sum();
+                    d2.sqrt() <= radius + tol
+                }
             })
             .collect()
     }
@@ -118,7 +133,7 @@ fn prepare_inner(scene: &Scene) -> Result<Body> {
     }
     let mut loads = vec![0.0; 3 * n];
     for (i, f) in spec.force.iter().enumerate() {
-        let sel = Selector {
+        let sel = Selector::Threshold {
             axis: f.axis,
             below: f.below,
             above: f.above,

@@ -238,7 +238,14 @@ pub fn build_subspace(
             .as_ref()
             .map(|s| s.cache_format)
             .unwrap_or_default();
-        return prep.eigenmodes(mk, modes, spec.solve.mass, cache.map(|dir| (dir, format)));
+        let pins = spec.subspace.as_ref().map(|s| s.pins).unwrap_or_default();
+        return prep.eigenmodes_with(
+            mk,
+            modes,
+            spec.solve.mass,
+            cache.map(|dir| (dir, format)),
+            pins,
+        );
     }
     if kind == SubspaceKind::Neural {
         let t0 = Instant::now();

@@ -117,6 +117,14 @@ pub struct SubspaceSpec {
     pub budget_ms: Option<f64>,
     /// With `modes = "auto"`: the length of the reference run (default: min(solve.steps, 60)).
     pub tune_steps: Option<usize>,
+    /// `mfem` / `reduced-fem`: where the energy is sampled ("representative": one tet per
+    /// cluster carrying its volume, the default; "averaged": the cluster's mean F).
+    pub cubature: Option<crate::sim::mixed::CubatureKind>,
+    /// Eigenmodes: "basis" (the pins built into the modes, the default) or "constraint" (the
+    /// free body's modes held at the pins by linear constraints, for a few pins: a stiff part
+    /// at a single pin can then turn about it).
+    #[serde(default)]
+    pub pins: crate::body::PinHandling,
     /// Neural: the trained field written by `romflex train` (relative to the scene file).
     pub model: Option<PathBuf>,
     #[serde(default = "default_clusters")]
@@ -211,10 +219,27 @@ impl<'de> Deserialize<'de> for ModeCount {
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
+#[serde(rename_all = "kebab-case")]
 pub enum Integrator {
     Full,
+    /// Local-global clustered ARAP (Fast Complementary Dynamics).
     Reduced,
+    /// Subspace mixed FEM ([`crate::sim::mixed`]).
+    Mfem,
+    /// Standard reduced FEM, Newton on Ψ(F(z)) on the mixed integrator's cubature (its baseline).
+    ReducedFem,
+}
+
+impl Integrator {
+    /// The mixed integrator's formulation, for the two that share its cubature.
+    pub fn mixed_formulation(self) -> Option<crate::sim::mixed::Formulation> {
+        use crate::sim::mixed::Formulation;
+        match self {
+            Integrator::Mfem => Some(Formulation::Mixed),
+            Integrator::ReducedFem => Some(Formulation::Standard),
+            _ => None,
+        }
+    }
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -329,9 +354,12 @@ impl AabbSpec {
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SelectSpec {
-    pub axis: Axis,
+    pub axis: Option<Axis>,
     pub below: Option<f64>,
     pub above: Option<f64>,
+    /// Or a ball: the vertices within `radius` of `center` (after `mesh.scale`).
+    pub center: Option<[f64; 3]>,
+    pub radius: Option<f64>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -543,7 +571,36 @@ impl SceneSpec {
             .validated(&format!("{ctx}."))?;
         }
         for (i, p) in self.pin.iter().enumerate() {
-            check_select(&format!("pin[{i}]"), p.below, p.above)?;
+            let ctx = format!("pin[{i}]");
+            match (p.center, p.radius) {
+                (Some(c), Some(r)) => {
+                    if p.axis.is_some() || p.below.is_some() || p.above.is_some() {
+                        return Err(Error::param(
+                            &ctx,
+                            "a ball (center, radius) or a half-space (axis, below/above), not both",
+                        ));
+                    }
+                    for (d, v) in c.iter().enumerate() {
+                        require_finite(&format!("{ctx}.center[{d}]"), *v)?;
+                    }
+                    require_positive(&format!("{ctx}.radius"), r)?;
+                }
+                (None, None) => {
+                    if p.axis.is_none() {
+                        return Err(Error::param(
+                            &ctx,
+                            "needs `axis` (or `center` and `radius`)",
+                        ));
+                    }
+                    check_select(&ctx, p.below, p.above)?;
+                }
+                _ => {
+                    return Err(Error::param(
+                        &ctx,
+                        "a ball needs both `center` and `radius`",
+                    ));
+                }
+            }
         }
         for (i, f) in self.force.iter().enumerate() {
             check_select(&format!("force[{i}]"), f.below, f.above)?;
@@ -649,9 +706,71 @@ impl SceneSpec {
                     "`h5` needs romflex built with the `hdf5` feature",
                 ));
             }
+            if sub.pins == crate::body::PinHandling::Constraint
+                && (self.rig.is_some()
+                    || !matches!(
+                        sub.kind,
+                        SubspaceKind::Skinning | SubspaceKind::Displacement
+                    ))
+            {
+                return Err(Error::param(
+                    "subspace.pins",
+                    "\"constraint\" applies to eigenmode subspaces without a rig",
+                ));
+            }
             if sub.snapshot_steps == Some(0) {
                 return Err(Error::param("subspace.snapshot_steps", "must be ≥ 1"));
             }
+        }
+        if let Some(formulation) = self.solve.integrator.mixed_formulation() {
+            let name = format!("{formulation:?}").to_lowercase();
+            let sub = self.subspace.as_ref().ok_or_else(|| {
+                Error::param(
+                    "subspace",
+                    format!("the {name} integrator needs a [subspace]"),
+                )
+            })?;
+            if !matches!(
+                sub.kind,
+                SubspaceKind::Skinning | SubspaceKind::Displacement
+            ) {
+                return Err(Error::param(
+                    "subspace.kind",
+                    "mfem and reduced-fem run in eigenmode subspaces (skinning or displacement)",
+                ));
+            }
+            if matches!(sub.modes, ModeCount::Count(0) | ModeCount::Auto) {
+                return Err(Error::param(
+                    "subspace.modes",
+                    "mfem and reduced-fem need a mode count ≥ 1",
+                ));
+            }
+            if sub.clusters == 0 {
+                return Err(Error::param("subspace.clusters", "must be ≥ 1"));
+            }
+            if self.rig.is_some() {
+                return Err(Error::param(
+                    "rig",
+                    "mfem and reduced-fem do not simulate rigs yet (use integrator = \"reduced\")",
+                ));
+            }
+            if self.material.model == EnergyModel::Linear {
+                return Err(Error::param(
+                    "material.model",
+                    "mixed FEM needs a nonlinear energy of the stretch",
+                ));
+            }
+            if self.solve.kind == SolveKind::Static || self.solve.rayleigh_beta != 0.0 {
+                return Err(Error::param(
+                    "solve",
+                    "mfem and reduced-fem are dynamic, with mass-proportional damping only",
+                ));
+            }
+        } else if self.subspace.as_ref().is_some_and(|s| s.cubature.is_some()) {
+            return Err(Error::param(
+                "subspace.cubature",
+                "is read by integrator = \"mfem\" or \"reduced-fem\" only",
+            ));
         }
         if let Some(rig) = &self.rig {
             self.validate_rig(rig)?;

@@ -26,7 +26,7 @@
 
 use super::SimConfig;
 use super::input::check_vector;
-use super::stretch::{Mat6, Vec6, energy_on_stretch, from_six, stretch_and_jacobian};
+use super::stretch::{Mat6, Vec6, energy_on_stretch, from_six, stretch_and_jacobian, stretch_of};
 use crate::cubature::ClusterAverage;
 use crate::error::{Error, Result};
 use crate::fem::operators::vertex_mass_operator;
@@ -66,6 +66,8 @@ pub enum CubatureKind {
 /// (volumes) and materials.
 pub struct Cubature {
     pub g: Mat<f64>,
+    /// Gᵀ (k × 9P), for the step's rank updates (a point's columns contiguous).
+    pub gt: Mat<f64>,
     pub volume: Vec<f64>,
     pub lame: Vec<Lame>,
 }
@@ -135,6 +137,7 @@ impl Cubature {
             })
             .collect();
         Ok(Cubature {
+            gt: g.transpose().to_owned(),
             g,
             volume: avg.totals.clone(),
             lame,
@@ -176,7 +179,9 @@ pub struct MixedSim {
 /// What a point adds to the step's system: its 9 × 9 block Q and 9-vector q (G_cᵀ Q G_c and
 /// G_cᵀ q enter, weighted by the volume), the constraint value S_c and ∂s/∂F for the update.
 struct PointTerms {
-    q_mat: SMatrix<f64, 9, 9>,
+    /// Q = L Lᵀ: L's first `rank` columns.
+    factor: SMatrix<f64, 9, 9>,
+    rank: usize,
     q_vec: SVector<f64, 9>,
     stretch: Vec6,
     jacobian: SMatrix<f64, 6, 9>,
@@ -297,7 +302,7 @@ impl MixedSim {
             - dot(&self.f_r, z)
     }
 
-    fn point_terms(&self, c: usize, f: &[f64]) -> Result<PointTerms> {
+    fn point_terms(&self, c: usize, f: &[f64], s: &Vec6) -> Result<PointTerms> {
         let fm = Matrix3::from_column_slice(f);
         let l = self.cubature.lame[c];
         match self.formulation {
@@ -311,7 +316,8 @@ impl MixedSim {
                     .hessian(&fm, l, true)
                     .ok_or_else(|| bad_point(c))?;
                 Ok(PointTerms {
-                    q_mat: h,
+                    factor: psd_factor(&h).ok_or_else(|| bad_point(c))?,
+                    rank: 9,
                     q_vec: SVector::<f64, 9>::from_column_slice(p.as_slice()),
                     stretch: Vec6::zeros(),
                     jacobian: SMatrix::zeros(),
@@ -321,11 +327,17 @@ impl MixedSim {
             }
             Formulation::Mixed => {
                 let (s_f, jac) = stretch_and_jacobian(&fm).ok_or_else(|| bad_point(c))?;
-                let (_, g6, h6) = energy_on_stretch(self.energy, l, &self.stretch[c])
-                    .ok_or_else(|| bad_point(c))?;
-                let q_vec = jac.transpose() * (g6 + h6 * (s_f - self.stretch[c]));
+                let (_, g6, h6) =
+                    energy_on_stretch(self.energy, l, s).ok_or_else(|| bad_point(c))?;
+                let q_vec = jac.transpose() * (g6 + h6 * (s_f - s));
+                let l6 = psd_factor(&h6).ok_or_else(|| bad_point(c))?;
+                let mut factor = SMatrix::<f64, 9, 9>::zeros();
+                factor
+                    .fixed_view_mut::<9, 6>(0, 0)
+                    .copy_from(&(jac.transpose() * l6));
                 Ok(PointTerms {
-                    q_mat: jac.transpose() * h6 * jac,
+                    factor,
+                    rank: 6,
                     q_vec,
                     stretch: s_f,
                     jacobian: jac,
@@ -336,42 +348,40 @@ impl MixedSim {
         }
     }
 
-    /// The objective the line search decreases: the step's energy (standard), or the ℓ1 merit
-    /// function with penalty `rho` (mixed), at coordinates z and stretches s.
-    fn merit(&self, z: &[f64], s: &[Vec6], y: &[f64], z_n: &[f64], rho: f64) -> Result<f64> {
+    /// At coordinates z and stretches s, per point in parallel: Σ V_c Ψ (of F_c, standard; of
+    /// s_c, mixed), Σ V_c ‖S(F_c) − s_c‖₁ and max_c ‖S(F_c) − s_c‖_F (both 0 for standard).
+    fn evaluate(&self, z: &[f64], s: &[Vec6]) -> Result<(f64, f64, f64)> {
         let grads = self.gradients(z);
-        let mut total = self.inertia(z, y, z_n);
-        for (c, f) in grads.chunks_exact(9).enumerate() {
-            let fm = Matrix3::from_column_slice(f);
-            let (v, l) = (self.cubature.volume[c], self.cubature.lame[c]);
-            total += v * match self.formulation {
-                Formulation::Standard => self.energy.density(&fm, l).ok_or_else(|| bad_point(c))?,
-                Formulation::Mixed => {
-                    let (s_f, _) = stretch_and_jacobian(&fm).ok_or_else(|| bad_point(c))?;
-                    let psi = self
-                        .energy
-                        .density(&from_six(&s[c]), l)
-                        .ok_or_else(|| bad_point(c))?;
-                    psi + rho * (s_f - s[c]).abs().sum()
-                }
-            };
-        }
-        Ok(total)
+        let parts: Vec<(f64, f64, f64)> = grads
+            .par_chunks_exact(9)
+            .enumerate()
+            .map(|(c, f)| {
+                let fm = Matrix3::from_column_slice(f);
+                let (v, l) = (self.cubature.volume[c], self.cubature.lame[c]);
+                Ok(match self.formulation {
+                    Formulation::Standard => {
+                        let psi = self.energy.density(&fm, l).ok_or_else(|| bad_point(c))?;
+                        (v * psi, 0.0, 0.0)
+                    }
+                    Formulation::Mixed => {
+                        let gap = stretch_of(&fm).ok_or_else(|| bad_point(c))? - s[c];
+                        let psi = self
+                            .energy
+                            .density(&from_six(&s[c]), l)
+                            .ok_or_else(|| bad_point(c))?;
+                        (v * psi, v * gap.abs().sum(), from_six(&gap).norm())
+                    }
+                })
+            })
+            .collect::<Result<_>>()?;
+        Ok(parts.iter().fold((0.0, 0.0, 0.0f64), |a, p| {
+            (a.0 + p.0, a.1 + p.1, a.2.max(p.2))
+        }))
     }
 
-    /// max_c ‖S(F_c(z)) − s_c‖ (Frobenius, off-diagonal entries counted twice).
+    /// max_c ‖S(F_c(z)) − s_c‖ (Frobenius) of the current state.
     pub fn constraint_residual(&self) -> Result<f64> {
-        if self.formulation == Formulation::Standard {
-            return Ok(0.0);
-        }
-        let grads = self.gradients(&self.z);
-        let mut worst = 0.0f64;
-        for (c, f) in grads.chunks_exact(9).enumerate() {
-            let (s_f, _) =
-                stretch_and_jacobian(&Matrix3::from_column_slice(f)).ok_or_else(|| bad_point(c))?;
-            worst = worst.max((from_six(&s_f) - from_six(&self.stretch[c])).norm());
-        }
-        Ok(worst)
+        Ok(self.evaluate(&self.z, &self.stretch)?.2)
     }
 
     /// One implicit Euler step: at most `config.max_newton_iters` SQP (mixed) or Newton
@@ -397,33 +407,44 @@ impl MixedSim {
             let grads = self.gradients(&z);
             let terms: Vec<PointTerms> = (0..p)
                 .into_par_iter()
-                .map(|c| self.point_terms(c, &grads[9 * c..9 * c + 9]))
+                .map(|c| self.point_terms(c, &grads[9 * c..9 * c + 9], &s[c]))
                 .collect::<Result<_>>()?;
-            // W = blockdiag(V_c Q_c) G, then H = c₁M_r + Gᵀ W, rhs = −∇E_I − Gᵀ (V ⊙ q).
+            // Q_c = L_c L_cᵀ (rank r: 6 for the mixed step's Dᵀ H₆ D, 9 for Newton), so
+            // Σ V_c G_cᵀ Q_c G_c = A Aᵀ with A's columns √V_c G_cᵀ L_c (k each): one rank-rP
+            // update of the lower triangle, which is all the Cholesky factorization reads.
             let g = &self.cubature.g;
-            let mut w = Mat::<f64>::zeros(9 * p, k);
+            let gt = &self.cubature.gt;
+            let r = terms.first().map_or(0, |t| t.rank);
+            let mut a = Mat::<f64>::zeros(k, r * p);
             let mut qv = vec![0.0; 9 * p];
             for (c, t) in terms.iter().enumerate() {
                 let vol = self.cubature.volume[c];
                 for i in 0..9 {
                     qv[9 * c + i] = vol * t.q_vec[i];
                 }
-                for j in 0..k {
-                    for i in 0..9 {
-                        let mut acc = 0.0;
-                        for l in 0..9 {
-                            acc += t.q_mat[(i, l)] * g[(9 * c + l, j)];
+                let root = vol.sqrt();
+                for i in 0..r {
+                    let mut col = a.col_mut(r * c + i);
+                    for l in 0..9 {
+                        let coef = root * t.factor[(l, i)];
+                        if coef != 0.0 {
+                            let src = gt.col(9 * c + l);
+                            for j in 0..k {
+                                col[j] += coef * src[j];
+                            }
                         }
-                        w[(9 * c + i, j)] = vol * acc;
                     }
                 }
             }
             let mut hess = &self.mass_r * c1;
-            faer::linalg::matmul::matmul(
+            faer::linalg::matmul::triangular::matmul(
                 hess.as_mut(),
+                faer::linalg::matmul::triangular::BlockStructure::TriangularLower,
                 Accum::Add,
-                g.transpose(),
-                w.as_ref(),
+                a.as_ref(),
+                faer::linalg::matmul::triangular::BlockStructure::Rectangular,
+                a.transpose(),
+                faer::linalg::matmul::triangular::BlockStructure::Rectangular,
                 1.0,
                 Par::rayon(0),
             );
@@ -458,8 +479,12 @@ impl MixedSim {
                 }
                 rho *= 2.0;
             }
-            // Backtracking on the merit function.
-            let phi0 = self.merit(&z, &s, &y, &z_n, rho)?;
+            // Backtracking on the merit function (the step's energy, for standard).
+            let merit = |z: &[f64], (elastic, gap, _): (f64, f64, f64)| {
+                self.inertia(z, &y, &z_n) + elastic + rho * gap
+            };
+            let phi0 = merit(&z, self.evaluate(&z, &s)?);
+            let mut residual;
             let mut alpha = 1.0;
             let (mut z_try, mut s_try);
             loop {
@@ -473,8 +498,9 @@ impl MixedSim {
                     .zip(&ds)
                     .map(|(a, b)| a + b * alpha)
                     .collect::<Vec<Vec6>>();
-                let phi = self.merit(&z_try, &s_try, &y, &z_n, rho);
-                if matches!(phi, Ok(v) if v <= phi0) || alpha < MIN_STEP {
+                let parts = self.evaluate(&z_try, &s_try);
+                residual = parts.as_ref().map_or(f64::INFINITY, |p| p.2);
+                if matches!(parts, Ok(p) if merit(&z_try, p) <= phi0) || alpha < MIN_STEP {
                     break;
                 }
                 alpha *= 0.5;
@@ -490,10 +516,6 @@ impl MixedSim {
             );
             let scale = quad(&self.mass_r, &z).sqrt();
             let small_step = dn <= self.config.newton_tol * cn.max(1e-12 * scale) || dn == 0.0;
-            self.stretch = s.clone();
-            let saved = std::mem::replace(&mut self.z, z.clone());
-            let residual = self.constraint_residual()?;
-            self.z = saved;
             stats.constraint_residual = residual;
             if small_step && residual <= self.config.newton_tol.sqrt() * 1e-2 {
                 stats.converged = true;
@@ -562,6 +584,15 @@ impl MixedSim {
         }
         Ok(e)
     }
+}
+
+/// L with L Lᵀ = H for a PSD H (the projected Hessians): the Cholesky factor of H plus
+/// 1e-12 of its trace on the diagonal, so null directions (rotations, for Newton's ∂²Ψ/∂F²)
+/// factor too; None for non-finite H.
+fn psd_factor<const N: usize>(h: &SMatrix<f64, N, N>) -> Option<SMatrix<f64, N, N>> {
+    let shift = 1e-12 * h.trace().abs().max(f64::MIN_POSITIVE);
+    let shifted = h + SMatrix::<f64, N, N>::identity() * shift;
+    shifted.cholesky().map(|c| c.l())
 }
 
 /// The smallest line-search step tried (2⁻²⁰): below it the step is taken as it is.

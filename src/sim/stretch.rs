@@ -34,6 +34,14 @@ pub fn from_six(s: &Vec6) -> Matrix3<f64> {
     m
 }
 
+/// S(F) alone (one signed SVD); None for non-finite F.
+pub fn stretch_of(f: &Matrix3<f64>) -> Option<Vec6> {
+    let svd = signed_svd(f)?;
+    Some(to_six(
+        &(svd.v * Matrix3::from_diagonal(&svd.sigma) * svd.v.transpose()),
+    ))
+}
+
 /// S(F) and ∂s/∂vec(F); None for non-finite F.
 pub fn stretch_and_jacobian(f: &Matrix3<f64>) -> Option<(Vec6, Jacobian69)> {
     const TINY: f64 = 1e-12;

@@ -4,6 +4,7 @@
 //! the reduced operators BᵀAB are accumulated from those rows chunk by chunk.
 
 pub mod cache;
+pub mod constrained;
 pub mod modes;
 pub mod pod;
 
