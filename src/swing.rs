@@ -19,6 +19,10 @@ use std::time::Instant;
 /// Steps on either side over which a peak of the swing angle must be the largest.
 const PEAK_WINDOW: usize = 10;
 
+/// Newton iterations allowed to the full-space run, whatever the scene caps the reduced ones
+/// at (2–3 in mixed-FEM scenes): it is the ground truth, so its steps must converge.
+const FULL_SPACE_ITERS: usize = 50;
+
 #[derive(Debug, Clone, Serialize)]
 pub struct SwingRun {
     pub integrator: Integrator,
@@ -183,7 +187,8 @@ fn amplitudes(angle: &[f64]) -> Vec<f64> {
     out
 }
 
-/// Runs `scene` with each of `integrators` (its own `[solve]` otherwise), `steps` steps each.
+/// Runs `scene` with each of `integrators` (its own `[solve]` otherwise; full space with at
+/// least [`FULL_SPACE_ITERS`] Newton iterations), `steps` steps each.
 pub fn swing(scene: &Scene, integrators: &[Integrator], steps: usize) -> Result<SwingReport> {
     let body = prepare(scene)?;
     let meter = Meter::new(&body, scene.spec.solve.gravity)?;
@@ -196,6 +201,9 @@ pub fn swing(scene: &Scene, integrators: &[Integrator], steps: usize) -> Result<
     for &integrator in integrators {
         let mut sc = scene.clone();
         sc.spec.solve.integrator = integrator;
+        if integrator == Integrator::Full {
+            sc.spec.solve.max_iters = sc.spec.solve.max_iters.max(FULL_SPACE_ITERS);
+        }
         sc.spec.validate()?;
         let t0 = Instant::now();
         let (mut sim, sub) = build_simulator(&sc, &body)?;
