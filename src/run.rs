@@ -1,7 +1,8 @@
 //! Runs a scene with the integrator it names (full-space reference or reduced), writing frames
 //! and timing each phase.
 
-use crate::body::Body;
+use crate::body::{Body, BuiltSubspace};
+use crate::cubature::Clusters;
 use crate::error::{Error, Result};
 use crate::output::{FrameWriter, Surface};
 use crate::rig::playback::RigPlayback;
@@ -199,23 +200,7 @@ pub fn build_simulator(scene: &Scene, prep: &Body) -> Result<(Simulator, Option<
             None,
         )),
         Integrator::Reduced => {
-            let sub = spec
-                .subspace
-                .as_ref()
-                .expect("validated: the reduced integrator has a [subspace]");
-            let cache = sub.cache.as_ref().map(|c| scene.resolve(c));
-            let built = build_subspace(
-                prep,
-                spec,
-                sub.kind,
-                sub.modes.count()?,
-                cache.as_deref(),
-                None,
-                sub.snapshot_steps.unwrap_or(spec.solve.steps),
-            )?;
-            let t = Instant::now();
-            let clusters = build_clusters(prep, &built, sub.clusters, sub.seed)?;
-            let clusters_s = t.elapsed().as_secs_f64();
+            let (sub, built, clusters, clusters_s) = scene_subspace(scene, prep)?;
             let t = Instant::now();
             let sim = prep.reduced_sim(built.basis.clone(), &clusters, spec.sim_config())?;
             let report = SubspaceReport {
@@ -230,23 +215,7 @@ pub fn build_simulator(scene: &Scene, prep: &Body) -> Result<(Simulator, Option<
             Ok((Simulator::Reduced(Box::new(sim)), Some(report)))
         }
         Integrator::Mfem | Integrator::ReducedFem => {
-            let sub = spec
-                .subspace
-                .as_ref()
-                .expect("validated: the mixed integrator has a [subspace]");
-            let cache = sub.cache.as_ref().map(|c| scene.resolve(c));
-            let built = build_subspace(
-                prep,
-                spec,
-                sub.kind,
-                sub.modes.count()?,
-                cache.as_deref(),
-                None,
-                spec.solve.steps,
-            )?;
-            let t = Instant::now();
-            let clusters = prep.clusters(&built, sub.clusters, sub.seed)?;
-            let clusters_s = t.elapsed().as_secs_f64();
+            let (sub, built, clusters, clusters_s) = scene_subspace(scene, prep)?;
             let t = Instant::now();
             let formulation = spec
                 .solve
@@ -272,6 +241,32 @@ pub fn build_simulator(scene: &Scene, prep: &Body) -> Result<(Simulator, Option<
             Ok((Simulator::Mixed(Box::new(sim)), Some(report)))
         }
     }
+}
+
+/// The scene's `[subspace]`, its basis and clusters (and the clustering's seconds), for the
+/// integrators that run in a subspace.
+fn scene_subspace<'a>(
+    scene: &'a Scene,
+    prep: &Body,
+) -> Result<(&'a crate::scene::SubspaceSpec, BuiltSubspace, Clusters, f64)> {
+    let spec = &scene.spec;
+    let sub = spec
+        .subspace
+        .as_ref()
+        .expect("validated: a subspace integrator has a [subspace]");
+    let cache = sub.cache.as_ref().map(|c| scene.resolve(c));
+    let built = build_subspace(
+        prep,
+        spec,
+        sub.kind,
+        sub.modes.count()?,
+        cache.as_deref(),
+        None,
+        sub.snapshot_steps.unwrap_or(spec.solve.steps),
+    )?;
+    let t = Instant::now();
+    let clusters = build_clusters(prep, &built, sub.clusters, sub.seed)?;
+    Ok((sub, built, clusters, t.elapsed().as_secs_f64()))
 }
 
 /// What an observer sees after each step (and once before the first, at step 0).

@@ -212,7 +212,7 @@ fn pendulum(integrator: &str, pins: &str, extra: &str) -> String {
     format!(
         r#"
 [mesh]
-box = {{ size = [1.0, 0.1, 0.1], cells = [10, 2, 2] }}
+box = {{ size = [1.0, 0.1, 0.14], cells = [10, 2, 2] }}
 [material]
 model = "arap"
 youngs = 1e5
@@ -222,7 +222,7 @@ density = 1000.0
 box = {{ min = [-1.0, -1.0, -1.0], max = [0.2, 1.0, 1.0] }}
 youngs = 1e9
 [[pin]]
-center = [0.0, 0.05, 0.05]
+center = [0.0, 0.05, 0.07]
 radius = 1e-6
 [solve]
 integrator = "{integrator}"
@@ -243,11 +243,12 @@ pins = "{pins}"
 
 /// With the pin built into the modes the stiff part's weights are nearly zero, so it cannot
 /// turn and the bar hangs bent at the stiff-soft joint; with the pin as a constraint on the
-/// free body's modes the whole bar swings about the pin, as in full space. Measured (120
-/// steps, 6 modes, 20 cubature tets): the second amplitude 40.418° in both mixed and standard
-/// reduced FEM against 40.439° in full space; the stiff part's largest rotation 93.7° against
-/// 82.5° (the reduced bar bends less at the joint); trajectory error 0.071; with built-in pins
-/// the stiff part turns 0.0°.
+/// free body's modes the whole bar swings about the pin, as in full space. The section is not
+/// square, so no eigenvalue is double and the 6 modes are one well-defined subspace (a square
+/// one made the result depend on roundoff, debug against release). Measured (120 steps, 6
+/// modes, 20 cubature tets): the second amplitude 39.96° in both mixed and standard reduced FEM
+/// against 40.45° in full space; the stiff part's largest rotation 78.2° against 82.8°;
+/// trajectory error 0.036; with built-in pins the stiff part turns 0.00°.
 #[test]
 fn a_stiff_part_at_a_single_pin_turns_with_constrained_pins() {
     let load =
@@ -267,12 +268,12 @@ fn a_stiff_part_at_a_single_pin_turns_with_constrained_pins() {
         assert_eq!(r.unconverged_steps, 0);
         assert_eq!(r.amplitudes_deg.len(), 2, "{r:?}");
         assert!(
-            (r.amplitudes_deg[1] / full.amplitudes_deg[1] - 1.0).abs() < 2e-3,
+            (r.amplitudes_deg[1] / full.amplitudes_deg[1] - 1.0).abs() < 0.03,
             "{r:?}"
         );
         let ratio = r.stiff_rotation_deg / full.stiff_rotation_deg;
-        assert!((0.8..1.3).contains(&ratio), "{r:?}");
-        assert!(r.trajectory_error.unwrap() < 0.2, "{r:?}");
+        assert!((0.85..1.15).contains(&ratio), "{r:?}");
+        assert!(r.trajectory_error.unwrap() < 0.1, "{r:?}");
     }
     assert!(
         built_in.runs[0].stiff_rotation_deg < 1.0,
@@ -291,7 +292,7 @@ fn bad_mixed_scenes_are_errors_naming_the_key() {
     };
     let ok = pendulum("mfem", "constraint", "");
     // A ball that selects nothing, and one with a bad radius.
-    let nothing = ok.replace("center = [0.0, 0.05, 0.05]", "center = [5.0, 5.0, 5.0]");
+    let nothing = ok.replace("center = [0.0, 0.05, 0.07]", "center = [5.0, 5.0, 5.0]");
     let scene = romflex::scene::Scene::from_str(&nothing, std::path::Path::new("p.toml")).unwrap();
     let e = romflex::scene::prepare(&scene)
         .map(|_| ())
@@ -315,7 +316,7 @@ fn bad_mixed_scenes_are_errors_naming_the_key() {
     // vertices of a slab leaves no direction.
     let face = pendulum("mfem", "constraint", "")
         .replace(
-            "center = [0.0, 0.05, 0.05]\nradius = 1e-6",
+            "center = [0.0, 0.05, 0.07]\nradius = 1e-6",
             "axis = \"x\"\nbelow = 0.1",
         )
         .replace("modes = 6", "modes = 1");
