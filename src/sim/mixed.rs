@@ -26,7 +26,9 @@
 
 use super::SimConfig;
 use super::input::check_vector;
-use super::stretch::{Mat6, Vec6, energy_on_stretch, from_six, stretch_and_jacobian, stretch_of};
+use super::stretch::{
+    Mat6, Vec6, energy_on_stretch, from_six, psi_on_stretch, stretch_and_jacobian, stretch_of,
+};
 use crate::cubature::ClusterAverage;
 use crate::error::{Error, Result};
 use crate::fem::operators::vertex_mass_operator;
@@ -365,10 +367,8 @@ impl MixedSim {
                     }
                     Formulation::Mixed => {
                         let gap = stretch_of(&fm).ok_or_else(|| bad_point(c))? - s[c];
-                        let psi = self
-                            .energy
-                            .density(&from_six(&s[c]), l)
-                            .ok_or_else(|| bad_point(c))?;
+                        let psi =
+                            psi_on_stretch(self.energy, l, &s[c]).ok_or_else(|| bad_point(c))?;
                         (v * psi, v * gap.abs().sum(), from_six(&gap).norm())
                     }
                 })
@@ -402,6 +402,7 @@ impl MixedSim {
             halvings: 0,
         };
         let p = self.num_points();
+        let mut last_parts: Option<(f64, f64, f64)> = None;
         for _ in 0..self.config.max_newton_iters {
             stats.iterations += 1;
             let grads = self.gradients(&z);
@@ -483,7 +484,12 @@ impl MixedSim {
             let merit = |z: &[f64], (elastic, gap, _): (f64, f64, f64)| {
                 self.inertia(z, &y, &z_n) + elastic + rho * gap
             };
-            let phi0 = merit(&z, self.evaluate(&z, &s)?);
+            // φ₀'s parts are the last accepted trial's (the same z and s), or computed once.
+            let start = match last_parts {
+                Some(p) => p,
+                None => self.evaluate(&z, &s)?,
+            };
+            let phi0 = merit(&z, start);
             let mut residual;
             let mut alpha = 1.0;
             let (mut z_try, mut s_try);
@@ -500,6 +506,7 @@ impl MixedSim {
                     .collect::<Vec<Vec6>>();
                 let parts = self.evaluate(&z_try, &s_try);
                 residual = parts.as_ref().map_or(f64::INFINITY, |p| p.2);
+                last_parts = parts.as_ref().ok().copied();
                 if matches!(parts, Ok(p) if merit(&z_try, p) <= phi0) || alpha < MIN_STEP {
                     break;
                 }

@@ -75,6 +75,9 @@ pub fn stretch_and_jacobian(f: &Matrix3<f64>) -> Option<(Vec6, Jacobian69)> {
 /// Ψ at the symmetric stretch s, its gradient in the six numbers (an off-diagonal entry stands
 /// for two matrix entries) and its PSD-projected Hessian; None where the energy is undefined.
 pub fn energy_on_stretch(model: EnergyModel, l: Lame, s: &Vec6) -> Option<(f64, Vec6, Mat6)> {
+    if matches!(model, EnergyModel::Arap | EnergyModel::Corotational) {
+        return quadratic_on_stretch(model, l, s);
+    }
     let m = from_six(s);
     let (psi, p) = model.density_and_stress(&m, l)?;
     let h9 = model.hessian(&m, l, true)?;
@@ -86,4 +89,43 @@ pub fn energy_on_stretch(model: EnergyModel, l: Lame, s: &Vec6) -> Option<(f64, 
     }
     let pv = SVector::<f64, 9>::from_column_slice(p.as_slice());
     Some((psi, e.transpose() * pv, e.transpose() * h9 * e))
+}
+
+/// ARAP and corotational are quadratic in S: Ψ = μ‖S − I‖² + ½λ(tr S − 3)² (λ = 0 for ARAP),
+/// the same as their Σ(σᵢ − 1)² forms since S's eigenvalues are F's signed singular values.
+/// Written out, no SVD: this is most of a mixed step's per-point work otherwise.
+fn quadratic_on_stretch(model: EnergyModel, l: Lame, s: &Vec6) -> Option<(f64, Vec6, Mat6)> {
+    if !s.iter().all(|x| x.is_finite()) {
+        return None;
+    }
+    let lambda = if model == EnergyModel::Arap {
+        0.0
+    } else {
+        l.lambda
+    };
+    let tr = s[0] + s[1] + s[2] - 3.0;
+    let diag = (0..3).map(|i| (s[i] - 1.0).powi(2)).sum::<f64>();
+    let off = (3..6).map(|i| s[i] * s[i]).sum::<f64>();
+    let psi = l.mu * (diag + 2.0 * off) + 0.5 * lambda * tr * tr;
+    let mut g = Vec6::zeros();
+    let mut h = Mat6::zeros();
+    for i in 0..3 {
+        g[i] = 2.0 * l.mu * (s[i] - 1.0) + lambda * tr;
+        g[i + 3] = 4.0 * l.mu * s[i + 3];
+        h[(i + 3, i + 3)] = 4.0 * l.mu;
+        for j in 0..3 {
+            h[(i, j)] = lambda + if i == j { 2.0 * l.mu } else { 0.0 };
+        }
+    }
+    Some((psi, g, h))
+}
+
+/// Ψ(s) alone ([`energy_on_stretch`]'s first value, without the derivatives).
+pub fn psi_on_stretch(model: EnergyModel, l: Lame, s: &Vec6) -> Option<f64> {
+    match model {
+        EnergyModel::Arap | EnergyModel::Corotational => {
+            quadratic_on_stretch(model, l, s).map(|e| e.0)
+        }
+        _ => model.density(&from_six(s), l),
+    }
 }
