@@ -458,17 +458,13 @@ pub fn pareto_plot(report: &SweepReport, path: &std::path::Path) -> Result<()> {
             p
         })
         .collect();
-    let series: Vec<crate::plot::Series> = names
-        .iter()
-        .zip(&points)
-        .map(|(n, p)| crate::plot::Series { name: n, points: p })
-        .collect();
-    crate::plot::line_plot(
+    let curves: Vec<(String, Vec<(f64, f64)>)> = names.into_iter().zip(points).collect();
+    crate::plot::line_plot_curves(
         path,
         "romflex bench: error against run time (clusters vary along each line)",
         "ms per step",
         "log10 max relative error",
-        &series,
+        &curves,
     )
 }
 
@@ -497,16 +493,12 @@ pub fn error_over_time_plot(report: &SweepReport, path: &std::path::Path) -> Res
             e.map(|(s, &e)| ((s + 1) as f64, e)).collect()
         })
         .collect();
-    let series: Vec<crate::plot::Series> = names
-        .iter()
-        .zip(&points)
-        .map(|(n, p)| crate::plot::Series { name: n, points: p })
-        .collect();
-    crate::plot::line_plot(
+    let curves: Vec<(String, Vec<(f64, f64)>)> = names.into_iter().zip(points).collect();
+    crate::plot::line_plot_curves(
         path,
         "romflex bench: error against full space over time (most clusters of each line)",
         "step",
         "error / RMS of the full-space motion",
-        &series,
+        &curves,
     )
 }

@@ -388,19 +388,21 @@ impl Body {
 
     /// Lumped mass per DOF (3 per vertex): the inner product of POD and neural bases.
     pub fn dof_mass(&self) -> Result<Vec<f64>> {
-        let geom = ElementGeometry::new(&self.mesh)?;
-        let vm = mass::lumped_vertex_masses(&self.mesh, &geom, &self.materials.density());
-        Ok(vm.iter().flat_map(|&m| [m; 3]).collect())
+        Ok(self.dof_mass_on(&ElementGeometry::new(&self.mesh)?))
+    }
+
+    fn dof_mass_on(&self, geom: &ElementGeometry) -> Vec<f64> {
+        let vm = mass::lumped_vertex_masses(&self.mesh, geom, &self.materials.density());
+        vm.iter().flat_map(|&m| [m; 3]).collect()
     }
 
     /// The body's energy on the whole mesh: ½vᵀMv (lumped) + Σ vol Ψ(F) − f·u. One yardstick for
     /// every run, since a reduced run's own energy is its clustered cubature's, not this one.
     pub fn energy_meter(&self) -> Result<EnergyMeter> {
         let geom = Arc::new(ElementGeometry::new(&self.mesh)?);
-        let vm = mass::lumped_vertex_masses(&self.mesh, &geom, &self.materials.density());
         Ok(EnergyMeter {
+            dof_mass: self.dof_mass_on(&geom),
             model: ElasticModel::new(&self.mesh, geom, self.energy, self.materials.lame()),
-            dof_mass: vm.iter().flat_map(|&m| [m; 3]).collect(),
             rest: self.mesh.vertices.iter().flatten().copied().collect(),
             loads: self.loads.clone(),
         })

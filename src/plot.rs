@@ -164,3 +164,18 @@ fn draw(
     }
     root.present().map_err(|e| e.to_string())
 }
+
+/// [`line_plot`] of named curves the caller owns.
+pub fn line_plot_curves(
+    path: &Path,
+    title: &str,
+    x_label: &str,
+    y_label: &str,
+    curves: &[(String, Vec<(f64, f64)>)],
+) -> Result<()> {
+    let series: Vec<Series> = curves
+        .iter()
+        .map(|(name, points)| Series { name, points })
+        .collect();
+    line_plot(path, title, x_label, y_label, &series)
+}

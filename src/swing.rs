@@ -69,7 +69,7 @@ fn vec3(x: &[f64], v: usize) -> Vector3<f64> {
 }
 
 impl Meter {
-    fn new(body: &Body, gravity: [f64; 3]) -> Result<Self> {
+    fn new(body: &Body, dof_mass: &[f64], gravity: [f64; 3]) -> Result<Self> {
         let n = body.mesh.num_vertices();
         let pinned: Vec<usize> = (0..n).filter(|&v| body.pinned[v]).collect();
         if pinned.is_empty() {
@@ -92,7 +92,6 @@ impl Meter {
                 }
             }
         }
-        let dof_mass = body.dof_mass()?;
         Ok(Meter {
             mass: (0..n).map(|v| dof_mass[3 * v]).collect(),
             pin,
@@ -191,10 +190,10 @@ fn amplitudes(angle: &[f64]) -> Vec<f64> {
 /// least [`FULL_SPACE_ITERS`] Newton iterations), `steps` steps each.
 pub fn swing(scene: &Scene, integrators: &[Integrator], steps: usize) -> Result<SwingReport> {
     let body = prepare(scene)?;
-    let meter = Meter::new(&body, scene.spec.solve.gravity)?;
+    let dof_mass = body.dof_mass()?;
+    let meter = Meter::new(&body, &dof_mass, scene.spec.solve.gravity)?;
     let dt = scene.spec.solve.dt;
     let n3 = 3 * body.mesh.num_vertices();
-    let dof_mass = body.dof_mass()?;
     let mut runs = Vec::new();
     let mut full_frames: Option<Mat<f64>> = None;
     let mut frames_of = Vec::new();

@@ -12,7 +12,7 @@ use crate::bench::{error_over_time, space_time_difference};
 use crate::body::{Body, Energy, EnergyMeter};
 use crate::error::Result;
 use crate::io::gltf;
-use crate::io::render::{Camera, Canvas, Image, View, colormap, save_gif};
+use crate::io::render::{Canvas, Image, View, colormap, save_gif};
 use crate::neural::{FieldWeights, neural_basis};
 use crate::output::Surface;
 use crate::run::Simulator;
@@ -372,15 +372,7 @@ fn pictures(
         .chain(runs.iter().map(|r| r.1))
         .flat_map(|r| r.surface.frames.iter().flatten().copied())
         .collect();
-    let camera = Camera::fit(
-        &all,
-        view.up_axis,
-        view.azimuth_deg,
-        view.elevation_deg,
-        view.width,
-        view.height,
-        0.05,
-    )?;
+    let camera = view.camera(&all, 0.05)?;
     let (skin_name, skin) = runs[0];
     let colors = error_colors(body, full, skin);
     let faces = &full.surface.faces;
@@ -423,17 +415,13 @@ fn pictures(
             (name.to_string(), pts.collect())
         })
         .collect();
-    let series: Vec<crate::plot::Series> = curves
-        .iter()
-        .map(|(name, pts)| crate::plot::Series { name, points: pts })
-        .collect();
     let plot = out.join("error_over_time.png");
-    crate::plot::line_plot(
+    crate::plot::line_plot_curves(
         &plot,
         "romflex demo: secondary-motion error against full space",
         "time (s)",
         "error / RMS of the full-space motion",
-        &series,
+        &curves,
     )?;
     files.push(plot);
     // Energy over time, every run measured on the same full-space model.
@@ -445,17 +433,13 @@ fn pictures(
             (name.to_string(), pts)
         })
         .collect();
-    let series: Vec<crate::plot::Series> = curves
-        .iter()
-        .map(|(name, pts)| crate::plot::Series { name, points: pts })
-        .collect();
     let plot = out.join("energy_over_time.png");
-    crate::plot::line_plot(
+    crate::plot::line_plot_curves(
         &plot,
         "romflex demo: energy (kinetic + elastic - load work), on the full-space model",
         "time (s)",
         "energy (J)",
-        &series,
+        &curves,
     )?;
     files.push(plot);
     let glb = out.join(format!("{}.glb", skin_name));

@@ -11,6 +11,7 @@
 use super::{Case, SceneText};
 use crate::error::{Error, Result};
 use crate::io::render::View;
+use crate::mesh::TetMesh;
 use std::path::Path;
 
 #[cfg(feature = "train")]
@@ -27,15 +28,8 @@ struct Frame {
     scale: f64,
 }
 
-fn frame_of(vertices: &[[f64; 3]], file: &Path) -> Result<Frame> {
-    let mut lo = [f64::INFINITY; 3];
-    let mut hi = [f64::NEG_INFINITY; 3];
-    for p in vertices {
-        for d in 0..3 {
-            lo[d] = lo[d].min(p[d]);
-            hi[d] = hi[d].max(p[d]);
-        }
-    }
+fn frame_of(mesh: &TetMesh, file: &Path) -> Result<Frame> {
+    let (lo, hi) = mesh.bounding_box();
     let extent = [0, 1, 2].map(|d| hi[d] - lo[d]);
     let mut axes = [0usize, 1, 2];
     axes.sort_by(|&a, &b| extent[b].total_cmp(&extent[a]));
@@ -146,7 +140,7 @@ fn write(path: &Path, text: &str) -> Result<()> {
 /// feature) the neural field is trained here (`progress` hears the stages).
 pub fn case(mesh: &Path, out: &Path, neural: bool, mut progress: impl FnMut(&str)) -> Result<Case> {
     let loaded = crate::mesh::io::read_mesh(mesh)?;
-    let f = frame_of(&loaded.mesh.vertices, mesh)?;
+    let f = frame_of(&loaded.mesh, mesh)?;
     let mesh = std::fs::canonicalize(mesh).map_err(|e| Error::io(mesh, e))?;
     std::fs::create_dir_all(out).map_err(|e| Error::io(out, e))?;
     let k = |t: f64, axis: usize, angle: f64| (t, rotation(axis, angle));

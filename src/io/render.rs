@@ -354,15 +354,7 @@ pub fn render_frames(
     view: View,
 ) -> Result<Vec<Image>> {
     let all: Vec<[f64; 3]> = frames.iter().flatten().copied().collect();
-    let camera = Camera::fit(
-        &all,
-        view.up_axis,
-        view.azimuth_deg,
-        view.elevation_deg,
-        view.width,
-        view.height,
-        0.06,
-    )?;
+    let camera = view.camera(&all, 0.06)?;
     Ok(frames
         .iter()
         .enumerate()
@@ -382,6 +374,21 @@ pub struct View {
     pub elevation_deg: f64,
     pub width: usize,
     pub height: usize,
+}
+
+impl View {
+    /// The camera of this view fitted to `points` with a `margin` (a fraction of the picture).
+    pub fn camera(&self, points: &[[f64; 3]], margin: f64) -> Result<Camera> {
+        Camera::fit(
+            points,
+            self.up_axis,
+            self.azimuth_deg,
+            self.elevation_deg,
+            self.width,
+            self.height,
+            margin,
+        )
+    }
 }
 
 impl Default for View {

@@ -39,6 +39,16 @@ pub enum Blocks {
     Skinning { width: usize, blocks: Vec<Vec<f64>> },
 }
 
+/// The cluster ranges of the blocks: ⌈r/64⌉ of equal size.
+fn block_ranges(r: usize) -> Vec<(usize, usize)> {
+    let nb = r.div_ceil(BLOCK).max(1);
+    // Multiples of 8 rows of clusters keep faer's GEMM on unmasked kernels.
+    let size = r.div_ceil(nb).div_ceil(8) * 8;
+    (0..nb)
+        .map(|b| (b * size, ((b + 1) * size).min(r)))
+        .collect()
+}
+
 impl GradientMap {
     pub fn new(
         mesh: &TetMesh,
@@ -46,14 +56,8 @@ impl GradientMap {
         basis: &dyn Subspace,
         avg: &ClusterAverage,
     ) -> Self {
-        let r = avg.num_clusters();
         let n = mesh.num_vertices();
-        let nb = r.div_ceil(BLOCK).max(1);
-        // Multiples of 8 rows of clusters keep faer's GEMM on unmasked kernels.
-        let size = r.div_ceil(nb).div_ceil(8) * 8;
-        let ranges: Vec<(usize, usize)> = (0..nb)
-            .map(|b| (b * size, ((b + 1) * size).min(r)))
-            .collect();
+        let ranges = block_ranges(avg.num_clusters());
         match basis.as_skinning() {
             Some(sk) => {
                 let width = 4 * sk.num_modes();
@@ -86,38 +90,57 @@ impl GradientMap {
                     blocks: Blocks::Skinning { width, blocks },
                 }
             }
-            None => {
-                let k = basis.dim();
-                let blocks = ranges
-                    .par_iter()
-                    .map_init(
-                        || (VertexCoefficients::new(n), vec![0.0; 3 * k]),
-                        |(vc, rows), &(lo, hi)| {
-                            let mut s = Mat::<f64>::zeros(9 * (hi - lo), k);
-                            for cl in lo..hi {
-                                let base = 9 * (cl - lo);
-                                vc.gather(mesh, geom, avg, cl, |v, g| {
-                                    basis.vertex_rows(v, rows);
-                                    // F[r][s] = Σ_a u_a[r] g_a[s], stored column-major at 3s + r.
-                                    for sd in 0..3 {
-                                        for rr in 0..3 {
-                                            for j in 0..k {
-                                                s[(base + 3 * sd + rr, j)] +=
-                                                    g[sd] * rows[rr * k + j];
-                                            }
-                                        }
+            None => Self::dense(mesh, geom, basis, avg),
+        }
+    }
+
+    /// The map with dense blocks S_b (9r_b × k) whatever the basis, for callers that need
+    /// every row of S (the mixed integrator's Hessians).
+    pub fn dense(
+        mesh: &TetMesh,
+        geom: &ElementGeometry,
+        basis: &dyn Subspace,
+        avg: &ClusterAverage,
+    ) -> Self {
+        let r = avg.num_clusters();
+        let n = mesh.num_vertices();
+        let ranges = block_ranges(r);
+        let k = basis.dim();
+        let blocks = ranges
+            .par_iter()
+            .map_init(
+                || (VertexCoefficients::new(n), vec![0.0; 3 * k]),
+                |(vc, rows), &(lo, hi)| {
+                    let mut s = Mat::<f64>::zeros(9 * (hi - lo), k);
+                    for cl in lo..hi {
+                        let base = 9 * (cl - lo);
+                        vc.gather(mesh, geom, avg, cl, |v, g| {
+                            basis.vertex_rows(v, rows);
+                            // F[r][s] = Σ_a u_a[r] g_a[s], stored column-major at 3s + r.
+                            for sd in 0..3 {
+                                for rr in 0..3 {
+                                    for j in 0..k {
+                                        s[(base + 3 * sd + rr, j)] += g[sd] * rows[rr * k + j];
                                     }
-                                });
+                                }
                             }
-                            s
-                        },
-                    )
-                    .collect();
-                GradientMap {
-                    ranges,
-                    blocks: Blocks::Dense { blocks },
-                }
-            }
+                        });
+                    }
+                    s
+                },
+            )
+            .collect();
+        GradientMap {
+            ranges,
+            blocks: Blocks::Dense { blocks },
+        }
+    }
+
+    /// The dense blocks S_b (empty for a skinning map, which stores only Ĉ).
+    pub fn dense_blocks(&self) -> &[Mat<f64>] {
+        match &self.blocks {
+            Blocks::Dense { blocks } => blocks,
+            Blocks::Skinning { .. } => &[],
         }
     }
 

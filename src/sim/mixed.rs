@@ -25,6 +25,8 @@
 //! isotropic Ψ depends on F only through S.
 
 use super::SimConfig;
+use super::full::dot;
+use super::gradient_map::GradientMap;
 use super::input::check_vector;
 use super::stretch::{
     Mat6, Vec6, energy_on_stretch, from_six, psi_on_stretch, stretch_and_jacobian, stretch_of,
@@ -33,6 +35,7 @@ use crate::cubature::ClusterAverage;
 use crate::error::{Error, Result};
 use crate::fem::operators::vertex_mass_operator;
 use crate::fem::{ElementGeometry, EnergyModel, Lame, mass};
+use crate::linalg::dense::gemv_seq;
 use crate::mesh::TetMesh;
 use crate::subspace::Subspace;
 use faer::linalg::solvers::Solve;
@@ -88,45 +91,12 @@ impl Cubature {
         if lame.len() != mesh.num_tets() {
             return Err(Error::param("materials", "one material per tet"));
         }
-        let rows: Vec<Vec<f64>> = (0..p)
-            .into_par_iter()
-            .map(|c| {
-                // g_a = Σ_t ŵ_t ∇N_a^t per vertex a, then G_c = Σ_a g_a ⊗ B_a.
-                let mut coef: Vec<(usize, [f64; 3])> = Vec::new();
-                for q in avg.ptr[c]..avg.ptr[c + 1] {
-                    let t = avg.tets[q] as usize;
-                    for (a, &v) in mesh.tets[t].iter().enumerate() {
-                        let g = geom.grads[t][a];
-                        let slot = match coef.iter().position(|e| e.0 == v as usize) {
-                            Some(i) => i,
-                            None => {
-                                coef.push((v as usize, [0.0; 3]));
-                                coef.len() - 1
-                            }
-                        };
-                        for d in 0..3 {
-                            coef[slot].1[d] += avg.weights[q] * g[d];
-                        }
-                    }
-                }
-                let mut out = vec![0.0; 9 * k];
-                let mut b = vec![0.0; 3 * k];
-                for (v, g) in coef {
-                    basis.vertex_rows(v, &mut b);
-                    // F[r][s] = Σ_a u_a[r] g_a[s], stored at 3s + r.
-                    for s in 0..3 {
-                        for r in 0..3 {
-                            let row = &mut out[(3 * s + r) * k..(3 * s + r + 1) * k];
-                            for (o, x) in row.iter_mut().zip(&b[r * k..(r + 1) * k]) {
-                                *o += g[s] * x;
-                            }
-                        }
-                    }
-                }
-                out
-            })
-            .collect();
-        let g = Mat::from_fn(9 * p, k, |i, j| rows[i / 9][(i % 9) * k + j]);
+        // The same per-point maps the reduced integrator uses, in their dense form, stacked.
+        let map = GradientMap::dense(mesh, geom, basis, avg);
+        let mut g = Mat::<f64>::zeros(9 * p, k);
+        for (block, &(lo, hi)) in map.dense_blocks().iter().zip(&map.ranges) {
+            g.subrows_mut(9 * lo, 9 * (hi - lo)).copy_from(block);
+        }
         let lame = (0..p)
             .map(|c| {
                 let (mut mu, mut lambda) = (0.0, 0.0);
@@ -274,15 +244,7 @@ impl MixedSim {
 
     /// Every point's F = I + G z (column-major, 9 per point).
     fn gradients(&self, z: &[f64]) -> Vec<f64> {
-        let mut out = vec![0.0; self.cubature.g.nrows()];
-        faer::linalg::matmul::matmul(
-            faer::ColMut::from_slice_mut(&mut out),
-            Accum::Replace,
-            self.cubature.g.as_ref(),
-            faer::ColRef::from_slice(z),
-            1.0,
-            Par::Seq,
-        );
+        let mut out = mul(self.cubature.g.as_ref(), z);
         for f in out.chunks_exact_mut(9) {
             f[0] += 1.0;
             f[4] += 1.0;
@@ -455,10 +417,10 @@ impl MixedSim {
                         (z[i] - y[i]) / (h * h) + self.config.rayleigh_alpha / h * (z[i] - z_n[i])
                     })
                     .collect();
-                let md = mul(&self.mass_r, &d);
+                let md = mul(self.mass_r.as_ref(), &d);
                 (0..k).map(|i| self.f_r[i] - md[i]).collect()
             };
-            let gq = mul_t(g, &qv);
+            let gq = mul(g.transpose(), &qv);
             for (r, x) in rhs.iter_mut().zip(&gq) {
                 *r -= x;
             }
@@ -471,7 +433,7 @@ impl MixedSim {
             let mut ds = vec![Vec6::zeros(); p];
             let mut rho = 0.0f64;
             if self.formulation == Formulation::Mixed {
-                let gdz = mul_plain(g, &dz);
+                let gdz = mul(g.as_ref(), &dz);
                 for (c, t) in terms.iter().enumerate() {
                     let gd = SVector::<f64, 9>::from_column_slice(&gdz[9 * c..9 * c + 9]);
                     ds[c] = t.stretch - s[c] + t.jacobian * gd;
@@ -609,40 +571,14 @@ fn to_identity() -> Vec6 {
     Vec6::new(1.0, 1.0, 1.0, 0.0, 0.0, 0.0)
 }
 
-fn dot(a: &[f64], b: &[f64]) -> f64 {
-    a.iter().zip(b).map(|(x, y)| x * y).sum()
+/// y = A x (one thread: these are the step's small products).
+fn mul(a: faer::MatRef<'_, f64>, x: &[f64]) -> Vec<f64> {
+    let mut y = vec![0.0; a.nrows()];
+    gemv_seq(a, x, &mut y);
+    y
 }
 
-fn mul(m: &Mat<f64>, x: &[f64]) -> Vec<f64> {
-    mul_plain(m, x)
-}
-
-fn mul_plain(m: &Mat<f64>, x: &[f64]) -> Vec<f64> {
-    let mut out = vec![0.0; m.nrows()];
-    faer::linalg::matmul::matmul(
-        faer::ColMut::from_slice_mut(&mut out),
-        Accum::Replace,
-        m.as_ref(),
-        faer::ColRef::from_slice(x),
-        1.0,
-        Par::Seq,
-    );
-    out
-}
-
-fn mul_t(m: &Mat<f64>, x: &[f64]) -> Vec<f64> {
-    let mut out = vec![0.0; m.ncols()];
-    faer::linalg::matmul::matmul(
-        faer::ColMut::from_slice_mut(&mut out),
-        Accum::Replace,
-        m.transpose(),
-        faer::ColRef::from_slice(x),
-        1.0,
-        Par::Seq,
-    );
-    out
-}
-
+/// xᵀ M x.
 fn quad(m: &Mat<f64>, x: &[f64]) -> f64 {
-    dot(x, &mul_plain(m, x))
+    dot(x, &mul(m.as_ref(), x))
 }
