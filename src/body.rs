@@ -28,6 +28,7 @@
 //! # let _ = Leak::Off;
 //! ```
 
+use crate::actuation::Actuation;
 use crate::cubature::{Clusters, KMeansOptions, basis_features, cluster_tets, tet_features};
 use crate::error::{Error, Result};
 use crate::fem::{ElasticModel, ElementGeometry, EnergyModel, Material, MaterialField, mass};
@@ -35,6 +36,7 @@ use crate::mesh::io::LoadedMesh;
 use crate::mesh::{TetMesh, ValidationOptions, ValidationReport, validate};
 use crate::rig::diffusion::Diffusion;
 use crate::rig::{Animation, IDENTITY, Rig, Track};
+use crate::sim::contact::Contact;
 use crate::sim::input::check_vector;
 use crate::sim::mixed::{Cubature, CubatureKind, Formulation, MixedSim};
 use crate::sim::{Drive, FullSpaceSim, MassKind, ReducedSim, SimConfig};
@@ -65,6 +67,10 @@ pub struct Body {
     pub rig: Option<BodyRig>,
     /// Vertex sets driven by prescribed displacements (the full-space and mixed integrators).
     pub drives: Vec<Drive>,
+    /// Modal actuation (the local-global reduced integrator).
+    pub actuation: Option<Actuation>,
+    /// Ground contact (the local-global reduced integrator).
+    pub contact: Option<Contact>,
 }
 
 /// The body's rig, and the momentum-leak weights D of its secondary motion (one per vertex).
@@ -120,6 +126,8 @@ pub struct BodyBuilder {
     rig_seconds: f64,
     diffusion: Option<Diffusion>,
     drives: Vec<Drive>,
+    actuation: Option<Actuation>,
+    contact: Option<Contact>,
 }
 
 impl Body {
@@ -160,6 +168,12 @@ impl Body {
             sim.set_rig(&self.mesh, &r.rig, &r.leak)?;
         }
         sim.set_drives(self.drives.clone())?;
+        if let Some(a) = &self.actuation {
+            sim.set_actuation(&self.mesh, a)?;
+        }
+        if let Some(c) = &self.contact {
+            sim.set_contact(&self.mesh, c.clone())?;
+        }
         sim.set_velocity(&self.velocity)?;
         Ok(sim)
     }
@@ -186,8 +200,12 @@ impl Body {
             Some(&self.loads),
             Some(&self.pinned),
             self.rig.as_ref().map(|r| &r.rig),
+            self.actuation.as_ref(),
             config,
         )?;
+        if let Some(c) = &self.contact {
+            sim.set_contact(c.clone())?;
+        }
         if self.velocity.iter().any(|&v| v != 0.0) {
             sim.set_velocity(&self.velocity)?;
         }
@@ -608,6 +626,8 @@ impl BodyBuilder {
             rig_seconds: 0.0,
             diffusion: None,
             drives: Vec::new(),
+            actuation: None,
+            contact: None,
         }
     }
 
@@ -702,6 +722,20 @@ impl BodyBuilder {
         Ok(self)
     }
 
+    /// Modal actuation ([`Actuation`], e.g. from [`crate::actuation::actuation_modes`]).
+    pub fn actuation(mut self, actuation: Actuation) -> Result<Self> {
+        actuation.validate(self.mesh.num_vertices(), self.mesh.num_tets())?;
+        self.actuation = Some(actuation);
+        Ok(self)
+    }
+
+    /// Ground contact; the body must start outside the ground.
+    pub fn contact(mut self, contact: Contact) -> Result<Self> {
+        contact.validate(&self.mesh)?;
+        self.contact = Some(contact);
+        Ok(self)
+    }
+
     /// A rig with n × b LBS `weights`. With an `animation` the bones follow it; without, they
     /// stay at their rest pose until a step is given a live pose
     /// ([`crate::sim::StepInput::rig`]).
@@ -754,6 +788,12 @@ impl BodyBuilder {
                 ));
             }
         }
+        if self.rig.is_some() && self.actuation.is_some() {
+            return Err(Error::param(
+                "actuation",
+                "a body is either rigged or actuated, not both",
+            ));
+        }
         if self.rig.is_some() && !self.drives.is_empty() {
             return Err(Error::param(
                 "drive",
@@ -796,6 +836,8 @@ impl BodyBuilder {
             validation: self.validation,
             rig,
             drives: self.drives,
+            actuation: self.actuation,
+            contact: self.contact,
         })
     }
 }

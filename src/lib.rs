@@ -5,12 +5,14 @@
 //! scene description that drives them ([`scene`]). [`body`] builds every stage from plain
 //! arrays (the API scenes and the Python package are clients of).
 
+pub mod actuation;
 pub mod bench;
 pub mod body;
 pub mod cubature;
 pub mod demo;
 pub mod error;
 pub mod fem;
+pub mod gait;
 pub mod linalg;
 pub mod mesh;
 pub mod neural;

@@ -158,6 +158,25 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Optimize an actuated scene's gait (its [actuation], [contact] and [gait]): CMA-ES over the
+    /// modes' sinusoids (amplitude, period, phase), rollouts of a generation in parallel; writes
+    /// the best gait (gait.json, after every generation), its frames, com_path.png,
+    /// objective.png and optimize.json to the scene's output dir.
+    Optimize {
+        scene: PathBuf,
+        #[arg(long, default_value_t = 30)]
+        generations: usize,
+        #[arg(long, default_value_t = 16)]
+        population: usize,
+        /// Every seed, 0 included, is a seed: the same seed repeats the run.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// CMA-ES's initial step in the unit search box.
+        #[arg(long, default_value_t = 0.25)]
+        sigma: f64,
+        #[arg(long)]
+        json: bool,
+    },
     /// Train a neural (LiCROM) subspace from a config TOML: snapshots from training scenes or
     /// a dataset, then the field, its loss curve and a report. Needs the `train` feature.
     Train {
@@ -726,6 +745,64 @@ fn tune(
     Ok(())
 }
 
+fn optimize_gait(path: &Path, opts: &romflex::gait::OptimizeOptions, json: bool) -> Result<()> {
+    let scene = Scene::load(path)?;
+    let bar = if json || !std::io::stderr().is_terminal() {
+        indicatif::ProgressBar::hidden()
+    } else {
+        let bar = indicatif::ProgressBar::new(opts.generations as u64);
+        if let Ok(style) = indicatif::ProgressStyle::with_template(
+            "{bar:40} {pos}/{len} generations  {elapsed} (eta {eta})  {msg}",
+        ) {
+            bar.set_style(style);
+        }
+        bar
+    };
+    let report = romflex::gait::scene::optimize_scene(&scene, opts, |g| {
+        bar.set_message(format!("best {:.4} m ({:.2} s)", g.best_so_far, g.seconds));
+        bar.inc(1);
+    })?;
+    bar.finish_and_clear();
+    if json {
+        println!(
+            "{}",
+            serde_json::to_value(&report).expect("report serializes")
+        );
+        return Ok(());
+    }
+    let gen_s: Vec<f64> = report.generations.iter().map(|g| g.seconds).collect();
+    let mean_gen = gen_s.iter().sum::<f64>() / gen_s.len().max(1) as f64;
+    println!(
+        "{} vertices / {} tets, {} actuated modes, {} steps of {} s per rollout (precompute {:.2} s)",
+        report.vertices, report.tets, report.modes, report.steps, report.dt, report.precompute_s
+    );
+    for (name, r) in [
+        ("scene's gait", &report.initial),
+        ("best gait", &report.best),
+    ] {
+        println!(
+            "{name:<13} travel {:+.3} m ({:+.2} body lengths), alignment {:.3}, objective {:+.4}, \
+             {:.3} ms/step, {} unconverged steps",
+            r.displacement,
+            r.body_lengths,
+            r.alignment,
+            r.objective,
+            r.ms_per_step,
+            r.unconverged_steps
+        );
+    }
+    println!(
+        "{} generations × {} rollouts: {:.2} s per generation, {:.1} s in all, {} evaluations",
+        report.generations.len(),
+        opts.population,
+        mean_gen,
+        report.search_s,
+        report.evaluations
+    );
+    println!("wrote {}", report.output_dir.display());
+    Ok(())
+}
+
 fn swing(
     path: &Path,
     integrators: &[String],
@@ -1040,6 +1117,23 @@ fn main() {
                 tail_demo(&out, json, mesh.as_deref())
             }
         }
+        Command::Optimize {
+            scene,
+            generations,
+            population,
+            seed,
+            sigma,
+            json,
+        } => optimize_gait(
+            &scene,
+            &romflex::gait::OptimizeOptions {
+                generations,
+                population,
+                seed,
+                sigma,
+            },
+            json,
+        ),
         Command::Swing {
             scene,
             integrators,

@@ -570,3 +570,93 @@ every = 2
     assert!(out.contains("48 triangles"), "{out}");
     common::validate_gltf(&[&dir.join("cube.glb")]);
 }
+
+#[test]
+fn optimize_writes_a_reproducible_gait_that_scenes_replay() {
+    let dir = tmp("optimize");
+    let scene = r#"
+[mesh]
+box = { size = [0.8, 0.4, 0.3], cells = [8, 4, 3] }
+carve = [
+  { min = [0.15, -1.0, -1.0], max = [0.65, 2.0, 0.1] },
+  { min = [-1.0, 0.1, -1.0], max = [2.0, 0.3, 0.1] },
+]
+[material]
+model = "arap"
+youngs = 1e5
+poisson = 0.3
+density = 1000.0
+[solve]
+integrator = "reduced"
+steps = 80
+gravity = [0.0, 0.0, -9.81]
+max_iters = 10
+tol = 1e-4
+[subspace]
+kind = "skinning"
+modes = 6
+clusters = 20
+[actuation]
+modes = [0, 1, 2]
+[contact]
+points = 24
+[gait]
+direction = [1.0, 0.0, 0.0]
+[output]
+dir = "out"
+formats = ["vtu"]
+every = 20
+"#;
+    std::fs::write(dir.join("walk.toml"), scene).unwrap();
+    let args = [
+        "optimize",
+        "walk.toml",
+        "--generations",
+        "3",
+        "--population",
+        "6",
+        "--seed",
+        "0",
+        "--json",
+    ];
+    let (code, out, err) = romflex(&args, &dir);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(out.trim()).expect("one JSON object");
+    assert_eq!(v["generations"].as_array().unwrap().len(), 3);
+    let best = v["best"]["objective"].as_f64().unwrap();
+    assert!(best >= v["initial"]["objective"].as_f64().unwrap());
+    assert!(best > 0.0, "the search found no forward gait: {best}");
+    for f in [
+        "gait.json",
+        "com_path.png",
+        "objective.png",
+        "optimize.json",
+        "frame_00004.vtu",
+    ] {
+        assert!(dir.join("out").join(f).exists(), "{f} missing");
+    }
+    // The same seed (0 is a seed, not "from the clock") repeats the search exactly.
+    let gait = std::fs::read_to_string(dir.join("out/gait.json")).unwrap();
+    let (code, again, err) = romflex(&args, &dir);
+    assert_eq!(code, 0, "{err}");
+    let w: serde_json::Value = serde_json::from_str(again.trim()).unwrap();
+    assert_eq!(v["best_signal"], w["best_signal"]);
+    assert_eq!(
+        gait,
+        std::fs::read_to_string(dir.join("out/gait.json")).unwrap()
+    );
+    // A scene that loads the gait file replays the best rollout exactly.
+    let replay = scene.replace(
+        "[actuation]\nmodes = [0, 1, 2]",
+        "[actuation]\nmodes = [0, 1, 2]\ngait = \"out/gait.json\"",
+    );
+    let s = romflex::scene::Scene::from_str(&replay, &dir.join("replay.toml")).unwrap();
+    let walker = romflex::gait::scene::scene_walker(&s).unwrap();
+    let r = walker.walker.rollout(&walker.signal).unwrap();
+    assert_eq!(
+        r.objective.to_bits(),
+        best.to_bits(),
+        "{} vs {best}",
+        r.objective
+    );
+}

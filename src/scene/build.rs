@@ -171,6 +171,7 @@ fn prepare_inner(scene: &Scene) -> Result<Body> {
         }
     }
     let materials_youngs = materials.youngs();
+    let materials_copy = (spec.actuation.is_some()).then(|| materials.clone());
     let pinned_mask = pinned.clone();
     let mut builder = BodyBuilder::from_loaded(
         LoadedMesh {
@@ -200,6 +201,15 @@ fn prepare_inner(scene: &Scene) -> Result<Body> {
     }
     let drives = drives(scene, builder.mesh(), &materials_youngs, &pinned_mask)?;
     builder = builder.drives(drives)?;
+    if let Some(a) = &spec.actuation {
+        let field = materials_copy.as_ref().expect("kept for the actuation");
+        let act = actuation(scene, builder.mesh(), field, a)?;
+        builder = builder.actuation(act)?;
+    }
+    if let Some(c) = &spec.contact {
+        let contact = contact(builder.mesh(), c, spec.solve.gravity)?;
+        builder = builder.contact(contact)?;
+    }
     let mut body = builder.build()?;
     if let Some(r) = &mut body.rig {
         // Reading and carrying the weights as well as what the builder timed (D).
@@ -479,4 +489,120 @@ pub fn read_per_tet(path: &Path, num_tets: usize) -> Result<MaterialField> {
         });
     }
     Ok(MaterialField { materials })
+}
+
+/// The scene's modal actuation: the modes, γ (default μ per tet), the active clusters (k-means
+/// on the modes themselves when more than one) and the signal (a gait file, the scene's
+/// sinusoids, or by default a travelling wave: amplitude 1, period 0.5 s, phases i/m).
+fn actuation(
+    scene: &Scene,
+    mesh: &TetMesh,
+    materials: &MaterialField,
+    spec: &super::spec::ActuationSpec,
+) -> Result<crate::actuation::Actuation> {
+    use crate::actuation::{Signal, Sinusoid, actuation_modes};
+    let modes = actuation_modes(mesh, materials, &spec.modes, spec.max_strain)?;
+    let nt = mesh.num_tets();
+    let stiffness: Vec<f64> = match spec.stiffness {
+        Some(g) => vec![g; nt],
+        None => materials.lame().iter().map(|l| l.mu).collect(),
+    };
+    let clusters = if spec.clusters == 1 {
+        crate::cubature::Clusters {
+            of_tet: vec![0; nt],
+            count: 1,
+        }
+    } else {
+        let m = modes.modes.ncols();
+        let n = mesh.num_vertices();
+        let features: Vec<f64> = (0..n)
+            .flat_map(|v| {
+                let d = &modes.modes;
+                (0..m).flat_map(move |j| (0..3).map(move |c| d[(3 * v + c, j)]))
+            })
+            .collect();
+        let volumes = crate::fem::ElementGeometry::new(mesh)?.volume;
+        crate::cubature::cluster_tets(
+            mesh,
+            &volumes,
+            &features,
+            3 * m,
+            &crate::cubature::KMeansOptions {
+                count: spec.clusters,
+                ..Default::default()
+            },
+        )?
+    };
+    let m = spec.modes.len();
+    let signal = if let Some(g) = &spec.gait {
+        let s = Signal::read_json(&scene.resolve(g))?;
+        if s.num_modes() != m {
+            return Err(Error::param(
+                "actuation.gait",
+                format!(
+                    "{} has {} signals for {m} modes",
+                    g.display(),
+                    s.num_modes()
+                ),
+            ));
+        }
+        s
+    } else if !spec.signals.is_empty() {
+        Signal {
+            modes: spec.signals.clone(),
+        }
+    } else {
+        Signal::single(
+            (0..m)
+                .map(|i| Sinusoid {
+                    amplitude: 1.0,
+                    period: 0.5,
+                    phase: i as f64 / m as f64,
+                })
+                .collect(),
+        )
+    };
+    Ok(crate::actuation::Actuation {
+        modes: modes.modes,
+        stiffness,
+        clusters,
+        signal,
+    })
+}
+
+/// The scene's ground: normal against gravity and through the lowest vertex unless given.
+fn contact(
+    mesh: &TetMesh,
+    spec: &super::spec::ContactSpec,
+    gravity: [f64; 3],
+) -> Result<crate::sim::contact::Contact> {
+    use crate::sim::contact::{Contact, Plane, contact_points};
+    let normal = match spec.normal {
+        Some(n) => n,
+        None => {
+            if gravity.iter().all(|g| *g == 0.0) {
+                return Err(Error::param(
+                    "contact.normal",
+                    "without gravity the floor's normal must be given",
+                ));
+            }
+            gravity.map(|g| -g)
+        }
+    };
+    let direction = Plane::new([0.0; 3], normal)?;
+    let point = match spec.point {
+        Some(p) => p,
+        None => mesh
+            .vertices
+            .iter()
+            .copied()
+            .min_by(|a, b| direction.distance(*a).total_cmp(&direction.distance(*b)))
+            .ok_or_else(|| Error::param("mesh", "has no vertices"))?,
+    };
+    let plane = Plane::new(point, normal)?;
+    Ok(Contact {
+        plane,
+        friction: spec.friction,
+        vertices: contact_points(mesh, &plane, spec.points)?,
+    })
 }

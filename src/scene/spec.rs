@@ -28,6 +28,80 @@ pub struct SceneSpec {
     pub subspace: Option<SubspaceSpec>,
     /// An animated rig: the body follows it, with secondary motion (complementary dynamics).
     pub rig: Option<RigSpec>,
+    /// Modal actuation: free-body modes driven by sinusoids (the reduced integrator).
+    pub actuation: Option<ActuationSpec>,
+    /// A ground plane with friction (the reduced integrator).
+    pub contact: Option<ContactSpec>,
+    /// `romflex optimize`: what a gait is scored on and searched over.
+    pub gait: Option<GaitSpec>,
+}
+
+/// `[actuation]`: which free-body displacement modes act as muscles and how they are driven.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ActuationSpec {
+    /// Indices of the free body's displacement modes, the rigid ones skipped (0 = the lowest
+    /// deforming mode).
+    pub modes: Vec<usize>,
+    /// Each mode is scaled so that amplitude 1 strains its most strained tet by this much
+    /// (Frobenius norm of ∇D).
+    #[serde(default = "default_max_strain")]
+    pub max_strain: f64,
+    /// The active stiffness γ (Pa); default: the material's shear modulus μ, per tet.
+    pub stiffness: Option<f64>,
+    /// Active clusters (each fits one rotation of its target); default 1, as the reference.
+    #[serde(default = "one_usize")]
+    pub clusters: usize,
+    /// Per mode, its sinusoids (amplitude, period in seconds, phase in periods).
+    #[serde(default)]
+    pub signals: Vec<Vec<crate::actuation::Sinusoid>>,
+    /// A JSON signal file (what `romflex optimize` writes); replaces `signals`.
+    pub gait: Option<PathBuf>,
+}
+
+fn default_max_strain() -> f64 {
+    0.3
+}
+
+/// `[contact]`: a ground plane, Coulomb friction and how many boundary points touch it.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ContactSpec {
+    /// A point of the plane; default: the body's lowest vertex along the normal.
+    pub point: Option<[f64; 3]>,
+    /// The plane's normal (out of the ground); default: against gravity.
+    pub normal: Option<[f64; 3]>,
+    #[serde(default = "default_friction")]
+    pub friction: f64,
+    /// Contact points, farthest-point sampled on the boundary.
+    #[serde(default = "default_contact_points")]
+    pub points: usize,
+}
+
+fn default_friction() -> f64 {
+    0.8
+}
+
+fn default_contact_points() -> usize {
+    64
+}
+
+/// `[gait]`: the objective (forward travel of the centre of mass × alignment) and the search
+/// box of `romflex optimize`.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GaitSpec {
+    /// Forward direction.
+    pub direction: [f64; 3],
+    /// Steps per rollout; default: solve.steps.
+    pub steps: Option<usize>,
+    /// Periods searched, seconds.
+    #[serde(default = "default_period_range")]
+    pub period_range: [f64; 2],
+}
+
+fn default_period_range() -> [f64; 2] {
+    [0.2, 1.0]
 }
 
 /// A rig from a fast_cody / rigrats JSON pair, or bones given here. Its animation drives the
@@ -591,6 +665,85 @@ fn check_select(ctx: &str, below: Option<f64>, above: Option<f64>) -> Result<()>
 }
 
 impl SceneSpec {
+    /// `[actuation]`, `[contact]` and `[gait]`: values, and the integrator they need.
+    fn validate_locomotion(&self) -> Result<()> {
+        if let Some(a) = &self.actuation {
+            if a.modes.is_empty() {
+                return Err(Error::param("actuation.modes", "choose at least one mode"));
+            }
+            require_positive("actuation.max_strain", a.max_strain)?;
+            if let Some(g) = a.stiffness {
+                require_positive("actuation.stiffness", g)?;
+            }
+            if a.clusters == 0 {
+                return Err(Error::param("actuation.clusters", "must be ≥ 1"));
+            }
+            if !a.signals.is_empty() && a.signals.len() != a.modes.len() {
+                return Err(Error::param(
+                    "actuation.signals",
+                    format!("{} signals for {} modes", a.signals.len(), a.modes.len()),
+                ));
+            }
+            crate::actuation::Signal {
+                modes: a.signals.clone(),
+            }
+            .validate("actuation.signals")?;
+        }
+        if let Some(c) = &self.contact {
+            require_finite("contact.friction", c.friction)?;
+            if c.friction < 0.0 {
+                return Err(Error::param("contact.friction", "must be ≥ 0"));
+            }
+            if c.points == 0 {
+                return Err(Error::param("contact.points", "must be ≥ 1"));
+            }
+            for (name, v) in [("contact.point", c.point), ("contact.normal", c.normal)] {
+                if let Some(v) = v {
+                    for x in v {
+                        require_finite(name, x)?;
+                    }
+                }
+            }
+        }
+        if let Some(g) = &self.gait {
+            let len = g.direction.iter().map(|d| d * d).sum::<f64>().sqrt();
+            if !(len.is_finite() && len > 0.0) {
+                return Err(Error::param(
+                    "gait.direction",
+                    "must be finite and non-zero",
+                ));
+            }
+            let [lo, hi] = g.period_range;
+            if !(lo.is_finite() && hi.is_finite() && lo > 0.0 && hi >= lo) {
+                return Err(Error::param(
+                    "gait.period_range",
+                    format!("must be 0 < min ≤ max seconds, got [{lo}, {hi}]"),
+                ));
+            }
+            if g.steps == Some(0) {
+                return Err(Error::param("gait.steps", "must be ≥ 1"));
+            }
+            if self.actuation.is_none() {
+                return Err(Error::param("gait", "a gait needs an [actuation] section"));
+            }
+        }
+        let needs_reduced = self.actuation.is_some() || self.contact.is_some();
+        if needs_reduced && self.solve.integrator != Integrator::Reduced {
+            return Err(Error::param(
+                "solve.integrator",
+                "[actuation] and [contact] run in the local-global reduced integrator \
+                 (integrator = \"reduced\")",
+            ));
+        }
+        if needs_reduced && (self.rig.is_some() || !self.drive.is_empty()) {
+            return Err(Error::param(
+                "actuation",
+                "[actuation] and [contact] do not combine with a rig or drives",
+            ));
+        }
+        Ok(())
+    }
+
     pub fn validate(&self) -> Result<()> {
         let m = &self.mesh;
         let sources = m.path.is_some() as u8
@@ -669,6 +822,7 @@ impl SceneSpec {
                 }
             }
         }
+        self.validate_locomotion()?;
         self.sim_config().validate()?;
         if self.solve.kind == SolveKind::Dynamic && self.solve.steps == 0 {
             return Err(Error::param("solve.steps", "must be ≥ 1"));

@@ -14,6 +14,7 @@
 //! with the same factor), d = d₀ − Y (CᵀY)⁻¹ Cᵀd₀, which is the minimizer of the Newton model
 //! on the constraint set, so the line search and the decrement work unchanged.
 
+use super::active::TetActive;
 use super::drive::{Drive, Springs};
 use super::input::{StepInput, check_vector};
 use crate::error::{Error, Result};
@@ -97,6 +98,9 @@ pub struct StepStats {
     /// Newton decrement λ = sqrt(gᵀH⁻¹g) at the last iterate.
     pub final_decrement: f64,
     pub converged: bool,
+    /// Contact points pushed out of the ground, and the contact rounds (Newton solves) taken.
+    pub contacts: usize,
+    pub contact_rounds: usize,
     /// Seconds spent assembling gradients and Hessians, and in sparse Cholesky (factor + solve).
     pub assembly_s: f64,
     pub linear_solve_s: f64,
@@ -145,8 +149,27 @@ pub struct FullSpaceSim {
     drives: Vec<Drive>,
     /// The springs of the step being solved (empty when no drive is active).
     springs: Springs,
+    /// Modal actuation, tet by tet, with its constant Gauss–Newton Hessian.
+    active: Option<(TetActive, BlockMatrix)>,
+    /// Ground contact (penalty springs toward the projection targets, see [`FullSpaceSim::set_contact`]).
+    contact: Option<FullContact>,
     pub time: f64,
 }
+
+/// The full-space contact: the contact vertices' free indices and their penalty stiffness.
+struct FullContact {
+    contact: super::contact::Contact,
+    free: Vec<usize>,
+    /// Per contact vertex: 10⁴ × (m/h² + its stiffness diagonal at rest).
+    stiffness: Vec<f64>,
+    /// Axis of the normal when only the normal is constrained (frictionless).
+    normal_axis: Option<usize>,
+    /// Targets that move less than this (10⁻⁷ × the mesh's extent) have settled.
+    settle: f64,
+}
+
+/// Contact rounds per step at most (each a warm-started Newton solve).
+const CONTACT_ROUNDS: usize = 12;
 
 /// The rig of a complementary-dynamics run: J, the constraint C = D M J (as an orthonormal
 /// basis of its range), the animation that drives it and the current rig coordinates.
@@ -242,9 +265,197 @@ impl FullSpaceSim {
             rest,
             drives: Vec::new(),
             springs: Springs::default(),
+            active: None,
+            contact: None,
             rig: None,
             time: 0.0,
         })
+    }
+
+    /// Modal actuation: the active energy of [`crate::sim::active`] evaluated tet by tet (the
+    /// reference for the reduced integrator's). Not with a rig.
+    pub fn set_actuation(
+        &mut self,
+        mesh: &TetMesh,
+        actuation: &crate::actuation::Actuation,
+    ) -> Result<()> {
+        if self.rig.is_some() {
+            return Err(Error::param(
+                "actuation",
+                "a body is either rigged or actuated, not both",
+            ));
+        }
+        let geom = ElementGeometry::new(mesh)?;
+        let active = TetActive::new(mesh, &geom, actuation)?;
+        let hessian = self.pattern.gather_matrix(&active.element_hessians());
+        self.active = Some((active, hessian));
+        Ok(())
+    }
+
+    /// Ground contact with the reduced integrator's rule ([`crate::sim::contact`]), enforced by
+    /// penalty springs: each step solves without contact, takes as tentative positions the
+    /// Newton step from the solution with the contact springs removed (its linearized
+    /// unconstrained motion), gives every contact point below the plane its target (on the
+    /// plane, its slide shortened by μ × depth or stuck) and solves again with stiff springs
+    /// (10⁴ × the vertex's own inertia and stiffness) toward the targets, until the targets
+    /// settle. Frictionless contact constrains the normal only and needs an axis-aligned normal.
+    pub fn set_contact(&mut self, mesh: &TetMesh, contact: super::contact::Contact) -> Result<()> {
+        if self.rig.is_some() {
+            return Err(Error::param(
+                "contact",
+                "contact with a rig is not supported",
+            ));
+        }
+        contact.validate(mesh)?;
+        let normal_axis = if contact.friction == 0.0 {
+            let n = contact.plane.normal;
+            let axis = (0..3).find(|&d| n[d].abs() == 1.0).ok_or_else(|| {
+                Error::param(
+                    "contact.normal",
+                    "frictionless full-space contact needs an axis-aligned normal",
+                )
+            })?;
+            Some(axis)
+        } else {
+            None
+        };
+        let dofs = &self.pattern.dofs;
+        let h = self.config.dt;
+        let geom = ElementGeometry::new(mesh)?;
+        let lame = self.model.lame.clone();
+        let k = stiffness_matrix(mesh, Arc::new(geom), lame, &self.pattern).diagonal();
+        let mut free = Vec::with_capacity(contact.vertices.len());
+        let mut stiffness = Vec::with_capacity(contact.vertices.len());
+        for &v in &contact.vertices {
+            let f = dofs.free_index[v];
+            if f == u32::MAX {
+                return Err(Error::param(
+                    "contact.points",
+                    format!("vertex {v} is pinned"),
+                ));
+            }
+            let f = f as usize;
+            let kmax = (0..3).map(|d| k[3 * f + d]).fold(0.0f64, f64::max);
+            free.push(f);
+            stiffness.push(1e4 * (self.vertex_mass[v] / (h * h) + kmax));
+        }
+        let extent = mesh.diameter();
+        self.contact = Some(FullContact {
+            contact,
+            free,
+            stiffness,
+            normal_axis,
+            settle: 1e-7 * extent,
+        });
+        Ok(())
+    }
+
+    /// The contact springs for tentative free positions `y_t` from the step's start `xn`, added
+    /// to `springs`; returns how many points are below the plane.
+    fn contact_springs(&self, y_t: &[f64], xn: &[f64], springs: &mut Springs) -> usize {
+        let Some(fc) = &self.contact else { return 0 };
+        let plane = fc.contact.plane;
+        let n = nalgebra::Vector3::from(plane.normal);
+        let mu = fc.contact.friction;
+        let mut active = 0;
+        for (c, &f) in fc.free.iter().enumerate() {
+            let p = nalgebra::Vector3::new(y_t[3 * f], y_t[3 * f + 1], y_t[3 * f + 2]);
+            let depth = -plane.distance(p.into());
+            if depth <= 0.0 {
+                continue;
+            }
+            active += 1;
+            let p0 = nalgebra::Vector3::new(xn[3 * f], xn[3 * f + 1], xn[3 * f + 2]);
+            let d = p - p0;
+            let slide = d - n * n.dot(&d);
+            let len = slide.norm();
+            let keep = if len <= mu * depth {
+                0.0
+            } else {
+                1.0 - mu * depth / len
+            };
+            let target = p + n * depth + (keep - 1.0) * slide;
+            match fc.normal_axis {
+                Some(a) => {
+                    springs.dofs.push(3 * f + a);
+                    springs.target.push(target[a]);
+                    springs.stiffness.push(fc.stiffness[c]);
+                }
+                None => {
+                    for a in 0..3 {
+                        springs.dofs.push(3 * f + a);
+                        springs.target.push(target[a]);
+                        springs.stiffness.push(fc.stiffness[c]);
+                    }
+                }
+            }
+        }
+        active
+    }
+
+    /// Solves the step's contact rounds from the unconstrained solution `y`.
+    fn solve_contact(
+        &mut self,
+        y: &mut Vec<f64>,
+        x_tilde: &[f64],
+        xn: &[f64],
+        stats: &mut StepStats,
+    ) -> Result<()> {
+        let drive_springs = self.springs.clone();
+        let settle = self.contact.as_ref().map_or(0.0, |c| c.settle);
+        let mut y_t = y.clone();
+        let mut last: Option<Springs> = None;
+        for _ in 0..CONTACT_ROUNDS {
+            let mut springs = drive_springs.clone();
+            stats.contacts = self.contact_springs(&y_t, xn, &mut springs);
+            if stats.contacts == 0 && last.is_none() {
+                return Ok(());
+            }
+            let settled = last.as_ref().is_some_and(|l| {
+                l.dofs == springs.dofs
+                    && l.target
+                        .iter()
+                        .zip(&springs.target)
+                        .all(|(a, b)| (a - b).abs() <= settle)
+            });
+            if settled {
+                break;
+            }
+            self.springs = springs.clone();
+            let s = self.minimize(y, Some((x_tilde, xn)))?;
+            stats.newton_iters += s.newton_iters;
+            stats.converged &= s.converged;
+            stats.contact_rounds += 1;
+            last = Some(springs);
+            // The tentative motion: one Newton step from the solution without the contact.
+            self.springs = drive_springs.clone();
+            y_t.clone_from(y);
+            let cap = std::mem::replace(&mut self.config.max_newton_iters, 1);
+            let r = self.minimize(&mut y_t, Some((x_tilde, xn)));
+            self.config.max_newton_iters = cap;
+            r?;
+        }
+        self.springs = drive_springs;
+        Ok(())
+    }
+
+    /// Replaces the actuation signal.
+    pub fn set_signal(&mut self, signal: crate::actuation::Signal) -> Result<()> {
+        let Some((active, _)) = &mut self.active else {
+            return Err(Error::param(
+                "actuation.signal",
+                "the simulation is not actuated",
+            ));
+        };
+        if signal.num_modes() != active.activation().len() {
+            return Err(Error::param(
+                "actuation.signal",
+                "one signal per actuated mode",
+            ));
+        }
+        signal.validate("actuation.signal")?;
+        active.set_signal(signal);
+        Ok(())
     }
 
     /// Drives vertex sets by prescribed displacements ([`Drive`]); a driven vertex must be free.
@@ -379,7 +590,11 @@ impl FullSpaceSim {
             .zip(self.x.iter().zip(&self.rest))
             .map(|(f, (x, r))| f * (x - r))
             .sum();
-        Ok(kinetic + self.model.energy(&self.x)? - work)
+        let active = match &self.active {
+            Some((a, _)) => a.energy(&self.x)?,
+            None => 0.0,
+        };
+        Ok(kinetic + self.model.energy(&self.x)? + active - work)
     }
 
     /// Displacement u = x − X (flat 3n).
@@ -400,6 +615,9 @@ impl FullSpaceSim {
             self.initial = Some(self.state());
         }
         let h = self.config.dt;
+        if let Some((active, _)) = &mut self.active {
+            active.set_time(self.time + h);
+        }
         self.springs = Springs::at(
             &self.drives,
             &self.pattern.dofs.free_index,
@@ -431,7 +649,10 @@ impl FullSpaceSim {
             }
             None => (x_tilde.clone(), None),
         };
-        let stats = self.minimize(&mut y, Some((&x_tilde, &xn)))?;
+        let mut stats = self.minimize(&mut y, Some((&x_tilde, &xn)))?;
+        if self.contact.is_some() {
+            self.solve_contact(&mut y, &x_tilde, &xn, &mut stats)?;
+        }
         if let (Some(rig), Some(pn)) = (&mut self.rig, p_next) {
             rig.p = pn;
         }
@@ -529,8 +750,11 @@ impl FullSpaceSim {
         full: &mut [f64],
     ) -> Result<(f64, f64)> {
         self.pattern.dofs.scatter_into(y, full);
+        let mut elastic = self.model.energy(full)?;
+        if let Some((active, _)) = &self.active {
+            elastic += active.energy(full)?;
+        }
         let f = &self.load;
-        let elastic = self.model.energy(full)?;
         let work = dot(f, y);
         let springs = self.springs.energy(y);
         let mut phi = elastic - work + springs;
@@ -568,7 +792,10 @@ impl FullSpaceSim {
             stats.newton_iters = iter + 1;
             // Gradient and projected Hessian of Φ on the free DOFs.
             self.pattern.dofs.scatter_into(y, &mut full);
-            let (_, grads) = self.model.element_gradients(&full)?;
+            let (_, mut grads) = self.model.element_gradients(&full)?;
+            if let Some((active, _)) = &mut self.active {
+                active.add_element_gradients(&full, &mut grads)?;
+            }
             let mut g = self.pattern.assemble_vector(&grads);
             // |terms| summed into g: the scale of its roundoff error.
             let abs_grads: Vec<_> = grads.iter().map(|e| e.abs()).collect();
@@ -738,6 +965,9 @@ impl FullSpaceSim {
             if let Some(d) = &self.damping {
                 self.hessian.add_scaled(1.0 / h, d);
             }
+        }
+        if let Some((_, k)) = &self.active {
+            self.hessian.add_scaled(1.0, k);
         }
         if !self.springs.is_empty() {
             let diag = self

@@ -23,12 +23,14 @@ use rayon::prelude::*;
 /// (balanced work; fixed by r alone, so results do not depend on the thread count).
 pub const BLOCK: usize = 64;
 
+#[derive(Clone)]
 pub struct GradientMap {
     /// Cluster range of each block.
     pub ranges: Vec<(usize, usize)>,
     pub blocks: Blocks,
 }
 
+#[derive(Clone)]
 pub enum Blocks {
     /// Per block of clusters, S_b (9r_b × k).
     Dense { blocks: Vec<Mat<f64>> },

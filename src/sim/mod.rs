@@ -1,7 +1,9 @@
 //! Time integrators. `full` is the full-space reference every reduced result is checked against.
 //! Both take the same per-step inputs ([`StepInput`]) and expose their state for save/restore.
 
+pub mod active;
 pub mod anderson;
+pub mod contact;
 pub mod drive;
 pub mod full;
 pub mod gradient_map;

@@ -32,9 +32,12 @@
 //! inertial coupling vanishes.
 
 use super::SimConfig;
+use super::active::ActiveMaps;
 use super::anderson::Anderson;
+use super::contact::{Contact, ReducedContact};
 use super::gradient_map::{GradientMap, to_columns};
 use super::input::{StepInput, check_vector};
+use crate::actuation::{Actuation, Signal};
 use crate::cubature::Clusters;
 use crate::error::{Error, Result};
 use crate::fem::operators::{arap_laplacian, vertex_mass_operator};
@@ -79,6 +82,8 @@ pub struct ReducedStepStats {
     /// ‖G(w) − w‖_M / ‖w_{n+1} − w_n‖_M at the last iteration: the fixed-point residual
     /// relative to the step's own change of the displacement (mass norm).
     pub relative_change: f64,
+    /// Contact points below the ground at the last iteration (before their projection).
+    pub contacts: usize,
 }
 
 /// Seconds spent building each precomputed piece.
@@ -92,6 +97,7 @@ pub struct ReducedPrecompute {
     pub factorization_s: f64,
 }
 
+#[derive(Clone)]
 pub struct ReducedSim {
     pub config: SimConfig,
     basis: Arc<dyn Subspace>,
@@ -118,8 +124,14 @@ pub struct ReducedSim {
     w_dot: Vec<f64>,
     rotations: Vec<Matrix3<f64>>,
     rig: Option<RigCoupling>,
+    /// Modal actuation: the active energy's maps and the signal driving it.
+    active: Option<ActiveState>,
+    contact: Option<ReducedContact>,
     pub time: f64,
     pub precompute: ReducedPrecompute,
+    /// Split a step's cluster work over the thread pool (off: one thread per simulation, for
+    /// many simulations run side by side).
+    parallel: bool,
     /// The state before the first step, for [`ReducedSim::reset`].
     initial: Option<ReducedState>,
 }
@@ -137,9 +149,25 @@ pub struct ReducedState {
     pub rotations: Vec<[f64; 9]>,
     /// Rig coordinates p_n and ṗ_n, when rigged.
     pub rig: Option<(Vec<f64>, Vec<f64>)>,
+    /// The active clusters' rotations (column-major), when actuated.
+    #[serde(default)]
+    pub active_rotations: Vec<[f64; 9]>,
+}
+
+/// Modal actuation in the step (see [`crate::sim::active`]).
+#[derive(Clone)]
+struct ActiveState {
+    maps: ActiveMaps,
+    signal: Signal,
+    /// 2 Σ_d P_{d,0}ᵀ vec(I): the constant part of the active gradient (modal coordinates).
+    constant: Vec<f64>,
+    /// 2 Σ_d P_d(a)ᵀ vec(R_d) for the current rotations.
+    load: Vec<f64>,
+    activation: Vec<f64>,
 }
 
 /// The rig's couplings and state (see the module notes).
+#[derive(Clone)]
 struct RigCoupling {
     jacobian: SkinningBasis,
     /// TᵀBᵀMJ and TᵀBᵀLJ (k' × 12b, modal rows); JᵀMJ and JᵀLJ (12b × 12b) for energies.
@@ -160,6 +188,7 @@ struct RigCoupling {
 /// Modal coordinates z = T w (see the module notes). For a skinning basis T (4m × m') acts on
 /// each of z's three columns (z is 4m × 3 row-major) and w is stored by columns (m' × 3
 /// column-major), the layout the skinning kernels read; otherwise T is k × k' and w a vector.
+#[derive(Clone)]
 struct Modal {
     t: Mat<f64>,
     /// 1/d_i, d = diag(TᵀAT) > 0.
@@ -238,6 +267,7 @@ impl ReducedSim {
         loads: Option<&[f64]>,
         pinned: Option<&[bool]>,
         rig: Option<&Rig>,
+        actuation: Option<&Actuation>,
         config: SimConfig,
     ) -> Result<Self> {
         config.validate()?;
@@ -273,8 +303,23 @@ impl ReducedSim {
         if let Some(p) = pinned {
             check_pins(basis.as_ref(), p)?;
         }
+        if let Some(a) = actuation {
+            a.validate(n, nt)?;
+            if rig.is_some() {
+                return Err(Error::param(
+                    "actuation",
+                    "a body is either rigged or actuated, not both",
+                ));
+            }
+        }
         let geom = Arc::new(ElementGeometry::new(mesh)?);
         let mu: Vec<f64> = lame.iter().map(|l| l.mu).collect();
+        // The active energy's quadratic part Σ γV‖∇u‖² joins the ARAP Laplacian: the global
+        // matrix stays one constant matrix.
+        let laplacian_weight: Vec<f64> = match actuation {
+            Some(a) => mu.iter().zip(&a.stiffness).map(|(m, g)| m + g).collect(),
+            None => mu.clone(),
+        };
 
         let t0 = Instant::now();
         let stiffness_volume: Vec<f64> = (0..nt).map(|t| geom.volume[t] * mu[t]).collect();
@@ -290,7 +335,7 @@ impl ReducedSim {
         let t1 = Instant::now();
         let mass_op = vertex_mass_operator(mesh, &geom, density, config.mass);
         let mass_r = basis.project_vertex_operator(mass_op.as_ref());
-        let laplacian = arap_laplacian(mesh, &geom, &mu);
+        let laplacian = arap_laplacian(mesh, &geom, &laplacian_weight);
         let laplacian_r = basis.project_vertex_operator(laplacian.as_ref());
         let couplings = rig_jacobian.as_ref().map(|j| {
             (
@@ -356,6 +401,29 @@ impl ReducedSim {
             }
             _ => None,
         };
+        let active = match actuation {
+            Some(a) => {
+                let weight: Vec<f64> = (0..nt).map(|t| a.stiffness[t] * geom.volume[t]).collect();
+                let maps = ActiveMaps::new(
+                    mesh,
+                    &geom,
+                    basis.as_ref(),
+                    &a.modes,
+                    &weight,
+                    &a.clusters,
+                    modal.dim(),
+                    &|row_z: &[f64], row_w: &mut [f64]| modal.project(row_z, row_w),
+                )?;
+                Some(ActiveState {
+                    constant: maps.constant_gradient(),
+                    load: vec![0.0; modal.dim()],
+                    activation: vec![0.0; maps.num_modes()],
+                    maps,
+                    signal: a.signal.clone(),
+                })
+            }
+            None => None,
+        };
         let cluster_weight = avg.totals.clone();
         let scratch = map
             .ranges
@@ -390,6 +458,9 @@ impl ReducedSim {
             modal,
             rotations: vec![Matrix3::identity(); r],
             rig,
+            active,
+            contact: None,
+            parallel: true,
             time: 0.0,
             initial: None,
             precompute: ReducedPrecompute {
@@ -464,7 +535,10 @@ impl ReducedSim {
         // Run the whole step on a pool worker: the per-iteration parallel loops then split work
         // by stealing (the other worker joins if it is awake, else this one finishes alone)
         // instead of handing each iteration from an outside thread to the pool and waiting.
-        if rayon::current_num_threads() > 1 && rayon::current_thread_index().is_none() {
+        if self.parallel
+            && rayon::current_num_threads() > 1
+            && rayon::current_thread_index().is_none()
+        {
             rayon::scope(|_| self.step_on_worker(input.rig, extra.as_deref()))
         } else {
             self.step_on_worker(input.rig, extra.as_deref())
@@ -511,6 +585,13 @@ impl ReducedSim {
             rig_gradients(&rig.map, &pn, &mut rig.offsets);
             p_next = Some(pn);
         }
+        if let Some(act) = &mut self.active {
+            // The target of the step's end, Y(a(t_{n+1})); the warm-start rotations' load.
+            act.signal.eval_into(self.time + h, &mut act.activation);
+            act.maps.set_activation(&act.activation)?;
+            act.maps.rotation_load(&mut act.load);
+            rhs.iter_mut().zip(&act.constant).for_each(|(b, c)| *b -= c);
+        }
         let mut w_b = rhs;
         self.modal.solve_in_place(&mut w_b);
 
@@ -531,10 +612,14 @@ impl ReducedSim {
         // iterate g = G(x) = global(local(x)) with Anderson extrapolation, safeguarded: an
         // extrapolated iterate whose fixed-point residual grew is replaced by the last plain
         // iterate. In modal coordinates the Euclidean norm is the mass norm.
+        if let Some(c) = &mut self.contact {
+            c.begin_step(&self.w);
+        }
         let mut x = vec![0.0; kw];
-        self.global_step(&w_b, &mut x);
+        let contacts = self.global_step(&w_b, &mut x)?;
         let mut stats = ReducedStepStats {
             iterations: 1,
+            contacts,
             ..Default::default()
         };
         let mut w = x.clone();
@@ -544,7 +629,7 @@ impl ReducedSim {
         let mut extrapolated = false;
         for it in 2..=self.config.max_newton_iters {
             self.local_step(&x)?;
-            self.global_step(&w_b, &mut g);
+            stats.contacts = self.global_step(&w_b, &mut g)?;
             if g.iter().any(|v| !v.is_finite()) {
                 return Err(Error::Solver(format!(
                     "reduced step at t = {:.6} produced a non-finite state",
@@ -608,6 +693,17 @@ impl ReducedSim {
                 .map(|r| std::array::from_fn(|i| r.as_slice()[i]))
                 .collect(),
             rig: self.rig.as_ref().map(|r| (r.p.clone(), r.p_dot.clone())),
+            active_rotations: self
+                .active
+                .as_ref()
+                .map(|a| {
+                    a.maps
+                        .rotations()
+                        .iter()
+                        .map(|r| std::array::from_fn(|i| r.as_slice()[i]))
+                        .collect()
+                })
+                .unwrap_or_default(),
         }
     }
 
@@ -643,6 +739,26 @@ impl ReducedSim {
                     "rig coordinates are given exactly when the simulation has a rig",
                 ));
             }
+        }
+        let active_clusters = self.active.as_ref().map_or(0, |a| a.maps.num_clusters());
+        if state.active_rotations.len() != active_clusters {
+            return Err(Error::param(
+                "state.active_rotations",
+                format!(
+                    "expected {active_clusters} active clusters' rotations, got {}",
+                    state.active_rotations.len()
+                ),
+            ));
+        }
+        let flat: Vec<f64> = state.active_rotations.iter().flatten().copied().collect();
+        check_vector("state.active_rotations", &flat, 9 * active_clusters)?;
+        if let Some(act) = &mut self.active {
+            let rots: Vec<Matrix3<f64>> = state
+                .active_rotations
+                .iter()
+                .map(|s| Matrix3::from_column_slice(s))
+                .collect();
+            act.maps.set_rotations(&rots);
         }
         self.time = state.time;
         self.w.clone_from(&state.modal);
@@ -687,19 +803,36 @@ impl ReducedSim {
         }
     }
 
-    /// w = w_b + D⁻¹ Σ_b partial_b (the partials of the current rotations).
-    fn global_step(&self, w_b: &[f64], w: &mut [f64]) {
+    /// w = w_b + D⁻¹ Σ_b partial_b (the partials of the current rotations), then projected
+    /// out of the ground; returns the number of contact points it had to move.
+    fn global_step(&mut self, w_b: &[f64], w: &mut [f64]) -> Result<usize> {
         w.fill(0.0);
         for sc in &self.scratch {
             w.iter_mut().zip(&sc.partial).for_each(|(a, b)| *a += b);
         }
+        if let Some(act) = &self.active {
+            w.iter_mut().zip(&act.load).for_each(|(a, b)| *a += b);
+        }
         self.modal.solve_in_place(w);
         w.iter_mut().zip(w_b).for_each(|(a, b)| *a += b);
+        match &mut self.contact {
+            Some(c) => c.project(w),
+            None => Ok(0),
+        }
     }
 
     /// Per block of clusters (in parallel when there are several): R_c = polar(I + S_c T w),
-    /// then the block's partial of the global right-hand side.
+    /// then the block's partial of the global right-hand side; then the active clusters'.
     fn local_step(&mut self, w: &[f64]) -> Result<()> {
+        self.passive_local_step(w)?;
+        if let Some(act) = &mut self.active {
+            act.maps.fit_rotations(w)?;
+            act.maps.rotation_load(&mut act.load);
+        }
+        Ok(())
+    }
+
+    fn passive_local_step(&mut self, w: &[f64]) -> Result<()> {
         let (map, weights) = (&self.map, &self.cluster_weight);
         let offsets = self.rig.as_ref().map(|r| r.offsets.as_slice());
         let work = |(b, (sc, rots)): (usize, (&mut BlockScratch, &mut [Matrix3<f64>]))| {
@@ -732,7 +865,7 @@ impl ReducedSim {
         }
         // Parallel only with blocks to share and threads to share them (a one-thread pool would
         // only add a hand-off per iteration); the result is the same either way.
-        if self.scratch.len() > 1 && rayon::current_num_threads() > 1 {
+        if self.parallel && self.scratch.len() > 1 && rayon::current_num_threads() > 1 {
             self.scratch
                 .par_iter_mut()
                 .zip(chunks)
@@ -816,6 +949,10 @@ impl ReducedSim {
             })?;
             rot_part += 2.0 * self.cluster_weight[c] * (f.trace() - svd.sigma.sum());
         }
+        if let Some(act) = &self.active {
+            // The Laplacian's quadratic already holds the active ½wᵀL_γw.
+            rot_part += act.maps.energy_without_quadratic(&self.w)?;
+        }
         Ok(quad + rot_part)
     }
 
@@ -829,6 +966,80 @@ impl ReducedSim {
                 + 0.5 * dot(&rig.p_dot, &mul_vec(&rig.rig_mass, &rig.p_dot));
         }
         Ok(kinetic + self.elastic_energy()? - dot(&self.f_w, &self.w))
+    }
+
+    /// Whether a step splits its cluster work over the thread pool (default on). Results are
+    /// bit-identical either way; off suits many simulations run in parallel, one per thread.
+    pub fn set_parallel(&mut self, parallel: bool) {
+        self.parallel = parallel;
+    }
+
+    /// Ground contact: every global step projects the contact points out of the ground with
+    /// friction (see [`crate::sim::contact`]). Not with a rig.
+    pub fn set_contact(&mut self, contact: Contact) -> Result<()> {
+        if self.rig.is_some() {
+            return Err(Error::param(
+                "contact",
+                "contact with a rig is not supported",
+            ));
+        }
+        let n = self.rest.len() / 3;
+        if let Some(v) = contact.vertices.iter().find(|&&v| v >= n) {
+            return Err(Error::param(
+                "contact.points",
+                format!("vertex {v} does not exist (the mesh has {n})"),
+            ));
+        }
+        let (k, kw) = (self.z.len(), self.modal.dim());
+        let np = contact.vertices.len();
+        let mut rows = Mat::<f64>::zeros(3 * np, kw);
+        let mut b = vec![0.0; 3 * k];
+        let mut row_w = vec![0.0; kw];
+        let mut rest = Vec::with_capacity(3 * np);
+        for (c, &v) in contact.vertices.iter().enumerate() {
+            self.basis.vertex_rows(v, &mut b);
+            for d in 0..3 {
+                self.modal.project(&b[d * k..(d + 1) * k], &mut row_w);
+                rows.row_mut(3 * c + d)
+                    .iter_mut()
+                    .zip(&row_w)
+                    .for_each(|(a, x)| *a = *x);
+                rest.push(self.rest[3 * v + d]);
+            }
+        }
+        let inv_d: Vec<f64> = (0..kw)
+            .map(|i| self.modal.inv_d[i % self.modal.inv_d.len()])
+            .collect();
+        self.contact = Some(ReducedContact::new(contact, rows, rest, inv_d));
+        Ok(())
+    }
+
+    /// Replaces the actuation signal (same number of modes); the next step follows it.
+    pub fn set_signal(&mut self, signal: Signal) -> Result<()> {
+        let Some(act) = &mut self.active else {
+            return Err(Error::param(
+                "actuation.signal",
+                "the simulation is not actuated",
+            ));
+        };
+        if signal.num_modes() != act.activation.len() {
+            return Err(Error::param(
+                "actuation.signal",
+                format!(
+                    "{} signals for {} actuated modes",
+                    signal.num_modes(),
+                    act.activation.len()
+                ),
+            ));
+        }
+        signal.validate("actuation.signal")?;
+        act.signal = signal;
+        Ok(())
+    }
+
+    /// The activation a of the last step (empty when not actuated).
+    pub fn activation(&self) -> &[f64] {
+        self.active.as_ref().map_or(&[], |a| &a.activation)
     }
 
     /// ‖v‖²_{M_r} style reduced mass (for error norms on reduced quantities).
