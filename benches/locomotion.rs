@@ -51,12 +51,27 @@ fn com(x: &[f64], m: &[f64]) -> [f64; 3] {
     c
 }
 
-/// The travelling wave on a coarse quadruped (`cells`), 100 steps: full space against reduced
-/// runs at several sizes — forward travel and the largest horizontal gap of the paths.
+/// A gait searched on a coarse quadruped (`cells`; 20 generations in the scene's reduced
+/// model), then 100 steps of it in full space against reduced runs at several sizes — forward
+/// travel and the largest horizontal gap of the paths. (A tumbling gait, like the scene's
+/// default travelling wave, is chaotic: its paths part whatever the model.)
 fn reference_check(scene: &Scene, cells: [usize; 3]) {
     let mut coarse = scene.clone();
     coarse.spec.mesh.box_.as_mut().expect("a box scene").cells = cells;
     coarse.spec.solve.steps = 100;
+    coarse.spec.gait.as_mut().unwrap().steps = Some(100);
+    let sw = scene_walker(&coarse).unwrap();
+    let opts = OptimizeOptions {
+        generations: 20,
+        population: 16,
+        seed: 1,
+        sigma: 0.25,
+    };
+    let gait = optimize(&sw.walker, &sw.space, &opts, |_, _| Ok(()))
+        .unwrap()
+        .best_signal;
+    coarse.spec.actuation.as_mut().unwrap().signals = gait.modes.clone();
+    coarse.spec.actuation.as_mut().unwrap().gait = None;
     let body = prepare(&coarse).unwrap();
     let m = body.dof_mass().unwrap();
     let steps = 100;
@@ -87,11 +102,46 @@ fn reference_check(scene: &Scene, cells: [usize; 3]) {
     );
     let fwd = |c: &[f64; 3]| c[0] - c0[0];
     println!(
-        "against full space ({} tets, travelling wave, {steps} steps): full space {:+.4} m forward, \
+        "against full space ({} tets, a searched gait, {steps} steps): full space {:+.4} m forward, \
          {full_ms:.0} ms/step, {unconverged} unconverged",
         body.mesh.num_tets(),
         fwd(path_full.last().unwrap())
     );
+    // The reduced integrator with every DOF a column and every tet a cluster: what remains of
+    // the gap is the two solvers' contact, not the subspace.
+    {
+        let n = body.mesh.num_vertices();
+        let basis = std::sync::Arc::new(romflex::subspace::DenseBasis {
+            columns: faer::Mat::<f64>::identity(3 * n, 3 * n),
+        });
+        let config = romflex::sim::SimConfig {
+            newton_tol: 1e-6,
+            max_newton_iters: 300,
+            ..coarse.spec.sim_config()
+        };
+        let mut sim = body
+            .reduced_sim(
+                basis,
+                &romflex::cubature::Clusters::per_tet(body.mesh.num_tets()),
+                config,
+            )
+            .unwrap();
+        let t = Instant::now();
+        let (mut gap, mut last, mut unconv) = (0.0f64, c0, 0);
+        for c in &path_full {
+            unconv += usize::from(!sim.step().unwrap().converged);
+            last = com(&sim.positions(), &m);
+            gap = gap.max(((last[0] - c[0]).powi(2) + (last[1] - c[1]).powi(2)).sqrt());
+        }
+        println!(
+            "  reduced, full basis, per-tet clusters: {:+.4} m forward ({:+.1} % of full space), \
+             paths at most {:.4} m apart, {:.1} ms/step, {unconv} unconverged",
+            fwd(&last),
+            100.0 * (fwd(&last) / fwd(path_full.last().unwrap()) - 1.0),
+            gap,
+            1e3 * t.elapsed().as_secs_f64() / steps as f64
+        );
+    }
     for (modes, clusters) in [(8, 30), (16, 100), (32, 300)] {
         let mut s = coarse.clone();
         let sub = s.spec.subspace.as_mut().unwrap();
@@ -151,10 +201,12 @@ fn main() {
         s
     };
     let (passive, it_p) = ms_per_step(&variant(false, false), 500);
+    let (resting, it_r) = ms_per_step(&variant(false, true), 500);
     let (active, it_a) = ms_per_step(&variant(true, false), 500);
     let (walking, it_w) = ms_per_step(&variant(true, true), 500);
     println!("ms/step (median of 500, one thread; mean local-global iterations):");
     println!("  passive, no floor        {passive:.3} ms  ({it_p:.1} it)");
+    println!("  passive on the floor     {resting:.3} ms  ({it_r:.1} it)");
     println!("  actuated, no floor       {active:.3} ms  ({it_a:.1} it)");
     println!("  actuated on the floor    {walking:.3} ms  ({it_w:.1} it)");
 

@@ -1,6 +1,12 @@
-//! Modal actuation and ground contact in the reduced integrator: zero activation is the passive
-//! step exactly, a dropped body comes to rest on the floor without gaining energy, and a block
-//! sliding with friction stops where Coulomb's μg deceleration says.
+//! Modal actuation, ground contact and gaits (issue 16), in the reduced integrator and the
+//! full-space reference: zero activation is the passive step exactly; with the full basis the
+//! actuated reduced step is the full-space step; a dropped body comes to rest on the floor
+//! without gaining energy and a block sliding with friction stops where Coulomb's μg
+//! deceleration says (both integrators); without friction the muscles cannot move the centre of
+//! mass; the reduced walk follows the full-space one; gaits and searches are bit-identical on 1
+//! and 2 threads; 10,000 steps stay stable; the shipped gaits walk; bad input is named.
+
+mod common;
 
 use romflex::actuation::{Actuation, Signal, Sinusoid, actuation_modes};
 use romflex::body::Body;
@@ -628,6 +634,40 @@ fn walking_is_stable_over_ten_thousand_steps() {
         assert!(
             peak_late < 1.5 * peak_early,
             "dt {dt}: motion grew: Σv² {peak_late:.3e} late against {peak_early:.3e} early"
+        );
+    }
+}
+
+/// The shipped scenes replay their searched gaits: the quadruped walks at least two body
+/// lengths in 5 s without turning more than 37° (measured 4.4 and 28°), the octopus crawls.
+#[test]
+fn the_shipped_gaits_walk() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let scene = romflex::scene::Scene::load(&root.join("data/locomotion_quadruped.toml")).unwrap();
+    let sw = romflex::gait::scene::scene_walker(&scene).unwrap();
+    let r = sw.walker.rollout(&sw.signal).unwrap();
+    let lengths = r.displacement / sw.body_length;
+    assert!(
+        lengths >= 2.0,
+        "the quadruped walked {lengths} body lengths"
+    );
+    assert!(
+        r.alignment >= 0.8,
+        "the quadruped turned: alignment {}",
+        r.alignment
+    );
+    if common::shared_data("meshes/octopus_1k.mesh").is_some() {
+        let scene =
+            romflex::scene::Scene::load(&root.join("data/locomotion_octopus.toml")).unwrap();
+        let sw = romflex::gait::scene::scene_walker(&scene).unwrap();
+        let r = sw.walker.rollout(&sw.signal).unwrap();
+        let lengths = r.displacement / sw.body_length;
+        // Measured 0.41 body lengths, alignment 0.62.
+        assert!(lengths >= 0.2, "the octopus crawled {lengths} body lengths");
+        assert!(
+            r.alignment >= 0.4,
+            "the octopus turned: alignment {}",
+            r.alignment
         );
     }
 }
