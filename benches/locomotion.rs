@@ -5,9 +5,10 @@
 //! rollouts × 500 steps on 1 and on 2 threads (parallel efficiency), and a gait search.
 //! Reference (Python, 2D horse, 1,848 vertices, m = 6, 5 clusters, 30 contact points): 2.1 ms
 //! per step, 17.9 s per 16-rollout generation. Run: `cargo bench --bench locomotion`
-//! (`-- --generations G` for the search, default 40; `-- --reference` adds the full-space
-//! check: the scene's travelling wave on a coarse copy, reduced at several sizes against the
-//! full-space reference with the same active energy and contact rule).
+//! (`-- --generations G` for the search, default 40; `-- --slab` times the 2D-like planar slab
+//! instead; `-- --reference` runs the full-space check instead: a gait searched on a coarse
+//! copy, reduced at several sizes against the full-space reference with the same active
+//! energy and contact rule).
 
 use romflex::gait::scene::scene_walker;
 use romflex::gait::{OptimizeOptions, optimize};
@@ -37,6 +38,54 @@ fn ms_per_step(scene: &Scene, steps: usize) -> (f64, f64) {
         times.push(t.elapsed().as_secs_f64());
     }
     (1e3 * median(times), iters as f64 / steps as f64)
+}
+
+/// One CMA-ES generation of 16 rollouts on 1 and on 2 threads (medians of 3).
+fn generation_timing(sw: &romflex::gait::scene::SceneWalker) {
+    let generation = |threads: usize| {
+        let opts = OptimizeOptions {
+            generations: 1,
+            population: 16,
+            seed: 1,
+            sigma: 0.25,
+        };
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap()
+            .install(|| {
+                let t = Instant::now();
+                optimize(&sw.walker, &sw.space, &opts, |_, _| Ok(())).unwrap();
+                t.elapsed().as_secs_f64()
+            })
+    };
+    // Warm both pools' simulations first (the walker keeps one per thread).
+    generation(2);
+    let one: Vec<f64> = (0..3).map(|_| generation(1)).collect();
+    let two: Vec<f64> = (0..3).map(|_| generation(2)).collect();
+    let (one, two) = (median(one), median(two));
+    println!(
+        "one generation (16 rollouts × {} steps): {one:.2} s on 1 thread, {two:.2} s on 2 \
+         (speed-up {:.2}, parallel efficiency {:.0} %)",
+        sw.walker.steps,
+        one / two,
+        50.0 * one / two
+    );
+}
+
+/// The 2D-like slab (data/locomotion_slab.toml), sized like the reference's 2D horse.
+fn slab() {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("data/locomotion_slab.toml");
+    let scene = Scene::load(&path).unwrap();
+    let body = prepare(&scene).unwrap();
+    let (ms, it) = ms_per_step(&scene, 500);
+    println!(
+        "planar slab ({} vertices, {} tets, 6 skinning modes, 5 clusters, 30 contact points): \
+         {ms:.3} ms/step ({it:.1} it)",
+        body.mesh.num_vertices(),
+        body.mesh.num_tets()
+    );
+    generation_timing(&scene_walker(&scene).unwrap());
 }
 
 /// Centre of mass of flat positions x with lumped DOF masses m.
@@ -176,6 +225,10 @@ fn main() {
         reference_check(&Scene::load(&path).unwrap(), [12, 6, 5]);
         return;
     }
+    if std::env::args().any(|a| a == "--slab") {
+        slab();
+        return;
+    }
     let generations = std::env::args()
         .skip_while(|a| a != "--generations")
         .nth(1)
@@ -213,35 +266,7 @@ fn main() {
     let t = Instant::now();
     let sw = scene_walker(&scene).unwrap();
     println!("walker precompute {:.2} s", t.elapsed().as_secs_f64());
-    let generation = |threads: usize| {
-        let opts = OptimizeOptions {
-            generations: 1,
-            population: 16,
-            seed: 1,
-            sigma: 0.25,
-        };
-        rayon::ThreadPoolBuilder::new()
-            .num_threads(threads)
-            .build()
-            .unwrap()
-            .install(|| {
-                let t = Instant::now();
-                optimize(&sw.walker, &sw.space, &opts, |_, _| Ok(())).unwrap();
-                t.elapsed().as_secs_f64()
-            })
-    };
-    // Warm both pools' simulations first (the walker keeps one per thread).
-    generation(2);
-    let one: Vec<f64> = (0..3).map(|_| generation(1)).collect();
-    let two: Vec<f64> = (0..3).map(|_| generation(2)).collect();
-    let (one, two) = (median(one), median(two));
-    println!(
-        "one generation (16 rollouts × {} steps): {one:.2} s on 1 thread, {two:.2} s on 2 \
-         (speed-up {:.2}, parallel efficiency {:.0} %)",
-        sw.walker.steps,
-        one / two,
-        50.0 * one / two
-    );
+    generation_timing(&sw);
 
     let opts = OptimizeOptions {
         generations,

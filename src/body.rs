@@ -101,6 +101,23 @@ pub struct BuiltSubspace {
     pub from_cache: bool,
 }
 
+impl BuiltSubspace {
+    /// The subspace with no motion along `axis` (0, 1, 2): the basis's rows of that component
+    /// zeroed (dense), so the body moves in the plane orthogonal to it — a thin slab as a 2D
+    /// body. Columns that moved only along the axis vanish; the reduced integrator drops them.
+    pub fn planar(self, axis: usize) -> BuiltSubspace {
+        let mut columns = self.basis.to_dense();
+        let n = columns.nrows() / 3;
+        for v in 0..n {
+            columns.row_mut(3 * v + axis).fill(0.0);
+        }
+        BuiltSubspace {
+            basis: Arc::new(DenseBasis { columns }),
+            ..self
+        }
+    }
+}
+
 /// How a subspace holds the pinned vertices.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]

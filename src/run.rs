@@ -201,6 +201,10 @@ pub fn build_simulator(scene: &Scene, prep: &Body) -> Result<(Simulator, Option<
         )),
         Integrator::Reduced => {
             let (sub, built, clusters, clusters_s) = scene_subspace(scene, prep)?;
+            let built = match sub.planar {
+                Some(axis) => built.planar(axis.index()),
+                None => built,
+            };
             let t = Instant::now();
             let sim = prep.reduced_sim(built.basis.clone(), &clusters, spec.sim_config())?;
             let report = SubspaceReport {

@@ -68,6 +68,7 @@ fn zero_activation_is_the_passive_step_with_the_active_stiffness_added() {
         &MaterialField::uniform(material(e), mesh.num_tets()),
         &[0, 2],
         0.3,
+        None,
     )
     .unwrap();
     let actuated = Body::builder(mesh.vertices.clone(), mesh.tets.clone())
@@ -473,7 +474,7 @@ fn with_the_full_basis_the_actuated_reduced_step_is_the_full_space_step() {
         density: 1000.0,
     };
     let field = MaterialField::uniform(mat, nt);
-    let modes = actuation_modes(&mesh, &field, &[0, 1], 0.3).unwrap();
+    let modes = actuation_modes(&mesh, &field, &[0, 1], 0.3, None).unwrap();
     let actuation = Actuation {
         modes: modes.modes,
         stiffness: vec![0.7 * mat.lame().mu; nt],
@@ -670,4 +671,43 @@ fn the_shipped_gaits_walk() {
             r.alignment
         );
     }
+}
+
+/// A planar slab (`subspace.planar = "y"`): its motion has no y component at all, its actuation
+/// modes are in-plane, and it still walks in the plane.
+#[test]
+fn a_planar_slab_walks_in_its_plane() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let mut scene = romflex::scene::Scene::load(&root.join("data/locomotion_slab.toml")).unwrap();
+    scene.spec.mesh.box_.as_mut().unwrap().cells = [24, 1, 8];
+    let body = romflex::scene::prepare(&scene).unwrap();
+    let act = body.actuation.as_ref().unwrap();
+    for j in 0..act.modes.ncols() {
+        assert!((0..body.mesh.num_vertices()).all(|v| act.modes[(3 * v + 1, j)] == 0.0));
+        let size = act.modes.col(j).iter().fold(0.0f64, |m, x| m.max(x.abs()));
+        assert!(size > 0.0);
+    }
+    let sw = romflex::gait::scene::scene_walker(&scene).unwrap();
+    let signal = romflex::actuation::Signal::single(vec![
+        Sinusoid {
+            amplitude: 1.0,
+            period: 0.2,
+            phase: 0.0,
+        },
+        Sinusoid {
+            amplitude: 1.0,
+            period: 0.2,
+            phase: 0.25,
+        },
+    ]);
+    let r = sw.walker.rollout(&signal).unwrap();
+    assert!(
+        r.com.iter().all(|c| c[1] == r.com[0][1]),
+        "the slab left its plane"
+    );
+    assert!(
+        r.displacement.abs() > 0.01,
+        "the slab did not move ({})",
+        r.displacement
+    );
 }

@@ -331,6 +331,10 @@ impl Sim {
                     d.set_item("rig", p.into_pyarray(py))?;
                     d.set_item("rig_velocity", pd.into_pyarray(py))?;
                 }
+                if !st.active_rotations.is_empty() {
+                    let act: Vec<f64> = st.active_rotations.iter().flatten().copied().collect();
+                    d.set_item("active_rotations", act.into_pyarray(py))?;
+                }
             }
             Engine::Full(s) => {
                 let st = s.state();
@@ -372,6 +376,12 @@ impl Sim {
                         "state[\"rotations\"] must hold 9 numbers per cluster",
                     ));
                 }
+                let active = optional("active_rotations")?.unwrap_or_default();
+                if active.len() % 9 != 0 {
+                    return Err(value_error(
+                        "state[\"active_rotations\"] must hold 9 numbers per active cluster",
+                    ));
+                }
                 let rig = match (optional("rig")?, optional("rig_velocity")?) {
                     (Some(p), Some(pd)) => Some((p, pd)),
                     (None, None) => None,
@@ -386,6 +396,10 @@ impl Sim {
                         .map(|c| std::array::from_fn(|i| c[i]))
                         .collect(),
                     rig,
+                    active_rotations: active
+                        .chunks_exact(9)
+                        .map(|c| std::array::from_fn(|i| c[i]))
+                        .collect(),
                 })
                 .map_err(err)
             }

@@ -36,12 +36,15 @@ pub struct ActuationModes {
 /// Free-body displacement modes K D = M D Λ of `mesh` (no pins: the actuators act on the whole
 /// body), indexed from the first non-rigid mode; each scaled so that its largest per-tet
 /// displacement gradient has Frobenius norm `max_strain` (the reference's Dirichlet-density
-/// limit), so a unit signal is a sane deformation.
+/// limit), so a unit signal is a sane deformation. With `planar = Some(axis)` (a body held in
+/// the plane orthogonal to that axis) only the in-plane modes count (less than half their
+/// motion along the axis), and their small out-of-plane part is removed.
 pub fn actuation_modes(
     mesh: &TetMesh,
     materials: &MaterialField,
     indices: &[usize],
     max_strain: f64,
+    planar: Option<usize>,
 ) -> Result<ActuationModes> {
     if indices.is_empty() {
         return Err(Error::param("actuation.modes", "choose at least one mode"));
@@ -69,12 +72,18 @@ pub fn actuation_modes(
             format!("mode index {top} is beyond the supported {MAX_MODE} lowest modes"),
         ));
     }
+    // In a plane, out-of-plane modes interleave with the in-plane ones: search 4× as many.
+    let wanted = if planar.is_some() {
+        4 * (top + 1)
+    } else {
+        top + 1
+    };
     let modes = compute_modes(
         mesh,
         materials,
         &ModeOptions {
             kind: ModeKind::Displacement,
-            count: rigid + top + 1,
+            count: rigid + wanted.min(MAX_MODE),
             pinned: None,
             rig: None,
             mass: MassKind::Lumped,
@@ -92,13 +101,45 @@ pub fn actuation_modes(
              connected piece(s)"
         )));
     }
-    let basis = modes.displacement_basis(n);
+    let mut basis = modes.displacement_basis(n);
+    // The deforming modes the indices count, in order.
+    let candidates: Vec<usize> = (rigid..values.len())
+        .filter(|&col| {
+            let Some(axis) = planar else { return true };
+            let (mut along, mut all) = (0.0, 0.0);
+            for r in 0..3 * n {
+                let v = basis.columns[(r, col)].powi(2);
+                all += v;
+                if r % 3 == axis {
+                    along += v;
+                }
+            }
+            along < 0.5 * all
+        })
+        .collect();
+    if candidates.len() <= top {
+        return Err(Error::param(
+            "actuation.modes",
+            format!(
+                "mode index {top} is beyond the {} {}modes found",
+                candidates.len(),
+                if planar.is_some() { "in-plane " } else { "" }
+            ),
+        ));
+    }
+    if let Some(axis) = planar {
+        for &col in &candidates {
+            for v in 0..n {
+                basis.columns[(3 * v + axis, col)] = 0.0;
+            }
+        }
+    }
     let geom = ElementGeometry::new(mesh)?;
     let mut out = Mat::<f64>::zeros(3 * n, indices.len());
     let mut scale = Vec::with_capacity(indices.len());
     let mut eigenvalues = Vec::with_capacity(indices.len());
     for (c, &i) in indices.iter().enumerate() {
-        let col = rigid + i;
+        let col = candidates[i];
         let strain = (0..mesh.num_tets())
             .map(|t| {
                 let mut g = Matrix3::<f64>::zeros();

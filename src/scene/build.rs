@@ -501,7 +501,13 @@ fn actuation(
     spec: &super::spec::ActuationSpec,
 ) -> Result<crate::actuation::Actuation> {
     use crate::actuation::{Signal, Sinusoid, actuation_modes};
-    let modes = actuation_modes(mesh, materials, &spec.modes, spec.max_strain)?;
+    let planar = scene
+        .spec
+        .subspace
+        .as_ref()
+        .and_then(|s| s.planar)
+        .map(|a| a.index());
+    let modes = actuation_modes(mesh, materials, &spec.modes, spec.max_strain, planar)?;
     let nt = mesh.num_tets();
     let stiffness: Vec<f64> = match spec.stiffness {
         Some(g) => vec![g; nt],

@@ -205,6 +205,9 @@ pub struct SubspaceSpec {
     /// With drives (mfem / reduced-fem): append each drive's static response, three
     /// directions, to the basis (default true).
     pub drive_response: Option<bool>,
+    /// Hold the motion in a plane: the basis's component along this axis is removed (a thin
+    /// slab moving as a 2D body; the reduced integrator).
+    pub planar: Option<Axis>,
     /// Neural: the trained field written by `romflex train` (relative to the scene file).
     pub model: Option<PathBuf>,
     #[serde(default = "default_clusters")]
