@@ -30,6 +30,11 @@
 //! and the constant S_J p_{n+1} to every cluster's gradient — O(k·b + r·b) work, so a rigged
 //! step costs what an unrigged one does. For a rig-orthogonal basis (JᵀMDB = 0) with D = I the
 //! inertial coupling vanishes.
+//!
+//! **Modal actuation** ([`crate::sim::active`]) adds the active energy: its quadratic part joins
+//! L_r (the global matrix stays constant), its active clusters' rotations are fitted in the
+//! local step beside the passive ones, and their load joins the global right-hand side.
+//! **Contact** ([`crate::sim::contact`]) projects every global step's result out of the ground.
 
 use super::SimConfig;
 use super::active::ActiveMaps;
@@ -611,7 +616,8 @@ impl ReducedSim {
         // neither start converges within the cap, it led to steps that gained energy). Then
         // iterate g = G(x) = global(local(x)) with Anderson extrapolation, safeguarded: an
         // extrapolated iterate whose fixed-point residual grew is replaced by the last plain
-        // iterate. In modal coordinates the Euclidean norm is the mass norm.
+        // iterate. In modal coordinates the Euclidean norm is the mass norm. With contact,
+        // every global step ends with the ground projection (friction measured from w_n).
         if let Some(c) = &mut self.contact {
             c.begin_step(&self.w);
         }
