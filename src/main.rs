@@ -438,10 +438,7 @@ fn train(config: &Path, json: bool, resume: bool) -> Result<()> {
     )?;
     bar.finish_and_clear();
     if json {
-        println!(
-            "{}",
-            serde_json::to_value(&report).expect("report serializes")
-        );
+        print_json(&report);
     } else {
         println!(
             "{} sequences, {} frames over {} points; snapshots {:.1} s",
@@ -481,6 +478,14 @@ fn progress_bar(json: bool) -> indicatif::ProgressBar {
         bar.set_style(style);
     }
     bar
+}
+
+/// A command's report as one JSON object on stdout.
+fn print_json(report: &impl serde::Serialize) {
+    println!(
+        "{}",
+        serde_json::to_value(report).expect("report serializes")
+    );
 }
 
 fn warn(json: bool, warnings: &[String]) {
@@ -700,10 +705,7 @@ fn tune(
         write_file(path, snippet.as_bytes())?;
     }
     if json {
-        println!(
-            "{}",
-            serde_json::to_value(&report).expect("report serializes")
-        );
+        print_json(&report);
         return Ok(());
     }
     println!(
@@ -764,10 +766,7 @@ fn optimize_gait(path: &Path, opts: &romflex::gait::OptimizeOptions, json: bool)
     })?;
     bar.finish_and_clear();
     if json {
-        println!(
-            "{}",
-            serde_json::to_value(&report).expect("report serializes")
-        );
+        print_json(&report);
         return Ok(());
     }
     let gen_s: Vec<f64> = report.generations.iter().map(|g| g.seconds).collect();
@@ -825,10 +824,7 @@ fn swing(
     let steps = steps.unwrap_or(scene.spec.solve.steps);
     let report = romflex::swing::swing_sweep(&scene, &integrators, steps, modes, clusters)?;
     if json {
-        println!(
-            "{}",
-            serde_json::to_value(&report).expect("report serializes")
-        );
+        print_json(&report);
         return Ok(());
     }
     println!(
@@ -872,10 +868,7 @@ fn tail_demo(out: &Path, json: bool, mesh: Option<&Path>) -> Result<()> {
     let report = romflex::demo::run_case(&case, out, &mut stage)?;
     bar.finish_and_clear();
     if json {
-        println!(
-            "{}",
-            serde_json::to_value(&report).expect("report serializes")
-        );
+        print_json(&report);
         return Ok(());
     }
     print_demo_table(&report);

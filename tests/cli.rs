@@ -574,40 +574,17 @@ every = 2
 #[test]
 fn optimize_writes_a_reproducible_gait_that_scenes_replay() {
     let dir = tmp("optimize");
-    let scene = r#"
-[mesh]
-box = { size = [0.8, 0.4, 0.3], cells = [8, 4, 3] }
-carve = [
-  { min = [0.15, -1.0, -1.0], max = [0.65, 2.0, 0.1] },
-  { min = [-1.0, 0.1, -1.0], max = [2.0, 0.3, 0.1] },
-]
-[material]
-model = "arap"
-youngs = 1e5
-poisson = 0.3
-density = 1000.0
-[solve]
-integrator = "reduced"
-steps = 80
-gravity = [0.0, 0.0, -9.81]
-max_iters = 10
-tol = 1e-4
-[subspace]
-kind = "skinning"
-modes = 6
-clusters = 20
-[actuation]
-modes = [0, 1, 2]
-[contact]
-points = 24
-[gait]
-direction = [1.0, 0.0, 0.0]
-[output]
-dir = "out"
-formats = ["vtu"]
-every = 20
-"#;
-    std::fs::write(dir.join("walk.toml"), scene).unwrap();
+    let scene = common::quadruped_scene(
+        0.8,
+        "[output]\ndir = \"out\"\nformats = [\"vtu\"]\nevery = 20\n",
+    )
+    .replace("cells = [12, 6, 5]", "cells = [8, 4, 3]")
+    .replace("steps = 150", "steps = 80")
+    .replace("modes = 8", "modes = 6")
+    .replace("clusters = 30", "clusters = 20")
+    .replace("modes = [0, 1, 2, 3]", "modes = [0, 1, 2]")
+    .replace("points = 40", "points = 24");
+    std::fs::write(dir.join("walk.toml"), &scene).unwrap();
     let args = [
         "optimize",
         "walk.toml",

@@ -299,42 +299,8 @@ fn a_sliding_block_stops_within_coulombs_distance() {
     }
 }
 
-/// A small quadruped scene (the shipped one, coarser): `extra` is appended.
 fn quadruped(friction: f64, extra: &str) -> String {
-    format!(
-        r#"
-[mesh]
-box = {{ size = [0.8, 0.4, 0.3], cells = [12, 6, 5] }}
-carve = [
-  {{ min = [0.15, -1.0, -1.0], max = [0.65, 2.0, 0.1] }},
-  {{ min = [-1.0, 0.1, -1.0], max = [2.0, 0.3, 0.1] }},
-]
-[material]
-model = "arap"
-youngs = 1e5
-poisson = 0.3
-density = 1000.0
-[solve]
-integrator = "reduced"
-dt = 0.01
-steps = 150
-gravity = [0.0, 0.0, -9.81]
-max_iters = 10
-tol = 1e-4
-[subspace]
-kind = "skinning"
-modes = 8
-clusters = 30
-[actuation]
-modes = [0, 1, 2, 3]
-[contact]
-friction = {friction}
-points = 40
-[gait]
-direction = [1.0, 0.0, 0.0]
-{extra}
-"#
-    )
+    common::quadruped_scene(friction, extra)
 }
 
 fn walker(text: &str) -> romflex::gait::scene::SceneWalker {

@@ -105,3 +105,43 @@ pub fn validate_gltf(files: &[&Path]) {
         assert_eq!(r["warnings"], 0, "{line}");
     }
 }
+
+/// A small walking quadruped (data/locomotion_quadruped.toml, coarser: 12 × 6 × 5 cells, 8
+/// modes, 30 clusters, 4 actuated modes, 40 contact points, 150 steps); `extra` is appended
+/// after `[gait]`.
+pub fn quadruped_scene(friction: f64, extra: &str) -> String {
+    format!(
+        r#"
+[mesh]
+box = {{ size = [0.8, 0.4, 0.3], cells = [12, 6, 5] }}
+carve = [
+  {{ min = [0.15, -1.0, -1.0], max = [0.65, 2.0, 0.1] }},
+  {{ min = [-1.0, 0.1, -1.0], max = [2.0, 0.3, 0.1] }},
+]
+[material]
+model = "arap"
+youngs = 1e5
+poisson = 0.3
+density = 1000.0
+[solve]
+integrator = "reduced"
+dt = 0.01
+steps = 150
+gravity = [0.0, 0.0, -9.81]
+max_iters = 10
+tol = 1e-4
+[subspace]
+kind = "skinning"
+modes = 8
+clusters = 30
+[actuation]
+modes = [0, 1, 2, 3]
+[contact]
+friction = {friction}
+points = 40
+[gait]
+direction = [1.0, 0.0, 0.0]
+{extra}
+"#
+    )
+}
