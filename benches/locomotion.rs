@@ -191,7 +191,9 @@ fn reference_check(scene: &Scene, cells: [usize; 3]) {
             1e3 * t.elapsed().as_secs_f64() / steps as f64
         );
     }
-    for (modes, clusters) in [(8, 30), (16, 100), (32, 300)] {
+    // The last two: every tet a cluster, so their gap is the subspace's alone.
+    let nt = body.mesh.num_tets();
+    for (modes, clusters) in [(8, 30), (16, 100), (32, 300), (16, nt), (32, nt)] {
         let mut s = coarse.clone();
         let sub = s.spec.subspace.as_mut().unwrap();
         sub.modes = romflex::scene::ModeCount::Count(modes);
