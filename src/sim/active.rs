@@ -480,6 +480,49 @@ impl TetActive {
         Ok(())
     }
 
+    /// The rotations' part of the exact Hessian, which the constant Gauss–Newton one leaves out:
+    /// ∇²E_a = 2L_γ − Σ_d U_dᵀ K_d U_d with, per active cluster (C = R S its polar
+    /// decomposition), U_d x = Σ_t w_t Σ_a (Y_t∇N_a) × (Rᵀ x_a) (the skew part of RᵀdC) and
+    /// K_d = 2(tr S · I − S)⁻¹ — from d²(Σσ(C)) = uᵀ(tr S · I − S)⁻¹u. Returns U (3r × 3n, dense
+    /// rows over all vertices) and the K_d, at positions x; None where a cluster is inverted
+    /// (tr S · I − S not positive definite), where Gauss–Newton is all there is.
+    pub fn rotation_hessian(&self, x: &[f64]) -> Result<Option<(Mat<f64>, Vec<Matrix3<f64>>)>> {
+        let (fs, rotations) = self.fit(x)?;
+        let r = rotations.len();
+        let n3 = x.len();
+        let mut fits = vec![Matrix3::<f64>::zeros(); r];
+        for (t, f) in fs.iter().enumerate() {
+            fits[self.of_tet[t] as usize] += self.weight[t] * f * self.targets[t].transpose();
+        }
+        let mut ks = Vec::with_capacity(r);
+        for (d, c) in fits.iter().enumerate() {
+            let s = rotations[d].transpose() * c;
+            let s = 0.5 * (s + s.transpose());
+            let m = Matrix3::identity() * s.trace() - s;
+            let Some(chol) = m.cholesky() else {
+                return Ok(None);
+            };
+            ks.push(2.0 * chol.inverse());
+        }
+        let mut u = Mat::<f64>::zeros(3 * r, n3);
+        for t in 0..self.tets.len() {
+            let d = self.of_tet[t] as usize;
+            let rt = rotations[d].transpose();
+            for (c, &v) in self.tets[t].iter().enumerate() {
+                let g = self.weight[t] * (self.targets[t] * self.grads[t][c]);
+                // [g]× Rᵀ: row i of u gains (g × (Rᵀ x_v))_i.
+                let block = g.cross_matrix() * rt;
+                let v = v as usize;
+                for i in 0..3 {
+                    for j in 0..3 {
+                        u[(3 * d + i, 3 * v + j)] += block[(i, j)];
+                    }
+                }
+            }
+        }
+        Ok(Some((u, ks)))
+    }
+
     /// The constant Gauss–Newton element Hessians 2w(∇N_a·∇N_b) I.
     pub fn element_hessians(&self) -> Vec<crate::linalg::assembly::ElementMatrix> {
         (0..self.tets.len())
@@ -629,6 +672,105 @@ mod tests {
         assert!(
             worst < 1e-6 * scale,
             "gradient off by {worst:e} (scale {scale:e})"
+        );
+    }
+
+    #[test]
+    fn the_exact_active_hessian_matches_finite_differences_of_the_gradient() {
+        use crate::actuation::{Actuation, Signal, Sinusoid};
+        let mesh = box_mesh([1.0, 0.4, 0.3], [3, 2, 2]).unwrap();
+        let geom = ElementGeometry::new(&mesh).unwrap();
+        let (n, nt) = (mesh.num_vertices(), mesh.num_tets());
+        let mut rng = SplitMix64(11);
+        let modes = Mat::<f64>::from_fn(3 * n, 2, |_, _| 0.2 * (rng.next_f64() - 0.5));
+        let actuation = Actuation {
+            modes,
+            stiffness: vec![1e4; nt],
+            clusters: Clusters {
+                of_tet: (0..nt).map(|t| (t % 2) as u32).collect(),
+                count: 2,
+            },
+            signal: Signal::single(vec![
+                Sinusoid {
+                    amplitude: 0.8,
+                    period: 1.0,
+                    phase: 0.1,
+                },
+                Sinusoid {
+                    amplitude: -0.5,
+                    period: 1.0,
+                    phase: 0.2,
+                },
+            ]),
+        };
+        let mut active = TetActive::new(&mesh, &geom, &actuation).unwrap();
+        active.set_time(0.3);
+        let rot = nalgebra::Rotation3::from_euler_angles(0.4, 1.1, -0.7).into_inner();
+        let x: Vec<f64> = (0..3 * n)
+            .map(|i| {
+                let v = mesh.vertices[i / 3];
+                (rot * Vector3::new(v[0], v[1], v[2]))[i % 3] + 0.03 * (rng.next_f64() - 0.5)
+            })
+            .collect();
+        let gradient = |x: &[f64]| {
+            let mut a = active.clone();
+            let mut g = vec![crate::linalg::assembly::ElementVector::zeros(); nt];
+            a.add_element_gradients(x, &mut g).unwrap();
+            let mut out = vec![0.0; 3 * n];
+            for (t, gt) in g.iter().enumerate() {
+                for (c, &v) in mesh.tets[t].iter().enumerate() {
+                    for d in 0..3 {
+                        out[3 * v as usize + d] += gt[3 * c + d];
+                    }
+                }
+            }
+            out
+        };
+        let v: Vec<f64> = (0..3 * n).map(|_| rng.next_f64() - 0.5).collect();
+        let h = 1e-6;
+        let xp: Vec<f64> = x.iter().zip(&v).map(|(a, b)| a + h * b).collect();
+        let xm: Vec<f64> = x.iter().zip(&v).map(|(a, b)| a - h * b).collect();
+        let fd: Vec<f64> = gradient(&xp)
+            .iter()
+            .zip(gradient(&xm))
+            .map(|(p, m)| (p - m) / (2.0 * h))
+            .collect();
+        // Gauss–Newton part.
+        let mut hv = vec![0.0; 3 * n];
+        for (t, k) in active.element_hessians().iter().enumerate() {
+            for a in 0..12 {
+                for b in 0..12 {
+                    let (va, vb) = (mesh.tets[t][a / 3] as usize, mesh.tets[t][b / 3] as usize);
+                    hv[3 * va + a % 3] += k[(a, b)] * v[3 * vb + b % 3];
+                }
+            }
+        }
+        let gn_err = hv
+            .iter()
+            .zip(&fd)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f64::max);
+        let (u, ks) = active.rotation_hessian(&x).unwrap().expect("not inverted");
+        let uv = &u * faer::ColRef::from_slice(&v);
+        for (d, k) in ks.iter().enumerate() {
+            let kuv = k * Vector3::new(uv[3 * d], uv[3 * d + 1], uv[3 * d + 2]);
+            for j in 0..3 * n {
+                hv[j] -= (0..3).map(|i| u[(3 * d + i, j)] * kuv[i]).sum::<f64>();
+            }
+        }
+        let scale = fd.iter().fold(0.0f64, |m, a| m.max(a.abs()));
+        let err = hv
+            .iter()
+            .zip(&fd)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f64::max);
+        assert!(
+            err < 1e-6 * scale,
+            "exact Hessian off by {err:e} of {scale:e}"
+        );
+        assert!(
+            gn_err > 1e3 * err,
+            "Gauss–Newton alone should be off ({gn_err:e})"
         );
     }
 

@@ -851,6 +851,9 @@ impl FullSpaceSim {
                 .as_mut()
                 .expect("factored above")
                 .solve_in_place(&mut dir)?;
+            if !project && self.active.is_some() {
+                self.rotation_correction(&full, &mut dir)?;
+            }
             if self.rig.is_some() {
                 self.project_on_constraint(&mut dir)?;
             }
@@ -908,6 +911,51 @@ impl FullSpaceSim {
             *y = trial;
         }
         Ok(stats)
+    }
+
+    /// The exact Newton step with the active rotations' Hessian term −Uᵀ K U
+    /// ([`TetActive::rotation_hessian`]) by Woodbury on the factored Gauss–Newton Hessian H:
+    /// d ← d + Z (K⁻¹ − U Z)⁻¹ U d, Z = H⁻¹Uᵀ (3 solves per active cluster). Where the exact
+    /// Hessian is not positive definite (K⁻¹ − U Z is not), the Gauss–Newton step stays.
+    fn rotation_correction(&mut self, full: &[f64], dir: &mut [f64]) -> Result<()> {
+        let Some((active, _)) = &self.active else {
+            return Ok(());
+        };
+        let Some((u, ks)) = active.rotation_hessian(full)? else {
+            return Ok(());
+        };
+        let fv = &self.pattern.dofs.free_vertices;
+        let (nf, rr) = (3 * fv.len(), u.nrows());
+        let u_free = Mat::<f64>::from_fn(rr, nf, |i, j| u[(i, 3 * fv[j / 3] as usize + j % 3)]);
+        let chol = self.chol.as_mut().expect("factored before the step");
+        let mut z = Mat::<f64>::zeros(nf, rr);
+        let mut col = vec![0.0; nf];
+        for i in 0..rr {
+            col.iter_mut()
+                .zip(u_free.row(i).iter())
+                .for_each(|(c, v)| *c = *v);
+            chol.solve_in_place(&mut col)?;
+            z.col_mut(i).iter_mut().zip(&col).for_each(|(a, b)| *a = *b);
+        }
+        let mut m = -(&u_free * &z);
+        for (d, k) in ks.iter().enumerate() {
+            let Some(k_inv) = k.try_inverse() else {
+                return Ok(());
+            };
+            for i in 0..3 {
+                for j in 0..3 {
+                    m[(3 * d + i, 3 * d + j)] += k_inv[(i, j)];
+                }
+            }
+        }
+        let m = Mat::<f64>::from_fn(rr, rr, |i, j| 0.5 * (m[(i, j)] + m[(j, i)]));
+        let Ok(llt) = m.llt(faer::Side::Lower) else {
+            return Ok(());
+        };
+        let ud = &u_free * faer::ColRef::from_slice(dir);
+        let step = &z * faer::linalg::solvers::Solve::solve(&llt, ud);
+        dir.iter_mut().zip(step.iter()).for_each(|(d, s)| *d += s);
+        Ok(())
     }
 
     /// d ← d − Y (CᵀY)⁻¹ Cᵀd with Y = H⁻¹C (the current factor): the Newton step restricted to
