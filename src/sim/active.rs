@@ -334,6 +334,9 @@ impl ActiveMaps {
     }
 }
 
+/// The rotations' Hessian term −UᵀKU: U (3r × 3n) and the K_d.
+pub type RotationHessian = (Mat<f64>, Vec<Matrix3<f64>>);
+
 /// Per-tet deformation gradients and the clusters' fitted rotations.
 type Fitted = (Vec<Matrix3<f64>>, Vec<Matrix3<f64>>);
 
@@ -486,7 +489,7 @@ impl TetActive {
     /// K_d = 2(tr S · I − S)⁻¹ — from d²(Σσ(C)) = uᵀ(tr S · I − S)⁻¹u. Returns U (3r × 3n, dense
     /// rows over all vertices) and the K_d, at positions x; None where a cluster is inverted
     /// (tr S · I − S not positive definite), where Gauss–Newton is all there is.
-    pub fn rotation_hessian(&self, x: &[f64]) -> Result<Option<(Mat<f64>, Vec<Matrix3<f64>>)>> {
+    pub fn rotation_hessian(&self, x: &[f64]) -> Result<Option<RotationHessian>> {
         let (fs, rotations) = self.fit(x)?;
         let r = rotations.len();
         let n3 = x.len();
