@@ -10,8 +10,10 @@
 //! move to meet all targets at least cost in the global step's own metric (the "energy" norm D
 //! of the modal coordinates): w ← w + D⁻¹Cᵀλ, (C D⁻¹ Cᵀ)λ = target − Cw, C the active rows —
 //! the exact minimizer of the global quadratic under the contact equalities, as in the 2D
-//! reference (which keeps only the normal row and a restitution factor instead of μ). The small
-//! system is factored once per active set and reused while the set holds.
+//! reference (which keeps only the normal row and a restitution factor instead of μ). Each
+//! active set's small system is a principal submatrix of one precomputed matrix; its factor is
+//! cached for the sets seen recently. The full-space reference
+//! ([`crate::sim::FullSpaceSim::set_contact`]) applies the same rule with penalty springs.
 
 use crate::error::{Error, Result};
 use crate::mesh::TetMesh;
