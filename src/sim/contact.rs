@@ -5,8 +5,8 @@
 //! is given a target: on the plane (the penetration δ removed, the normal velocity with it) and,
 //! tangentially, its start-of-step position plus its tentative slide Δt shortened by μδ, or not
 //! at all if ‖Δt‖ ≤ μδ (static friction: it sticks). This is position-based Coulomb friction
-//! (Macklin et al. 2014): δ is the normal impulse × h²/m, so the slide loses μ × the normal
-//! impulse and a block sliding under gravity decelerates at μg. The reduced coordinates then
+//! (Macklin et al. 2014): for a point mass δ is the normal impulse × h²/m, so the slide loses
+//! μ × the normal impulse, and a block sliding under gravity decelerates at μg. The reduced coordinates then
 //! move to meet all targets at least cost in the global step's own metric (the "energy" norm D
 //! of the modal coordinates): w ← w + D⁻¹Cᵀλ, (C D⁻¹ Cᵀ)λ = target − Cw, C the active rows —
 //! the exact minimizer of the global quadratic under the contact equalities, as in the 2D
