@@ -677,3 +677,23 @@ fn a_planar_slab_walks_in_its_plane() {
         r.displacement
     );
 }
+
+/// `[gait] lateral_penalty` charges sideways travel against forward travel, nothing else.
+#[test]
+fn the_lateral_penalty_charges_sideways_travel() {
+    let mut sw = walker(&quadruped(0.8, "steps = 60"));
+    let free = sw.walker.rollout(&sw.signal).unwrap();
+    sw.walker.lateral_penalty = 1.0;
+    let charged = sw.walker.rollout(&sw.signal).unwrap();
+    assert_eq!(free.com, charged.com);
+    assert!(free.lateral.abs() > 0.0);
+    let expect = (free.displacement - free.lateral.abs()) * free.alignment;
+    assert_eq!(charged.objective.to_bits(), expect.to_bits());
+    let e = romflex::scene::Scene::from_str(
+        &quadruped(0.8, "lateral_penalty = -1.0"),
+        std::path::Path::new("t.toml"),
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("gait.lateral_penalty"), "{e}");
+}

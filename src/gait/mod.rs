@@ -32,11 +32,13 @@ pub struct Rollout {
     pub com: Vec<[f64; 3]>,
     /// Travel of the centre of mass along the forward direction (m).
     pub displacement: f64,
+    /// Its travel sideways (along up × forward, m).
+    pub lateral: f64,
     /// min over the run of min(d·R d, u·R u), clipped at 0: 1 while the body keeps heading and
     /// up, 0 once it has turned 90° or flipped (R: the polar rotation of the volume-weighted
     /// mean deformation gradient).
     pub alignment: f64,
-    /// displacement × alignment (maximized).
+    /// (displacement − lateral_penalty · |lateral|) × alignment (maximized).
     pub objective: f64,
     pub unconverged_steps: usize,
     /// Contact points below the ground, summed over steps (how much the body touched it).
@@ -59,6 +61,9 @@ pub struct Walker {
     pub direction: Vector3<f64>,
     pub up: Vector3<f64>,
     pub steps: usize,
+    /// Cost of a metre of sideways travel in metres of forward travel (0: the reference's
+    /// objective, which ignores it).
+    pub lateral_penalty: f64,
 }
 
 impl Walker {
@@ -132,6 +137,7 @@ impl Walker {
             direction,
             up,
             steps,
+            lateral_penalty: 0.0,
         })
     }
 
@@ -194,14 +200,16 @@ impl Walker {
         result?;
         let alignment = alignment.max(0.0);
         let (first, last) = (com[0], com[com.len() - 1]);
-        let displacement = (0..3)
-            .map(|d| (last[d] - first[d]) * self.direction[d])
-            .sum::<f64>();
+        let along =
+            |axis: &Vector3<f64>| (0..3).map(|d| (last[d] - first[d]) * axis[d]).sum::<f64>();
+        let displacement = along(&self.direction);
+        let lateral = along(&self.up.cross(&self.direction));
         Ok(Rollout {
             com,
             displacement,
+            lateral,
             alignment,
-            objective: displacement * alignment,
+            objective: (displacement - self.lateral_penalty * lateral.abs()) * alignment,
             unconverged_steps: unconverged,
             contacts,
             seconds: t0.elapsed().as_secs_f64(),

@@ -50,7 +50,7 @@ pub fn scene_walker(scene: &Scene) -> Result<SceneWalker> {
         Some(c) => c.plane.normal,
         None => spec.solve.gravity.map(|g| -g),
     };
-    let walker = Walker::new(
+    let mut walker = Walker::new(
         &body.mesh,
         &body.materials.density(),
         *sim,
@@ -58,6 +58,7 @@ pub fn scene_walker(scene: &Scene) -> Result<SceneWalker> {
         up,
         gait.steps.unwrap_or(spec.solve.steps),
     )?;
+    walker.lateral_penalty = gait.lateral_penalty;
     Ok(SceneWalker {
         space: GaitSpace {
             modes: walker.num_modes(),
@@ -97,6 +98,7 @@ pub struct SceneOptimizeReport {
 pub struct RolloutSummary {
     pub objective: f64,
     pub displacement: f64,
+    pub lateral: f64,
     pub body_lengths: f64,
     pub alignment: f64,
     pub unconverged_steps: usize,
@@ -108,6 +110,7 @@ impl RolloutSummary {
         RolloutSummary {
             objective: r.objective,
             displacement: r.displacement,
+            lateral: r.lateral,
             body_lengths: r.displacement / body_length,
             alignment: r.alignment,
             unconverged_steps: r.unconverged_steps,

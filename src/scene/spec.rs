@@ -98,6 +98,10 @@ pub struct GaitSpec {
     /// Periods searched, seconds.
     #[serde(default = "default_period_range")]
     pub period_range: [f64; 2],
+    /// Metres of forward travel a metre of sideways travel costs (default 0, the reference's
+    /// objective: sideways travel is free).
+    #[serde(default)]
+    pub lateral_penalty: f64,
 }
 
 fn default_period_range() -> [f64; 2] {
@@ -725,6 +729,10 @@ impl SceneSpec {
             }
             if g.steps == Some(0) {
                 return Err(Error::param("gait.steps", "must be ≥ 1"));
+            }
+            require_finite("gait.lateral_penalty", g.lateral_penalty)?;
+            if g.lateral_penalty < 0.0 {
+                return Err(Error::param("gait.lateral_penalty", "must be ≥ 0"));
             }
             if self.actuation.is_none() {
                 return Err(Error::param("gait", "a gait needs an [actuation] section"));
