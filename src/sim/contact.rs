@@ -82,6 +82,20 @@ pub struct Contact {
 }
 
 impl Contact {
+    /// At least one contact point, each a vertex of a mesh of `n`.
+    pub fn check_points(&self, n: usize) -> Result<()> {
+        if self.vertices.is_empty() {
+            return Err(Error::param("contact.points", "no contact points"));
+        }
+        if let Some(v) = self.vertices.iter().find(|&&v| v >= n) {
+            return Err(Error::param(
+                "contact.points",
+                format!("vertex {v} does not exist (the mesh has {n})"),
+            ));
+        }
+        Ok(())
+    }
+
     /// Checks μ, the vertex indices, and that the body starts outside the ground (no vertex
     /// deeper than 1e-9 × the mesh's extent).
     pub fn validate(&self, mesh: &TetMesh) -> Result<()> {
@@ -92,15 +106,7 @@ impl Contact {
             ));
         }
         let n = mesh.num_vertices();
-        if self.vertices.is_empty() {
-            return Err(Error::param("contact.points", "no contact points"));
-        }
-        if let Some(v) = self.vertices.iter().find(|&&v| v >= n) {
-            return Err(Error::param(
-                "contact.points",
-                format!("vertex {v} does not exist (the mesh has {n})"),
-            ));
-        }
+        self.check_points(n)?;
         let extent = extent(mesh);
         let inside: Vec<usize> = (0..n)
             .filter(|&v| self.plane.distance(mesh.vertices[v]) < -1e-9 * extent)
@@ -120,16 +126,23 @@ impl Contact {
     }
 }
 
+/// The mesh's largest bounding-box side.
 fn extent(mesh: &TetMesh) -> f64 {
-    let mut lo = [f64::INFINITY; 3];
-    let mut hi = [f64::NEG_INFINITY; 3];
-    for v in &mesh.vertices {
-        for d in 0..3 {
-            lo[d] = lo[d].min(v[d]);
-            hi[d] = hi[d].max(v[d]);
-        }
-    }
+    let (lo, hi) = mesh.bounding_box();
     (0..3).map(|d| hi[d] - lo[d]).fold(0.0, f64::max)
+}
+
+/// The Coulomb rule both integrators apply to a contact point `depth` below the plane whose
+/// tentative slide has length `slide`: the fraction of the slide it keeps — none if μ × depth
+/// covers it (it sticks), else the slide shortened by μ × depth. A point above the plane has no
+/// friction budget.
+pub fn kept_slide(slide: f64, depth: f64, friction: f64) -> f64 {
+    let budget = friction * depth.max(0.0);
+    if slide <= budget {
+        0.0
+    } else {
+        1.0 - budget / slide
+    }
 }
 
 /// `count` boundary vertices by farthest-point sampling, starting from the boundary vertex
@@ -358,12 +371,7 @@ impl ReducedContact {
                     pos[3 * c + 2] - self.start[3 * c + 2],
                 ];
                 let len = (slide[0] * slide[0] + slide[1] * slide[1]).sqrt();
-                let budget = friction * depth.max(0.0);
-                let keep = if len <= budget {
-                    0.0
-                } else {
-                    1.0 - budget / len
-                };
+                let keep = kept_slide(len, depth, friction);
                 // Target slide keep·Δt: the row must move by (keep − 1)·Δt.
                 rows.push(3 * c + 1);
                 rows.push(3 * c + 2);

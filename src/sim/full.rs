@@ -368,12 +368,7 @@ impl FullSpaceSim {
             let p0 = nalgebra::Vector3::new(xn[3 * f], xn[3 * f + 1], xn[3 * f + 2]);
             let d = p - p0;
             let slide = d - n * n.dot(&d);
-            let len = slide.norm();
-            let keep = if len <= mu * depth {
-                0.0
-            } else {
-                1.0 - mu * depth / len
-            };
+            let keep = super::contact::kept_slide(slide.norm(), depth, mu);
             let target = p + n * depth + (keep - 1.0) * slide;
             match fc.normal_axis {
                 Some(a) => {

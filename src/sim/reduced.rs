@@ -989,13 +989,7 @@ impl ReducedSim {
                 "contact with a rig is not supported",
             ));
         }
-        let n = self.rest.len() / 3;
-        if let Some(v) = contact.vertices.iter().find(|&&v| v >= n) {
-            return Err(Error::param(
-                "contact.points",
-                format!("vertex {v} does not exist (the mesh has {n})"),
-            ));
-        }
+        contact.check_points(self.rest.len() / 3)?;
         let (k, kw) = (self.z.len(), self.modal.dim());
         let np = contact.vertices.len();
         let mut rows = Mat::<f64>::zeros(3 * np, kw);
