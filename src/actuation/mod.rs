@@ -214,16 +214,6 @@ impl Actuation {
                 ),
             ));
         }
-        if self.signal.num_modes() != self.modes.ncols() {
-            return Err(Error::param(
-                "actuation.signal",
-                format!(
-                    "{} signals for {} actuated modes",
-                    self.signal.num_modes(),
-                    self.modes.ncols()
-                ),
-            ));
-        }
-        self.signal.validate("actuation.signal")
+        self.signal.check_for(self.modes.ncols())
     }
 }

@@ -71,6 +71,18 @@ impl Signal {
         Ok(())
     }
 
+    /// [`Signal::validate`], and one signal for each of `modes` actuated modes (the check every
+    /// consumer of a signal makes).
+    pub fn check_for(&self, modes: usize) -> Result<()> {
+        if self.num_modes() != modes {
+            return Err(Error::param(
+                "actuation.signal",
+                format!("{} signals for {modes} actuated modes", self.num_modes()),
+            ));
+        }
+        self.validate("actuation.signal")
+    }
+
     /// a(t) into `out` (one number per mode).
     pub fn eval_into(&self, t: f64, out: &mut [f64]) {
         for (o, mode) in out.iter_mut().zip(&self.modes) {

@@ -23,6 +23,7 @@ use crate::mesh::TetMesh;
 use crate::subspace::Subspace;
 use faer::Mat;
 use nalgebra::{Matrix3, Vector3};
+use std::sync::Arc;
 
 /// The precomputed reduction of [`E_a`](self) in some coordinates w of the subspace.
 #[derive(Clone)]
@@ -337,8 +338,13 @@ impl ActiveMaps {
 /// The rotations' Hessian term −UᵀKU: U (3r × 3n) and the K_d.
 pub type RotationHessian = (Mat<f64>, Vec<Matrix3<f64>>);
 
-/// Per-tet deformation gradients and the clusters' fitted rotations.
-type Fitted = (Vec<Matrix3<f64>>, Vec<Matrix3<f64>>);
+/// Per-tet deformation gradients, and per active cluster its fit matrix Σ w F Yᵀ and the
+/// rotation fitted to it.
+struct Fitted {
+    gradients: Vec<Matrix3<f64>>,
+    fits: Vec<Matrix3<f64>>,
+    rotations: Vec<Matrix3<f64>>,
+}
 
 /// The active energy evaluated tet by tet on full positions (the full-space reference): the
 /// same E_a, its gradient at the optimal rotations, and the Gauss–Newton Hessian 2w_t(∇N_a·∇N_b)I
@@ -347,7 +353,8 @@ type Fitted = (Vec<Matrix3<f64>>, Vec<Matrix3<f64>>);
 #[derive(Clone)]
 pub struct TetActive {
     tets: Vec<[u32; 4]>,
-    grads: Vec<[Vector3<f64>; 4]>,
+    /// The simulation's own element geometry (shape gradients).
+    geometry: Arc<ElementGeometry>,
     weight: Vec<f64>,
     of_tet: Vec<u32>,
     /// ∇D_i per tet (tet-major, m_a per tet).
@@ -363,7 +370,7 @@ pub struct TetActive {
 impl TetActive {
     pub fn new(
         mesh: &TetMesh,
-        geom: &ElementGeometry,
+        geom: &Arc<ElementGeometry>,
         actuation: &crate::actuation::Actuation,
     ) -> Result<Self> {
         let (n, nt) = (mesh.num_vertices(), mesh.num_tets());
@@ -384,7 +391,7 @@ impl TetActive {
         }
         Ok(TetActive {
             tets: mesh.tets.clone(),
-            grads: geom.grads.clone(),
+            geometry: geom.clone(),
             weight: (0..nt)
                 .map(|t| actuation.stiffness[t] * geom.volume[t])
                 .collect(),
@@ -418,20 +425,18 @@ impl TetActive {
         &self.activation
     }
 
-    fn deformation_gradient(&self, t: usize, x: &[f64]) -> Matrix3<f64> {
-        let mut f = Matrix3::zeros();
-        for (c, &v) in self.tets[t].iter().enumerate() {
-            let v = v as usize;
-            f += Vector3::new(x[3 * v], x[3 * v + 1], x[3 * v + 2]) * self.grads[t][c].transpose();
-        }
-        f
-    }
-
-    /// The clusters' rotations fitted to positions x (flat 3n), warm-started from the last
-    /// stored ones, and the per-tet F.
+    /// The per-tet F at positions x (flat 3n), the clusters' fit matrices and their rotations,
+    /// warm-started from the last stored ones.
     fn fit(&self, x: &[f64]) -> Result<Fitted> {
+        let corner = |v: u32| {
+            let v = v as usize;
+            Vector3::new(x[3 * v], x[3 * v + 1], x[3 * v + 2])
+        };
         let fs: Vec<Matrix3<f64>> = (0..self.tets.len())
-            .map(|t| self.deformation_gradient(t, x))
+            .map(|t| {
+                self.geometry
+                    .deformation_gradient(t, &self.tets[t].map(corner))
+            })
             .collect();
         let mut fits = vec![Matrix3::zeros(); self.rotations.len()];
         for (t, f) in fs.iter().enumerate() {
@@ -446,12 +451,20 @@ impl TetActive {
                 })
             })
             .collect::<Result<Vec<_>>>()?;
-        Ok((fs, rotations))
+        Ok(Fitted {
+            gradients: fs,
+            fits,
+            rotations,
+        })
     }
 
     /// E_a at positions x.
     pub fn energy(&self, x: &[f64]) -> Result<f64> {
-        let (fs, rotations) = self.fit(x)?;
+        let Fitted {
+            gradients: fs,
+            rotations,
+            ..
+        } = self.fit(x)?;
         Ok(fs
             .iter()
             .enumerate()
@@ -468,13 +481,17 @@ impl TetActive {
         x: &[f64],
         grads: &mut [crate::linalg::assembly::ElementVector],
     ) -> Result<()> {
-        let (fs, rotations) = self.fit(x)?;
+        let Fitted {
+            gradients: fs,
+            rotations,
+            ..
+        } = self.fit(x)?;
         self.rotations = rotations;
         for (t, f) in fs.iter().enumerate() {
             let r = self.rotations[self.of_tet[t] as usize];
             let p = 2.0 * self.weight[t] * (f - r * self.targets[t]);
             for c in 0..4 {
-                let fa = p * self.grads[t][c];
+                let fa = p * self.geometry.grads[t][c];
                 for d in 0..3 {
                     grads[t][3 * c + d] += fa[d];
                 }
@@ -490,13 +507,11 @@ impl TetActive {
     /// rows over all vertices) and the K_d, at positions x; None where a cluster is inverted
     /// (tr S · I − S not positive definite), where Gauss–Newton is all there is.
     pub fn rotation_hessian(&self, x: &[f64]) -> Result<Option<RotationHessian>> {
-        let (fs, rotations) = self.fit(x)?;
+        let Fitted {
+            fits, rotations, ..
+        } = self.fit(x)?;
         let r = rotations.len();
         let n3 = x.len();
-        let mut fits = vec![Matrix3::<f64>::zeros(); r];
-        for (t, f) in fs.iter().enumerate() {
-            fits[self.of_tet[t] as usize] += self.weight[t] * f * self.targets[t].transpose();
-        }
         let mut ks = Vec::with_capacity(r);
         for (d, c) in fits.iter().enumerate() {
             let s = rotations[d].transpose() * c;
@@ -512,7 +527,7 @@ impl TetActive {
             let d = self.of_tet[t] as usize;
             let rt = rotations[d].transpose();
             for (c, &v) in self.tets[t].iter().enumerate() {
-                let g = self.weight[t] * (self.targets[t] * self.grads[t][c]);
+                let g = self.weight[t] * (self.targets[t] * self.geometry.grads[t][c]);
                 // [g]× Rᵀ: row i of u gains (g × (Rᵀ x_v))_i.
                 let block = g.cross_matrix() * rt;
                 let v = v as usize;
@@ -531,7 +546,7 @@ impl TetActive {
         (0..self.tets.len())
             .map(|t| {
                 let mut k = crate::linalg::assembly::ElementMatrix::zeros();
-                let g = &self.grads[t];
+                let g = &self.geometry.grads[t];
                 for a in 0..4 {
                     for b in 0..4 {
                         let v = 2.0 * self.weight[t] * g[a].dot(&g[b]);
@@ -553,7 +568,6 @@ mod tests {
     use crate::mesh::generate::box_mesh;
     use crate::rng::SplitMix64;
     use crate::subspace::DenseBasis;
-    use std::sync::Arc;
 
     /// The brute-force energy: per tet F_t from the full displacement, Y_t from the modes, R_d
     /// the polar rotation of the cluster's Σ w F Yᵀ.
@@ -706,7 +720,7 @@ mod tests {
                 },
             ]),
         };
-        let mut active = TetActive::new(&mesh, &geom, &actuation).unwrap();
+        let mut active = TetActive::new(&mesh, &Arc::new(geom.clone()), &actuation).unwrap();
         active.set_time(0.3);
         let rot = nalgebra::Rotation3::from_euler_angles(0.4, 1.1, -0.7).into_inner();
         let x: Vec<f64> = (0..3 * n)

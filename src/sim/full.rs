@@ -285,8 +285,7 @@ impl FullSpaceSim {
                 "a body is either rigged or actuated, not both",
             ));
         }
-        let geom = ElementGeometry::new(mesh)?;
-        let active = TetActive::new(mesh, &geom, actuation)?;
+        let active = TetActive::new(mesh, &self.model.geometry, actuation)?;
         let hessian = self.pattern.gather_matrix(&active.element_hessians());
         self.active = Some((active, hessian));
         Ok(())
@@ -321,9 +320,8 @@ impl FullSpaceSim {
         };
         let dofs = &self.pattern.dofs;
         let h = self.config.dt;
-        let geom = ElementGeometry::new(mesh)?;
         let lame = self.model.lame.clone();
-        let k = stiffness_matrix(mesh, Arc::new(geom), lame, &self.pattern).diagonal();
+        let k = stiffness_matrix(mesh, self.model.geometry.clone(), lame, &self.pattern).diagonal();
         let mut free = Vec::with_capacity(contact.vertices.len());
         let mut stiffness = Vec::with_capacity(contact.vertices.len());
         for &v in &contact.vertices {
@@ -442,13 +440,7 @@ impl FullSpaceSim {
                 "the simulation is not actuated",
             ));
         };
-        if signal.num_modes() != active.activation().len() {
-            return Err(Error::param(
-                "actuation.signal",
-                "one signal per actuated mode",
-            ));
-        }
-        signal.validate("actuation.signal")?;
+        signal.check_for(active.activation().len())?;
         active.set_signal(signal);
         Ok(())
     }

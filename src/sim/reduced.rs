@@ -1022,17 +1022,7 @@ impl ReducedSim {
                 "the simulation is not actuated",
             ));
         };
-        if signal.num_modes() != act.activation.len() {
-            return Err(Error::param(
-                "actuation.signal",
-                format!(
-                    "{} signals for {} actuated modes",
-                    signal.num_modes(),
-                    act.activation.len()
-                ),
-            ));
-        }
-        signal.validate("actuation.signal")?;
+        signal.check_for(act.activation.len())?;
         act.signal = signal;
         Ok(())
     }
