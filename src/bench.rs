@@ -251,7 +251,7 @@ pub fn projection_relative_error(
 /// How many modes of `kind` give a subspace of dimension `dim` (skinning modes carry 12 each).
 pub fn modes_for_dimension(kind: SubspaceKind, dim: usize) -> usize {
     match kind {
-        SubspaceKind::Skinning => dim.div_ceil(12).max(1),
+        SubspaceKind::Skinning | SubspaceKind::ShapeSpace => dim.div_ceil(12).max(1),
         _ => dim,
     }
 }
@@ -308,6 +308,18 @@ pub fn sweep(
         return Err(Error::param(
             "kinds",
             "comparing a neural subspace needs `model` in the scene's [subspace]",
+        ));
+    }
+    if kinds.contains(&SubspaceKind::ShapeSpace) && (sub.model.is_none() || sub.beta.is_none()) {
+        return Err(Error::param(
+            "kinds",
+            "a shape-space subspace needs `model` and `beta` in the scene's [subspace]",
+        ));
+    }
+    if kinds.contains(&SubspaceKind::ShapeSpace) && kinds.contains(&SubspaceKind::Neural) {
+        return Err(Error::param(
+            "kinds",
+            "neural and shape_space read the one `model` of the scene: compare them in two runs",
         ));
     }
     let prep = prepare(scene)?;

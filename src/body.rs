@@ -434,6 +434,51 @@ impl Body {
         })
     }
 
+    /// The skinning subspace of a trained shape-space field at `beta` on this body's mesh: the
+    /// field's Ritz pairs in its span (no eigensolve), the first `count` of them (0: all),
+    /// held at the pins by constraints, since the field's functions are the free body's. Not
+    /// for rigged bodies: their modes must be orthogonal to the rig (kind = "skinning").
+    pub fn shape_space(
+        &self,
+        field: &crate::shape_space::ShapeFieldWeights,
+        beta: &[f64],
+        count: usize,
+    ) -> Result<BuiltSubspace> {
+        let t0 = Instant::now();
+        if self.rig.is_some() {
+            return Err(Error::param(
+                "subspace.kind",
+                "a shape-space field gives free-body modes; a rig needs kind = \"skinning\"",
+            ));
+        }
+        if count > field.functions {
+            return Err(Error::param(
+                "subspace.modes",
+                format!("the field has {} functions, not {count}", field.functions),
+            ));
+        }
+        let mut fm =
+            crate::shape_space::field_modes(field, &self.mesh, &self.materials, beta)?.modes;
+        if count != 0 && count < field.functions {
+            fm.pairs.values.truncate(count);
+            fm.pairs.residuals.truncate(count);
+            fm.pairs.vectors = fm.pairs.vectors.subcols(0, count).to_owned();
+        }
+        let n = self.mesh.num_vertices();
+        let (features, feature_dim) = fm.cluster_features(n);
+        let mut basis: Arc<dyn Subspace> = Arc::new(fm.skinning_basis(&self.mesh));
+        if self.pinned.iter().any(|&p| p) {
+            basis = Arc::new(ConstrainedBasis::new(basis, &self.pinned)?);
+        }
+        Ok(BuiltSubspace {
+            basis,
+            features,
+            feature_dim,
+            seconds: t0.elapsed().as_secs_f64(),
+            from_cache: false,
+        })
+    }
+
     /// The eigenpairs behind [`Body::eigenmodes`] (values, vectors on the free vertices), and
     /// whether they came from the cache.
     pub fn modes(

@@ -20,6 +20,7 @@ pub mod plot;
 pub mod rig;
 pub mod rng;
 pub mod scene;
+pub mod shape_space;
 pub mod sim;
 pub mod subspace;
 pub mod swing;

@@ -212,6 +212,8 @@ enum KindArg {
     Displacement,
     Pod,
     Neural,
+    #[value(name = "shape_space")]
+    ShapeSpace,
 }
 
 impl From<KindArg> for romflex::scene::SubspaceKind {
@@ -222,6 +224,7 @@ impl From<KindArg> for romflex::scene::SubspaceKind {
             KindArg::Displacement => S::Displacement,
             KindArg::Pod => S::Pod,
             KindArg::Neural => S::Neural,
+            KindArg::ShapeSpace => S::ShapeSpace,
         }
     }
 }
@@ -422,6 +425,9 @@ fn bench(
 
 #[cfg(feature = "train")]
 fn train(config: &Path, json: bool, resume: bool) -> Result<()> {
+    if romflex::shape_space::train::network_kind(config)? == "shape_space" {
+        return train_shape_space(config, json, resume);
+    }
     let job = romflex::neural::train::TrainJob::load(config)?;
     let bar = progress_bar(json);
     bar.set_length(job.config.schedule.epochs as u64);
@@ -452,6 +458,44 @@ fn train(config: &Path, json: bool, resume: bool) -> Result<()> {
             report.first_loss,
             report.final_loss
         );
+        println!("model: {}", report.model.display());
+        if let Some(p) = &report.loss_plot {
+            println!("loss curve: {}", p.display());
+        }
+    }
+    Ok(())
+}
+
+#[cfg(feature = "train")]
+fn train_shape_space(config: &Path, json: bool, resume: bool) -> Result<()> {
+    let job = romflex::shape_space::train::ShapeTrainJob::load(config)?;
+    let bar = progress_bar(json);
+    bar.set_length(job.config.schedule.steps as u64);
+    let report = job.run(resume, |r, _| {
+        bar.set_position(r.step as u64 + 1);
+        bar.set_message(format!("loss {:.4}", r.loss));
+    })?;
+    bar.finish_and_clear();
+    if json {
+        print_json(&report);
+    } else {
+        println!(
+            "shape family over β = ({}): {} steps in {:.1} s ({:.3e} point evaluations/s)",
+            report.parameters.join(", "),
+            report.steps_run,
+            report.training_s,
+            report.samples_per_second
+        );
+        println!(
+            "loss (Σ log Rayleigh quotient) {:.4} -> {:.4}",
+            report.first_loss, report.final_loss
+        );
+        let rq: Vec<String> = report
+            .final_rayleigh
+            .iter()
+            .map(|v| format!("{v:.3}"))
+            .collect();
+        println!("last batch's Rayleigh quotients: {}", rq.join(" "));
         println!("model: {}", report.model.display());
         if let Some(p) = &report.loss_plot {
             println!("loss curve: {}", p.display());

@@ -49,6 +49,22 @@ pub fn modal_coordinates(
     metric: faer::MatRef<'_, f64>,
     rel_tol: f64,
 ) -> Option<(faer::Mat<f64>, Vec<f64>)> {
+    let (t, sigma) = ritz_pairs(a, metric, rel_tol)?;
+    let scale = sigma.iter().fold(0.0f64, |m, s| m.max(s.abs()));
+    if !sigma.iter().all(|&s| s > 1e-14 * scale) {
+        return None;
+    }
+    Some((t, sigma))
+}
+
+/// The Rayleigh–Ritz pairs of a symmetric pencil (A, M) on the range of M: T (k × k') and σ
+/// ascending with TᵀMT = I and TᵀAT = Σ, as [`modal_coordinates`] but A may be singular or
+/// indefinite (a Laplacian's constant). None if M vanishes or something is not finite.
+pub fn ritz_pairs(
+    a: faer::MatRef<'_, f64>,
+    metric: faer::MatRef<'_, f64>,
+    rel_tol: f64,
+) -> Option<(faer::Mat<f64>, Vec<f64>)> {
     let (vals, vk) = metric_range(metric, rel_tol)?;
     let t0 = faer::Mat::<f64>::from_fn(vk.nrows(), vk.ncols(), |i, j| vk[(i, j)] / vals[j].sqrt());
     let at = mul_seq(t0.transpose(), mul_seq(a, t0.as_ref()).as_ref());
@@ -56,8 +72,7 @@ pub fn modal_coordinates(
         0.5 * (at[(i, j)] + at[(j, i)])
     });
     let (sigma, q) = symmetric_eigen_seq(sym.as_ref())?;
-    let scale = sigma.iter().fold(0.0f64, |m, s| m.max(s.abs()));
-    if !sigma.iter().all(|&s| s.is_finite() && s > 1e-14 * scale) {
+    if !sigma.iter().all(|s| s.is_finite()) {
         return None;
     }
     Some((mul_seq(t0.as_ref(), q.as_ref()), sigma))

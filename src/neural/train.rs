@@ -79,7 +79,7 @@ pub struct TrainReport {
 impl TrainJob {
     pub fn load(path: &Path) -> Result<Self> {
         let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
-        let config: TrainConfig = toml::from_str(&text).map_err(|e| Error::Parse {
+        let mut table: toml::Table = toml::from_str(&text).map_err(|e| Error::Parse {
             file: path.to_path_buf(),
             at: e
                 .span()
@@ -87,6 +87,22 @@ impl TrainJob {
                 .unwrap_or(crate::error::Location::File),
             msg: e.message().to_string(),
         })?;
+        // `[network] kind` chooses the trainer (crate::shape_space::train::network_kind);
+        // this one is "licrom".
+        if let Some(toml::Value::Table(network)) = table.get_mut("network")
+            && let Some(kind) = network.remove("kind")
+            && kind.as_str() != Some("licrom")
+        {
+            return Err(Error::Scene {
+                file: path.to_path_buf(),
+                msg: format!("network.kind = {kind} is not the LiCROM trainer's"),
+            });
+        }
+        let config =
+            TrainConfig::deserialize(toml::Value::Table(table)).map_err(|e| Error::Scene {
+                file: path.to_path_buf(),
+                msg: e.to_string(),
+            })?;
         let bad = |msg: &str| Error::Scene {
             file: path.to_path_buf(),
             msg: msg.into(),

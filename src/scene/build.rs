@@ -93,6 +93,10 @@ fn prepare_inner(scene: &Scene) -> Result<Body> {
             generate::box_mesh(b.size, b.cells)?
         } else if let Some(c) = spec.mesh.cylinder {
             generate::cylinder_mesh(c.radius, c.length, c.cells)?
+        } else if let Some(shape) = &spec.mesh.shape {
+            let field = crate::shape_space::load_field(&shape.model)?;
+            crate::shape_space::LoadedFamily::of_model(&field, &shape.model)?
+                .mesh(&shape.beta, shape.cells)?
         } else {
             let t = spec.mesh.tail.expect("validated: one mesh source");
             generate::tail_mesh(t.length, t.base_radius, t.tip_radius, t.curl, t.cells)?

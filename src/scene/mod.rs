@@ -50,6 +50,9 @@ impl Scene {
                 *s = resolve_against(&base_dir, s);
             }
         }
+        if let Some(shape) = spec.mesh.shape.as_mut() {
+            shape.model = resolve_against(&base_dir, &shape.model);
+        }
         let scene = Scene {
             spec,
             file: path.to_path_buf(),

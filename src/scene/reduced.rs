@@ -230,7 +230,7 @@ pub fn build_subspace(
     let mode_kind = match kind {
         SubspaceKind::Skinning => Some(ModeKind::Skinning),
         SubspaceKind::Displacement => Some(ModeKind::Displacement),
-        SubspaceKind::Pod | SubspaceKind::Neural => None,
+        SubspaceKind::Pod | SubspaceKind::Neural | SubspaceKind::ShapeSpace => None,
     };
     if let Some(mk) = mode_kind {
         let format = spec
@@ -246,6 +246,17 @@ pub fn build_subspace(
             cache.map(|dir| (dir, format)),
             pins,
         );
+    }
+    if kind == SubspaceKind::ShapeSpace {
+        let sub = spec.subspace.as_ref().expect("a shape_space subspace");
+        let (Some(model), Some(beta)) = (&sub.model, &sub.beta) else {
+            return Err(crate::error::Error::param(
+                "subspace",
+                "kind = \"shape_space\" needs `model` and `beta`",
+            ));
+        };
+        let field = crate::shape_space::load_field(model)?;
+        return prep.shape_space(&field, beta, modes);
     }
     if kind == SubspaceKind::Neural {
         let t0 = Instant::now();

@@ -180,6 +180,11 @@ pub enum SubspaceKind {
     Pod,
     /// A trained neural field (`model`), evaluated at this mesh's vertices.
     Neural,
+    /// A trained shape-space field (`model`) at parameters `beta`: its functions on this mesh
+    /// are the skinning weights, with no eigensolve. Pins are held by constraints (the field's
+    /// functions are the free body's).
+    #[serde(rename = "shape_space")]
+    ShapeSpace,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -212,8 +217,11 @@ pub struct SubspaceSpec {
     /// Hold the motion in a plane: the basis's component along this axis is removed (a thin
     /// slab moving as a 2D body; the reduced integrator).
     pub planar: Option<Axis>,
-    /// Neural: the trained field written by `romflex train` (relative to the scene file).
+    /// Neural and shape_space: the trained field written by `romflex train` (relative to the
+    /// scene file).
     pub model: Option<PathBuf>,
+    /// Shape_space: the family parameters of this mesh's shape.
+    pub beta: Option<Vec<f64>>,
     #[serde(default = "default_clusters")]
     pub clusters: usize,
     /// Seed of the k-means++ cluster seeding.
@@ -339,6 +347,8 @@ pub struct MeshSpec {
     pub cylinder: Option<CylinderSpec>,
     /// A tapered, curled cylinder along x (the demo's tail).
     pub tail: Option<TailSpec>,
+    /// A member of a trained shape-space field's family, meshed by the crate.
+    pub shape: Option<ShapeMeshSpec>,
     /// Flip inverted tets instead of rejecting the mesh.
     #[serde(default)]
     pub reorient: bool,
@@ -360,6 +370,17 @@ fn one() -> f64 {
 pub struct BoxSpec {
     pub size: [f64; 3],
     pub cells: [usize; 3],
+}
+
+/// `[mesh.shape]`: the member β of the family a shape-space model was trained on.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ShapeMeshSpec {
+    /// The model file (relative to the scene file); its family is what gets meshed.
+    pub model: PathBuf,
+    pub beta: Vec<f64>,
+    /// Cells along the member's longest side.
+    pub cells: usize,
 }
 
 #[derive(Debug, Clone, Copy, Serialize, Deserialize)]
@@ -760,12 +781,16 @@ impl SceneSpec {
         let sources = m.path.is_some() as u8
             + m.box_.is_some() as u8
             + m.cylinder.is_some() as u8
-            + m.tail.is_some() as u8;
+            + m.tail.is_some() as u8
+            + m.shape.is_some() as u8;
         if sources != 1 {
             return Err(Error::param(
                 "mesh",
-                "give exactly one of `path`, `box`, `cylinder` or `tail`",
+                "give exactly one of `path`, `box`, `cylinder`, `tail` or `shape`",
             ));
+        }
+        if m.shape.as_ref().is_some_and(|s| s.cells == 0) {
+            return Err(Error::param("mesh.shape.cells", "must be ≥ 1"));
         }
         require_positive("mesh.scale", m.scale)?;
         for (i, b) in m.carve.iter().enumerate() {
@@ -869,8 +894,9 @@ impl SceneSpec {
                     "the reduced integrator supports mass-proportional damping only",
                 ));
             }
+            let trained = matches!(sub.kind, SubspaceKind::Neural | SubspaceKind::ShapeSpace);
             match sub.modes {
-                ModeCount::Count(0) if sub.kind != SubspaceKind::Neural => {
+                ModeCount::Count(0) if !trained => {
                     return Err(Error::param("subspace.modes", "must be ≥ 1"));
                 }
                 ModeCount::Auto
@@ -899,10 +925,16 @@ impl SceneSpec {
                     require_positive(name, v)?;
                 }
             }
-            if sub.model.is_some() != (sub.kind == SubspaceKind::Neural) {
+            if sub.model.is_some() != trained {
                 return Err(Error::param(
                     "subspace.model",
-                    "kind = \"neural\" needs a model file, and only it takes one",
+                    "kind = \"neural\" and \"shape_space\" need a model file, and only they take one",
+                ));
+            }
+            if sub.beta.is_some() != (sub.kind == SubspaceKind::ShapeSpace) {
+                return Err(Error::param(
+                    "subspace.beta",
+                    "kind = \"shape_space\" needs the shape's parameters, and only it takes them",
                 ));
             }
             if sub.clusters == 0 {
@@ -926,7 +958,9 @@ impl SceneSpec {
                 && (self.rig.is_some()
                     || !matches!(
                         sub.kind,
-                        SubspaceKind::Skinning | SubspaceKind::Displacement
+                        SubspaceKind::Skinning
+                            | SubspaceKind::Displacement
+                            | SubspaceKind::ShapeSpace
                     ))
             {
                 return Err(Error::param(

@@ -74,10 +74,7 @@ pub struct NeuralField {
 }
 
 impl NeuralField {
-    /// A freshly initialized field, drawn from its own generator seeded by `seed` (not burn's
-    /// global one, which concurrent trainings would interleave). ELU layers: U(±1/√n), burn's
-    /// Kaiming-uniform default; SIREN: U(±1/n) in the first layer, U(±√(6/n)/ω₀) after
-    /// (n = fan-in). Biases use the same bounds.
+    /// A freshly initialized field ([`init_layers`]).
     pub fn new(
         config: &FieldConfig,
         center: [f64; 3],
@@ -85,36 +82,10 @@ impl NeuralField {
         seed: u64,
         device: &Device,
     ) -> Self {
-        let mut rng = StdRng::seed_from_u64(seed);
         let mut sizes = vec![3];
         sizes.extend(std::iter::repeat_n(config.width, config.depth));
         sizes.push(3 * config.k);
-        let layers = sizes
-            .windows(2)
-            .enumerate()
-            .map(|(l, io)| {
-                let n = io[0] as f64;
-                let bound = match config.activation {
-                    Activation::Elu => 1.0 / n.sqrt(),
-                    Activation::Siren { .. } if l == 0 => 1.0 / n,
-                    Activation::Siren { omega0 } => (6.0 / n).sqrt() / omega0,
-                };
-                let mut draw = |count: usize| -> Vec<f32> {
-                    (0..count)
-                        .map(|_| rng.random_range(-bound..bound) as f32)
-                        .collect()
-                };
-                let weight = Tensor::<2>::from_data(
-                    TensorData::new(draw(io[0] * io[1]), [io[0], io[1]]),
-                    device,
-                );
-                let bias = Tensor::<1>::from_data(TensorData::new(draw(io[1]), [io[1]]), device);
-                Linear {
-                    weight: Param::from_tensor(weight),
-                    bias: Some(Param::from_tensor(bias)),
-                }
-            })
-            .collect();
+        let layers = init_layers(&sizes, config.activation, seed, device);
         NeuralField {
             net: FieldNet { layers },
             k: config.k,
@@ -139,7 +110,11 @@ impl NeuralField {
         let mut h = x;
         for (l, layer) in self.net.layers.iter().enumerate() {
             let z = layer.forward(h);
-            h = if l < last { self.activate(z) } else { z };
+            h = if l < last {
+                activate(self.activation, z)
+            } else {
+                z
+            };
         }
         h
     }
@@ -156,64 +131,62 @@ impl NeuralField {
                 seed[(d * p + i) * 3 + d] = self.scale as f32;
             }
         }
-        let mut t: Tensor<2> = Tensor::from_data(TensorData::new(seed, [3 * p, 3]), &device);
-        let last = self.net.layers.len() - 1;
-        let mut h = x;
-        for (l, layer) in self.net.layers.iter().enumerate() {
-            let z = layer.forward(h);
-            // Tangents see only the linear part: dz = dh W.
-            let dz = t.matmul(layer.weight.val());
-            if l < last {
-                let slope = self.slope(z.clone()).repeat_dim(0, 3);
-                t = dz * slope;
-                h = self.activate(z);
-            } else {
-                t = dz;
-                h = z;
-            }
-        }
-        (h, t)
+        let t: Tensor<2> = Tensor::from_data(TensorData::new(seed, [3 * p, 3]), &device);
+        forward_tangents(&self.net.layers, self.activation, x, t)
     }
+}
 
-    fn activate(&self, z: Tensor<2>) -> Tensor<2> {
-        match self.activation {
-            Activation::Elu => burn::tensor::activation::elu(z, 1.0),
-            Activation::Siren { omega0 } => z.mul_scalar(omega0).sin(),
-        }
-    }
-
-    /// σ'(z): ELU 1 or eᶻ; SIREN ω₀ cos(ω₀ z).
-    fn slope(&self, z: Tensor<2>) -> Tensor<2> {
-        match self.activation {
-            Activation::Elu => {
-                let negative = z.clone().lower_equal_scalar(0);
-                z.clone().ones_like().mask_where(negative, z.exp())
-            }
-            Activation::Siren { omega0 } => z.mul_scalar(omega0).cos().mul_scalar(omega0),
+/// An MLP's outputs and their forward-mode tangents: `x` is `[P, in]`, `t` stacks D tangent
+/// directions of the inputs as `[D·P, in]` (direction-major). Returns `[P, out]` and
+/// `[D·P, out]`. Tangents see only the linear part of a layer (dz = dh W) and the activation's
+/// slope; both outputs stay in the autodiff graph, so a loss on the tangents trains.
+pub fn forward_tangents(
+    layers: &[Linear],
+    activation: Activation,
+    x: Tensor<2>,
+    mut t: Tensor<2>,
+) -> (Tensor<2>, Tensor<2>) {
+    let directions = t.dims()[0] / x.dims()[0].max(1);
+    let last = layers.len() - 1;
+    let mut h = x;
+    for (l, layer) in layers.iter().enumerate() {
+        let z = layer.forward(h);
+        let dz = t.matmul(layer.weight.val());
+        if l < last {
+            let s = slope(activation, z.clone()).repeat_dim(0, directions);
+            t = dz * s;
+            h = activate(activation, z);
+        } else {
+            t = dz;
+            h = z;
         }
     }
+    (h, t)
+}
 
+/// σ(z).
+pub fn activate(activation: Activation, z: Tensor<2>) -> Tensor<2> {
+    match activation {
+        Activation::Elu => burn::tensor::activation::elu(z, 1.0),
+        Activation::Siren { omega0 } => z.mul_scalar(omega0).sin(),
+    }
+}
+
+/// σ'(z): ELU 1 or eᶻ; SIREN ω₀ cos(ω₀ z).
+fn slope(activation: Activation, z: Tensor<2>) -> Tensor<2> {
+    match activation {
+        Activation::Elu => {
+            let negative = z.clone().lower_equal_scalar(0);
+            z.clone().ones_like().mask_where(negative, z.exp())
+        }
+        Activation::Siren { omega0 } => z.mul_scalar(omega0).cos().mul_scalar(omega0),
+    }
+}
+
+impl NeuralField {
     /// The parameters as plain numbers.
     pub fn to_weights(&self) -> Result<FieldWeights> {
-        let layers = self
-            .net
-            .layers
-            .iter()
-            .map(|layer| {
-                let [inputs, outputs] = layer.weight.val().dims();
-                let weight = to_f32(layer.weight.val().into_data())?;
-                let bias = match &layer.bias {
-                    Some(b) => to_f32(b.val().into_data())?,
-                    None => vec![0.0; outputs],
-                };
-                Ok(DenseLayer {
-                    inputs,
-                    outputs,
-                    weight,
-                    bias,
-                })
-            })
-            .collect::<Result<Vec<_>>>()?;
+        let layers = dense_layers(&self.net.layers)?;
         let w = FieldWeights {
             k: self.k,
             activation: self.activation,
@@ -224,6 +197,83 @@ impl NeuralField {
         w.validate()?;
         Ok(w)
     }
+}
+
+/// Layers of the given widths (`sizes[0]` inputs, …, `sizes[last]` outputs), drawn from their
+/// own generator seeded by `seed` (not burn's global one, which concurrent trainings would
+/// interleave). ELU: U(±1/√n), burn's Kaiming-uniform default; SIREN: U(±1/n) in the first
+/// layer, U(±√(6/n)/ω₀) after (n = fan-in). Biases use the same bounds.
+pub fn init_layers(
+    sizes: &[usize],
+    activation: Activation,
+    seed: u64,
+    device: &Device,
+) -> Vec<Linear> {
+    let mut rng = StdRng::seed_from_u64(seed);
+    sizes
+        .windows(2)
+        .enumerate()
+        .map(|(l, io)| {
+            let n = io[0] as f64;
+            let bound = match activation {
+                Activation::Elu => 1.0 / n.sqrt(),
+                Activation::Siren { .. } if l == 0 => 1.0 / n,
+                Activation::Siren { omega0 } => (6.0 / n).sqrt() / omega0,
+            };
+            let mut draw = |count: usize| -> Vec<f32> {
+                (0..count)
+                    .map(|_| rng.random_range(-bound..bound) as f32)
+                    .collect()
+            };
+            let weight = Tensor::<2>::from_data(
+                TensorData::new(draw(io[0] * io[1]), [io[0], io[1]]),
+                device,
+            );
+            let bias = Tensor::<1>::from_data(TensorData::new(draw(io[1]), [io[1]]), device);
+            Linear {
+                weight: Param::from_tensor(weight),
+                bias: Some(Param::from_tensor(bias)),
+            }
+        })
+        .collect()
+}
+
+/// The layers' parameters as plain numbers.
+pub fn dense_layers(layers: &[Linear]) -> Result<Vec<DenseLayer>> {
+    layers
+        .iter()
+        .map(|layer| {
+            let [inputs, outputs] = layer.weight.val().dims();
+            let weight = to_f32(layer.weight.val().into_data())?;
+            let bias = match &layer.bias {
+                Some(b) => to_f32(b.val().into_data())?,
+                None => vec![0.0; outputs],
+            };
+            Ok(DenseLayer {
+                inputs,
+                outputs,
+                weight,
+                bias,
+            })
+        })
+        .collect()
+}
+
+/// Plain-number layers as burn layers on `device` (the inverse of [`dense_layers`]).
+pub fn linear_layers(layers: &[DenseLayer], device: &Device) -> Vec<Linear> {
+    layers
+        .iter()
+        .map(|l| Linear {
+            weight: Param::from_tensor(Tensor::from_data(
+                TensorData::new(l.weight.clone(), [l.inputs, l.outputs]),
+                device,
+            )),
+            bias: Some(Param::from_tensor(Tensor::from_data(
+                TensorData::new(l.bias.clone(), [l.outputs]),
+                device,
+            ))),
+        })
+        .collect()
 }
 
 /// A tensor's values as f32 (the dtype the field is trained in).

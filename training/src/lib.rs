@@ -5,13 +5,19 @@
 //! [`field`] is the network in burn (flex CPU backend, autodiff) and [`licrom`] trains it from
 //! point samples, weights and snapshot displacements. The crate knows nothing about meshes.
 
+pub mod shape_weights;
 pub mod weights;
 
+#[cfg(feature = "burn")]
+mod checkpoint;
 #[cfg(feature = "burn")]
 pub mod field;
 #[cfg(feature = "burn")]
 pub mod licrom;
+#[cfg(feature = "burn")]
+pub mod shape_space;
 
+pub use shape_weights::{Objective, ShapeFieldWeights};
 pub use weights::{Activation, DenseLayer, FieldWeights};
 
 /// Errors of reading, validating and training fields.

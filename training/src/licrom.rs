@@ -9,18 +9,17 @@
 //! Σ‖u − Gq*‖²_W / Σ‖u‖²_W, and invariant to the scale of g; an encoder would add parameters and
 //! never beat the exact projection that the reduced simulator itself uses.
 
+use crate::checkpoint;
 use crate::field::{FieldConfig, FieldNet, NeuralField, to_f32};
 use crate::weights::FieldWeights;
 use crate::{Error, Result};
-use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
-use burn::store::ModuleRecord;
 use burn::tensor::{Device, Tensor, TensorData};
 use rand::SeedableRng;
 use rand::rngs::StdRng;
 use rand::seq::SliceRandom;
 use serde::{Deserialize, Serialize};
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::time::Instant;
 
 /// What the trainer learns from: point samples (rest positions), their weights (masses) and
@@ -222,10 +221,6 @@ struct CheckpointState {
     history: Vec<EpochLoss>,
 }
 
-const NET_FILE: &str = "field.bpk";
-const OPTIM_FILE: &str = "optimizer.bpk";
-const STATE_FILE: &str = "state.json";
-
 /// Trains a field on `set`. Deterministic for a given seed: the field draws its initial
 /// parameters from its own generator, and epoch e
 /// shuffles with a generator seeded by (seed, e), so a resumed run replays the same batches.
@@ -250,7 +245,7 @@ pub fn train(
             .dir
             .as_ref()
             .ok_or_else(|| Error::Config("resume needs a checkpoint directory".into()))?;
-        let state = read_state(&dir.join(STATE_FILE))?;
+        let state: CheckpointState = checkpoint::read_state(dir)?;
         if state.field != *field
             || state.schedule != *schedule
             || state.points != set.points.len()
@@ -261,14 +256,7 @@ pub fn train(
                 dir.display()
             )));
         }
-        let record = ModuleRecord::load(dir.join(NET_FILE)).map_err(|e| record_err(dir, e))?;
-        model.net = model
-            .net
-            .try_load_record(record)
-            .map_err(|e| record_err(dir, e))?;
-        optim = optim
-            .load(dir.join(OPTIM_FILE))
-            .map_err(|e| record_err(dir, e))?;
+        (model.net, optim) = checkpoint::load(dir, model.net, optim)?;
         model.center = state.center;
         model.scale = state.scale;
         history = state.history;
@@ -320,7 +308,16 @@ pub fn train(
         if let Some(dir) = &checkpoints.dir
             && (done || (checkpoints.every > 0 && (epoch + 1) % checkpoints.every == 0))
         {
-            save_checkpoint(dir, &model, &optim, field, schedule, set, &history)?;
+            let state = CheckpointState {
+                field: field.clone(),
+                schedule: schedule.clone(),
+                center: model.center,
+                scale: model.scale,
+                points: set.points.len(),
+                frames: set.frames.len(),
+                history: history.clone(),
+            };
+            checkpoint::save(dir, &model.net, &optim, &state)?;
         }
         on_epoch(&Progress {
             epoch,
@@ -460,53 +457,4 @@ fn project(g: &[f32], u: &[f64], w: &[f64], k: usize, f: usize, ridge: f64) -> V
         }
     }
     out
-}
-
-fn save_checkpoint(
-    dir: &Path,
-    model: &NeuralField,
-    optim: &ModuleOptimizer,
-    field: &FieldConfig,
-    schedule: &Schedule,
-    set: &TrainingSet,
-    history: &[EpochLoss],
-) -> Result<()> {
-    std::fs::create_dir_all(dir).map_err(|e| Error::Io(dir.display().to_string(), e))?;
-    model
-        .net
-        .clone()
-        .save_file(dir.join(NET_FILE))
-        .map_err(|e| record_err(dir, e))?;
-    optim
-        .save(dir.join(OPTIM_FILE))
-        .map_err(|e| record_err(dir, e))?;
-    let state = CheckpointState {
-        field: field.clone(),
-        schedule: schedule.clone(),
-        center: model.center,
-        scale: model.scale,
-        points: set.points.len(),
-        frames: set.frames.len(),
-        history: history.to_vec(),
-    };
-    let path = dir.join(STATE_FILE);
-    let text = serde_json::to_string_pretty(&state).map_err(|e| Error::Model(e.to_string()))?;
-    std::fs::write(&path, text).map_err(|e| Error::Io(path.display().to_string(), e))
-}
-
-fn read_state(path: &Path) -> Result<CheckpointState> {
-    let text =
-        std::fs::read_to_string(path).map_err(|e| Error::Io(path.display().to_string(), e))?;
-    serde_json::from_str(&text).map_err(|e| {
-        Error::Model(format!(
-            "{}: line {}, column {}: {e}",
-            path.display(),
-            e.line(),
-            e.column()
-        ))
-    })
-}
-
-fn record_err(dir: &Path, e: impl std::fmt::Display) -> Error {
-    Error::Model(format!("checkpoint {}: {e}", dir.display()))
 }

@@ -62,9 +62,6 @@ impl FieldWeights {
         if self.k == 0 {
             return bad("k must be positive".into());
         }
-        if self.layers.is_empty() {
-            return bad("the field has no layers".into());
-        }
         if !(self.scale.is_finite() && self.scale > 0.0)
             || self.center.iter().any(|c| !c.is_finite())
         {
@@ -80,35 +77,7 @@ impl FieldWeights {
                 "SIREN ω₀ must be positive and finite, got {omega0}"
             ));
         }
-        let mut width = 3;
-        for (l, layer) in self.layers.iter().enumerate() {
-            if layer.inputs != width {
-                return bad(format!(
-                    "layer {l} takes {} inputs but the previous layer gives {width}",
-                    layer.inputs
-                ));
-            }
-            if layer.inputs.checked_mul(layer.outputs) != Some(layer.weight.len())
-                || layer.bias.len() != layer.outputs
-            {
-                return bad(format!(
-                    "layer {l}: {} weights and {} biases for a {}×{} layer",
-                    layer.weight.len(),
-                    layer.bias.len(),
-                    layer.inputs,
-                    layer.outputs
-                ));
-            }
-            if layer
-                .weight
-                .iter()
-                .chain(&layer.bias)
-                .any(|v| !v.is_finite())
-            {
-                return bad(format!("layer {l} has a non-finite parameter"));
-            }
-            width = layer.outputs;
-        }
+        let width = validate_layers(&self.layers, 3)?;
         if self.k.checked_mul(3) != Some(width) {
             return bad(format!(
                 "the last layer gives {width} outputs, a field of k = {} needs {}",
@@ -177,4 +146,43 @@ impl FieldWeights {
             .map_err(|e| Error::Model(format!("{origin}: {e}")))?;
         Ok(w)
     }
+}
+
+/// Checks that `layers` chain from `inputs` values (sizes agree, parameters finite) and returns
+/// the width of the last one.
+pub fn validate_layers(layers: &[DenseLayer], inputs: usize) -> Result<usize> {
+    let bad = |msg: String| Err(Error::Model(msg));
+    if layers.is_empty() {
+        return bad("the field has no layers".into());
+    }
+    let mut width = inputs;
+    for (l, layer) in layers.iter().enumerate() {
+        if layer.inputs != width {
+            return bad(format!(
+                "layer {l} takes {} inputs but the previous layer gives {width}",
+                layer.inputs
+            ));
+        }
+        if layer.inputs.checked_mul(layer.outputs) != Some(layer.weight.len())
+            || layer.bias.len() != layer.outputs
+        {
+            return bad(format!(
+                "layer {l}: {} weights and {} biases for a {}×{} layer",
+                layer.weight.len(),
+                layer.bias.len(),
+                layer.inputs,
+                layer.outputs
+            ));
+        }
+        if layer
+            .weight
+            .iter()
+            .chain(&layer.bias)
+            .any(|v| !v.is_finite())
+        {
+            return bad(format!("layer {l} has a non-finite parameter"));
+        }
+        width = layer.outputs;
+    }
+    Ok(width)
 }

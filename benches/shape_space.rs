@@ -1,0 +1,196 @@
+//! Shape-space eigenfunctions against the FEM eigensolver (release). For each trained family
+//! (default: every `data/shape_space/*_field.json`): five held-out members β (interior points of
+//! the range, none a training sample: training draws β continuously), a mesh of each generated
+//! by the crate, and per member the field's Ritz eigenvalues against the FEM skinning
+//! eigenvalues of that mesh (relative error, worst of modes 1–8 and of 1–15), the largest
+//! subspace angle per (near-)degenerate group, and the time of evaluating the field plus its
+//! Ritz step against the eigensolve. For boxes, also the analytic Neumann eigenvalues. Then the
+//! evaluation speed at ≥ 50k vertices.
+//! Run: `cargo bench --bench shape_space [-- --model FILE ...] [--cells N] [--json OUT]`.
+
+use romflex::fem::{Material, MaterialField};
+use romflex::shape_space::{
+    LoadedFamily, ShapeFamily, box_laplace_eigenvalues, compare_with_fem, evaluate, load_field,
+};
+use serde::Serialize;
+use std::path::PathBuf;
+use std::time::Instant;
+
+#[derive(Serialize)]
+struct MemberRow {
+    model: String,
+    beta: Vec<f64>,
+    vertices: usize,
+    worst_first8: f64,
+    worst_all: f64,
+    worst_angle_deg: f64,
+    /// Worst relative error of the FEM eigenvalues against the analytic ones (boxes).
+    fem_vs_analytic: Option<f64>,
+    field_s: f64,
+    fem_s: f64,
+    relative_error: Vec<f64>,
+    /// (first, last, largest angle) per group; no angle for a group cut at m.
+    angles: Vec<(usize, usize, Option<f64>)>,
+}
+
+fn members(params: &[(&str, f64, f64)]) -> Vec<Vec<f64>> {
+    // Five interior points: a line for one parameter, a centred five-point design for two.
+    let at = |p: &(&str, f64, f64), t: f64| p.1 + t * (p.2 - p.1);
+    match params.len() {
+        1 => [0.1, 0.3, 0.5, 0.7, 0.9]
+            .iter()
+            .map(|&t| vec![at(&params[0], t)])
+            .collect(),
+        _ => [(0.5, 0.5), (0.2, 0.2), (0.8, 0.2), (0.2, 0.8), (0.8, 0.8)]
+            .iter()
+            .map(|&(s, t)| {
+                params
+                    .iter()
+                    .enumerate()
+                    .map(|(i, p)| at(p, if i % 2 == 0 { s } else { t }))
+                    .collect()
+            })
+            .collect(),
+    }
+}
+
+fn main() {
+    let args: Vec<String> = std::env::args().collect();
+    let mut models: Vec<PathBuf> = Vec::new();
+    let mut cells = 24usize;
+    let mut json: Option<PathBuf> = None;
+    let mut i = 1;
+    while i < args.len() {
+        match args[i].as_str() {
+            "--model" => {
+                models.push(PathBuf::from(&args[i + 1]));
+                i += 1;
+            }
+            "--cells" => {
+                cells = args[i + 1].parse().expect("--cells N");
+                i += 1;
+            }
+            "--json" => {
+                json = Some(PathBuf::from(&args[i + 1]));
+                i += 1;
+            }
+            _ => {}
+        }
+        i += 1;
+    }
+    if models.is_empty() {
+        let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("data/shape_space");
+        let mut found: Vec<PathBuf> = std::fs::read_dir(&dir)
+            .map(|d| d.filter_map(|e| e.ok().map(|e| e.path())).collect())
+            .unwrap_or_default();
+        found.retain(|p| p.to_string_lossy().ends_with("_field.json"));
+        found.sort();
+        models = found;
+    }
+    let material = Material {
+        youngs: 1e5,
+        poisson: 0.3,
+        density: 1000.0,
+    };
+    let mut rows = Vec::new();
+    println!(
+        "{:<22} {:<18} {:>7} {:>9} {:>9} {:>9} {:>9} {:>9} {:>8}",
+        "model", "beta", "verts", "err 1-8", "err all", "angle°", "FEM/anl", "field s", "FEM s"
+    );
+    for path in &models {
+        let field = load_field(path).expect("model");
+        let family = LoadedFamily::of_model(&field, path).expect("family");
+        let name = path.file_stem().unwrap().to_string_lossy().to_string();
+        for beta in members(&family.family.parameters()) {
+            let mesh = family.mesh(&beta, cells).expect("mesh");
+            let mats = MaterialField::uniform(material, mesh.num_tets());
+            let c = compare_with_fem(&field, &mesh, &mats, &beta).expect("compare");
+            let worst = |to: usize| {
+                c.relative_error[1..to.min(c.relative_error.len())]
+                    .iter()
+                    .fold(0.0f64, |a, e| a.max(e.abs()))
+            };
+            let worst_angle = c
+                .groups
+                .iter()
+                .filter(|g| g.first > 0)
+                .filter_map(|g| g.angle_deg)
+                .fold(0.0f64, f64::max);
+            // H_w = (4μ + λ) × Laplacian for a homogeneous material: the analytic Neumann
+            // eigenvalues scale by (4μ + λ)/ρ.
+            let fem_vs_analytic = match &family.family {
+                ShapeFamily::Box { .. } => {
+                    let (lo, hi) = mesh.bounding_box();
+                    let size = [0, 1, 2].map(|d| hi[d] - lo[d]);
+                    let l = material.lame();
+                    let s = (4.0 * l.mu + l.lambda) / material.density;
+                    let exact = box_laplace_eigenvalues(size, c.fem.len());
+                    Some(
+                        (1..c.fem.len())
+                            .map(|i| (c.fem[i] / (s * exact[i]) - 1.0).abs())
+                            .fold(0.0, f64::max),
+                    )
+                }
+                _ => None,
+            };
+            println!(
+                "{:<22} {:<18} {:>7} {:>8.2}% {:>8.2}% {:>9.2} {:>9} {:>9.3} {:>8.3}",
+                name,
+                format!("{:.3?}", beta),
+                c.vertices,
+                100.0 * worst(9),
+                100.0 * worst(c.relative_error.len()),
+                worst_angle,
+                fem_vs_analytic.map_or("-".into(), |e| format!("{:.2}%", 100.0 * e)),
+                c.field_s,
+                c.fem_s
+            );
+            rows.push(MemberRow {
+                model: name.clone(),
+                beta: beta.clone(),
+                vertices: c.vertices,
+                worst_first8: worst(9),
+                worst_all: worst(c.relative_error.len()),
+                worst_angle_deg: worst_angle,
+                fem_vs_analytic,
+                field_s: c.field_s,
+                fem_s: c.fem_s,
+                relative_error: c.relative_error.clone(),
+                angles: c
+                    .groups
+                    .iter()
+                    .map(|g| (g.first, g.last, g.angle_deg))
+                    .collect(),
+            });
+        }
+        // Evaluation speed: the field at ≥ 50k points of the middle member.
+        let params = family.family.parameters();
+        let mid: Vec<f64> = params.iter().map(|p| 0.5 * (p.1 + p.2)).collect();
+        let mut big = cells;
+        let mesh = loop {
+            let m = family.mesh(&mid, big).expect("mesh");
+            if m.num_vertices() >= 50_000 {
+                break m;
+            }
+            big = (big as f64 * 1.3).ceil() as usize;
+        };
+        let mut times = Vec::new();
+        for _ in 0..5 {
+            let t = Instant::now();
+            std::hint::black_box(evaluate(&field, &mesh.vertices, &mid).expect("evaluate"));
+            times.push(t.elapsed().as_secs_f64());
+        }
+        times.sort_by(f64::total_cmp);
+        println!(
+            "{name}: {} functions at {} vertices in {:.1} ms (median of 5, {} threads)",
+            field.functions,
+            mesh.num_vertices(),
+            1e3 * times[2],
+            rayon::current_num_threads()
+        );
+    }
+    if let Some(p) = json {
+        std::fs::write(&p, serde_json::to_string_pretty(&rows).unwrap()).unwrap();
+        println!("json: {}", p.display());
+    }
+}

@@ -1,0 +1,196 @@
+//! A trained shape-space eigenfunction field φ(X, β) as plain numbers: what the trainer writes
+//! and romflex's core reads and evaluates, without burn.
+//!
+//! The field returns m scalar functions of a point X of the shape with parameters β. Function 0
+//! is the constant (the Neumann eigenfunction of eigenvalue 0, not learned); the network gives
+//! the other m − 1 from the input features of [`ShapeFieldWeights::features`]. The functions
+//! span the low eigenspaces; they are not themselves orthonormal on a mesh, so users take a
+//! Rayleigh–Ritz step on the mesh they evaluate on.
+
+use crate::weights::{Activation, DenseLayer, validate_layers};
+use crate::{Error, Result};
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// The Rayleigh quotient the field was trained to minimize.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Objective {
+    /// ∫|∇φ|² / ∫φ²: Neumann Laplace eigenfunctions.
+    Laplace,
+    /// ∫(4μ + λ)|∇φ|² / ∫ρφ²: the operator of skinning eigenmodes (H_w, the sum of the linear
+    /// stiffness's diagonal blocks) with the lumped mass.
+    Elastic,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ShapeFieldWeights {
+    /// m, the constant included.
+    pub functions: usize,
+    pub objective: Objective,
+    pub activation: Activation,
+    /// x̂ = (X − center)·scale maps the family's bounding box into [−1, 1].
+    pub center: [f64; 3],
+    pub scale: f64,
+    /// β̂ = 2(β − lo)/(hi − lo) − 1 per parameter (a parameter with hi = lo enters as 0).
+    pub beta_lo: Vec<f64>,
+    pub beta_hi: Vec<f64>,
+    /// Fourier feature frequencies b_f: the features are sin(π b_f·x̂) and cos(π b_f·x̂).
+    pub frequencies: Vec<[f64; 3]>,
+    pub layers: Vec<DenseLayer>,
+    /// The shape family the field was trained on, as its trainer described it (opaque here).
+    pub family: serde_json::Value,
+}
+
+impl ShapeFieldWeights {
+    pub fn beta_dim(&self) -> usize {
+        self.beta_lo.len()
+    }
+
+    /// Width of the network input: x̂, the 2F Fourier features and β̂.
+    pub fn input_dim(&self) -> usize {
+        3 + 2 * self.frequencies.len() + self.beta_dim()
+    }
+
+    pub fn validate(&self) -> Result<()> {
+        let bad = |msg: String| Err(Error::Model(msg));
+        if self.functions < 2 {
+            return bad(format!(
+                "a shape-space field needs ≥ 2 functions (the constant and one learned), got {}",
+                self.functions
+            ));
+        }
+        if !(self.scale.is_finite() && self.scale > 0.0)
+            || self.center.iter().any(|c| !c.is_finite())
+        {
+            return bad(format!(
+                "input normalization must be finite with a positive scale (center {:?}, scale {})",
+                self.center, self.scale
+            ));
+        }
+        if self.beta_lo.len() != self.beta_hi.len() {
+            return bad(format!(
+                "{} lower and {} upper parameter bounds",
+                self.beta_lo.len(),
+                self.beta_hi.len()
+            ));
+        }
+        if let Some(i) = (0..self.beta_dim()).find(|&i| {
+            !(self.beta_lo[i].is_finite()
+                && self.beta_hi[i].is_finite()
+                && self.beta_lo[i] <= self.beta_hi[i])
+        }) {
+            return bad(format!(
+                "parameter {i}: bounds [{}, {}] must be finite and ordered",
+                self.beta_lo[i], self.beta_hi[i]
+            ));
+        }
+        if self.frequencies.iter().flatten().any(|f| !f.is_finite()) {
+            return bad("a Fourier frequency is not finite".into());
+        }
+        let width = validate_layers(&self.layers, self.input_dim())?;
+        if width + 1 != self.functions {
+            return bad(format!(
+                "the last layer gives {width} outputs; {} functions need {} (the constant is not learned)",
+                self.functions,
+                self.functions - 1
+            ));
+        }
+        Ok(())
+    }
+
+    /// Checks a parameter vector: its length, and that it lies in the trained range (a field
+    /// extrapolates poorly, so leaving the range is an error, not a guess).
+    pub fn check_beta(&self, beta: &[f64]) -> Result<()> {
+        if beta.len() != self.beta_dim() {
+            return Err(Error::Config(format!(
+                "beta has {} values, the field takes {}",
+                beta.len(),
+                self.beta_dim()
+            )));
+        }
+        for (i, &b) in beta.iter().enumerate() {
+            let (lo, hi) = (self.beta_lo[i], self.beta_hi[i]);
+            let slack = 1e-9 * (hi - lo).abs().max(lo.abs()).max(1.0);
+            if !(b.is_finite() && b >= lo - slack && b <= hi + slack) {
+                return Err(Error::Config(format!(
+                    "beta[{i}] = {b} is outside the trained range [{lo}, {hi}]"
+                )));
+            }
+        }
+        Ok(())
+    }
+
+    /// The network input of point X for normalized parameters `beta_hat` (written to `out`,
+    /// length [`Self::input_dim`]).
+    pub fn features(&self, x: [f64; 3], beta_hat: &[f64], out: &mut [f64]) {
+        let xh = [0, 1, 2].map(|d| (x[d] - self.center[d]) * self.scale);
+        out[..3].copy_from_slice(&xh);
+        let nf = self.frequencies.len();
+        for (f, b) in self.frequencies.iter().enumerate() {
+            let arg = std::f64::consts::PI * (b[0] * xh[0] + b[1] * xh[1] + b[2] * xh[2]);
+            out[3 + f] = arg.sin();
+            out[3 + nf + f] = arg.cos();
+        }
+        out[3 + 2 * nf..].copy_from_slice(beta_hat);
+    }
+
+    /// ∂features/∂X_d for d = 0, 1, 2 (each written to `out[d]`): the seeds of forward-mode
+    /// tangents through the network.
+    pub fn feature_tangents(&self, x: [f64; 3], out: [&mut [f64]; 3]) {
+        let xh = [0, 1, 2].map(|d| (x[d] - self.center[d]) * self.scale);
+        let nf = self.frequencies.len();
+        let pi = std::f64::consts::PI;
+        for (d, row) in out.into_iter().enumerate() {
+            row.fill(0.0);
+            row[d] = self.scale;
+            for (f, b) in self.frequencies.iter().enumerate() {
+                let arg = pi * (b[0] * xh[0] + b[1] * xh[1] + b[2] * xh[2]);
+                let da = pi * b[d] * self.scale;
+                row[3 + f] = da * arg.cos();
+                row[3 + nf + f] = -da * arg.sin();
+            }
+        }
+    }
+
+    /// β̂ for a checked β.
+    pub fn normalize_beta(&self, beta: &[f64]) -> Vec<f64> {
+        beta.iter()
+            .enumerate()
+            .map(|(i, &b)| {
+                let (lo, hi) = (self.beta_lo[i], self.beta_hi[i]);
+                if hi > lo {
+                    2.0 * (b - lo) / (hi - lo) - 1.0
+                } else {
+                    0.0
+                }
+            })
+            .collect()
+    }
+
+    pub fn save(&self, path: &Path) -> Result<()> {
+        let text = serde_json::to_string(self).map_err(|e| Error::Model(e.to_string()))?;
+        std::fs::write(path, text).map_err(|e| Error::Io(path.display().to_string(), e))
+    }
+
+    pub fn load(path: &Path) -> Result<Self> {
+        let text =
+            std::fs::read_to_string(path).map_err(|e| Error::Io(path.display().to_string(), e))?;
+        Self::parse(&path.display().to_string(), &text)
+    }
+
+    /// Parses and validates model JSON; `origin` names the source in errors.
+    pub fn parse(origin: &str, text: &str) -> Result<Self> {
+        let w: ShapeFieldWeights = serde_json::from_str(text).map_err(|e| {
+            Error::Model(format!(
+                "{origin}: line {}, column {}: {e}",
+                e.line(),
+                e.column()
+            ))
+        })?;
+        w.validate()
+            .map_err(|e| Error::Model(format!("{origin}: {e}")))?;
+        Ok(w)
+    }
+}
