@@ -5,12 +5,14 @@
 //! eigenvalues of that mesh (relative error, worst of modes 1–8 and of 1–15), the largest
 //! subspace angle per (near-)degenerate group, and the time of evaluating the field plus its
 //! Ritz step against the eigensolve. For boxes, also the analytic Neumann eigenvalues. Then the
-//! evaluation speed at ≥ 50k vertices.
-//! Run: `cargo bench --bench shape_space [-- --model FILE ...] [--cells N] [--json OUT]`.
+//! evaluation speed at 50k points.
+//! Run: `cargo bench --bench shape_space [-- --model FILE ...] [--cells N] [--functions M]
+//! [--json OUT]` (default: 48 cells along the longest side, the 16 lowest functions).
 
 use romflex::fem::{Material, MaterialField};
 use romflex::shape_space::{
-    LoadedFamily, ShapeFamily, box_laplace_eigenvalues, compare_with_fem, evaluate, load_field,
+    LoadedFamily, ShapeFamily, box_laplace_eigenvalues, compare_with_fem, continuous_ritz,
+    evaluate, load_field,
 };
 use serde::Serialize;
 use std::path::PathBuf;
@@ -23,7 +25,12 @@ struct MemberRow {
     vertices: usize,
     worst_first8: f64,
     worst_all: f64,
+    /// Largest subspace angle over the groups within modes 1–8, and over all uncut groups.
+    worst_angle_first8_deg: f64,
     worst_angle_deg: f64,
+    /// Boxes: the field's continuum Ritz values against the analytic Neumann eigenvalues
+    /// (worst relative error over modes 1–8 and 1–15).
+    field_vs_analytic: Option<(f64, f64)>,
     /// Worst relative error of the FEM eigenvalues against the analytic ones (boxes).
     fem_vs_analytic: Option<f64>,
     field_s: f64,
@@ -57,7 +64,8 @@ fn members(params: &[(&str, f64, f64)]) -> Vec<Vec<f64>> {
 fn main() {
     let args: Vec<String> = std::env::args().collect();
     let mut models: Vec<PathBuf> = Vec::new();
-    let mut cells = 24usize;
+    let mut cells = 48usize;
+    let mut functions = 16usize;
     let mut json: Option<PathBuf> = None;
     let mut i = 1;
     while i < args.len() {
@@ -68,6 +76,10 @@ fn main() {
             }
             "--cells" => {
                 cells = args[i + 1].parse().expect("--cells N");
+                i += 1;
+            }
+            "--functions" => {
+                functions = args[i + 1].parse().expect("--functions M");
                 i += 1;
             }
             "--json" => {
@@ -94,8 +106,18 @@ fn main() {
     };
     let mut rows = Vec::new();
     println!(
-        "{:<22} {:<18} {:>7} {:>9} {:>9} {:>9} {:>9} {:>9} {:>8}",
-        "model", "beta", "verts", "err 1-8", "err all", "angle°", "FEM/anl", "field s", "FEM s"
+        "{:<16} {:<15} {:>6} {:>8} {:>8} {:>7} {:>7} {:>14} {:>8} {:>8} {:>7}",
+        "model",
+        "beta",
+        "verts",
+        "err 1-8",
+        "err all",
+        "ang 1-8",
+        "ang all",
+        "anl 1-8/all",
+        "FEM/anl",
+        "field s",
+        "FEM s"
     );
     for path in &models {
         let field = load_field(path).expect("model");
@@ -104,43 +126,59 @@ fn main() {
         for beta in members(&family.family.parameters()) {
             let mesh = family.mesh(&beta, cells).expect("mesh");
             let mats = MaterialField::uniform(material, mesh.num_tets());
-            let c = compare_with_fem(&field, &mesh, &mats, &beta).expect("compare");
+            let used = functions.min(field.functions);
+            let c = compare_with_fem(&field, &mesh, &mats, &beta, used).expect("compare");
             let worst = |to: usize| {
                 c.relative_error[1..to.min(c.relative_error.len())]
                     .iter()
                     .fold(0.0f64, |a, e| a.max(e.abs()))
             };
-            let worst_angle = c
-                .groups
-                .iter()
-                .filter(|g| g.first > 0)
-                .filter_map(|g| g.angle_deg)
-                .fold(0.0f64, f64::max);
+            let angle_upto = |last: usize| {
+                c.groups
+                    .iter()
+                    .filter(|g| g.first > 0 && g.last <= last)
+                    .filter_map(|g| g.angle_deg)
+                    .fold(0.0f64, f64::max)
+            };
+            let (angle8, worst_angle) = (angle_upto(8), angle_upto(usize::MAX));
             // H_w = (4μ + λ) × Laplacian for a homogeneous material: the analytic Neumann
             // eigenvalues scale by (4μ + λ)/ρ.
-            let fem_vs_analytic = match &family.family {
+            let (fem_vs_analytic, field_vs_analytic) = match &family.family {
                 ShapeFamily::Box { .. } => {
                     let (lo, hi) = mesh.bounding_box();
                     let size = [0, 1, 2].map(|d| hi[d] - lo[d]);
                     let l = material.lame();
                     let s = (4.0 * l.mu + l.lambda) / material.density;
                     let exact = box_laplace_eigenvalues(size, c.fem.len());
-                    Some(
-                        (1..c.fem.len())
-                            .map(|i| (c.fem[i] / (s * exact[i]) - 1.0).abs())
-                            .fold(0.0, f64::max),
-                    )
+                    let fem = (1..c.fem.len())
+                        .map(|i| (c.fem[i] / (s * exact[i]) - 1.0).abs())
+                        .fold(0.0, f64::max);
+                    let mut rng = romflex::rng::SplitMix64(1);
+                    let cubature = family.sample(&beta, 40_000, &mut rng).expect("cubature");
+                    let (ritz, _) = continuous_ritz(&field, &cubature, &beta).expect("ritz");
+                    let worst = |to: usize| {
+                        (1..to.min(used))
+                            .map(|i| (ritz[i] / exact[i] - 1.0).abs())
+                            .fold(0.0, f64::max)
+                    };
+                    (Some(fem), Some((worst(9), worst(used))))
                 }
-                _ => None,
+                _ => (None, None),
             };
             println!(
-                "{:<22} {:<18} {:>7} {:>8.2}% {:>8.2}% {:>9.2} {:>9} {:>9.3} {:>8.3}",
-                name,
+                "{:<16} {:<15} {:>6} {:>7.2}% {:>7.2}% {:>7.1} {:>7.1} {:>14} {:>8} {:>8.3} {:>7.3}",
+                name.trim_end_matches("_field"),
                 format!("{:.3?}", beta),
                 c.vertices,
                 100.0 * worst(9),
                 100.0 * worst(c.relative_error.len()),
+                angle8,
                 worst_angle,
+                field_vs_analytic.map_or("-".into(), |(a, b)| format!(
+                    "{:.2}%/{:.2}%",
+                    100.0 * a,
+                    100.0 * b
+                )),
                 fem_vs_analytic.map_or("-".into(), |e| format!("{:.2}%", 100.0 * e)),
                 c.field_s,
                 c.fem_s
@@ -151,7 +189,9 @@ fn main() {
                 vertices: c.vertices,
                 worst_first8: worst(9),
                 worst_all: worst(c.relative_error.len()),
+                worst_angle_first8_deg: angle8,
                 worst_angle_deg: worst_angle,
+                field_vs_analytic,
                 fem_vs_analytic,
                 field_s: c.field_s,
                 fem_s: c.fem_s,
@@ -163,28 +203,26 @@ fn main() {
                     .collect(),
             });
         }
-        // Evaluation speed: the field at ≥ 50k points of the middle member.
+        // Evaluation speed: the field at 50k points of the middle member (cubature points: a
+        // deformed mesh has its own vertex count).
         let params = family.family.parameters();
         let mid: Vec<f64> = params.iter().map(|p| 0.5 * (p.1 + p.2)).collect();
-        let mut big = cells;
-        let mesh = loop {
-            let m = family.mesh(&mid, big).expect("mesh");
-            if m.num_vertices() >= 50_000 {
-                break m;
-            }
-            big = (big as f64 * 1.3).ceil() as usize;
-        };
+        let mut rng = romflex::rng::SplitMix64(3);
+        let points = family
+            .sample(&mid, 50_000, &mut rng)
+            .expect("points")
+            .points;
         let mut times = Vec::new();
         for _ in 0..5 {
             let t = Instant::now();
-            std::hint::black_box(evaluate(&field, &mesh.vertices, &mid).expect("evaluate"));
+            std::hint::black_box(evaluate(&field, &points, &mid).expect("evaluate"));
             times.push(t.elapsed().as_secs_f64());
         }
         times.sort_by(f64::total_cmp);
         println!(
-            "{name}: {} functions at {} vertices in {:.1} ms (median of 5, {} threads)",
+            "{name}: the network's {} functions at {} points in {:.1} ms (median of 5, {} threads)",
             field.functions,
-            mesh.num_vertices(),
+            points.len(),
             1e3 * times[2],
             rayon::current_num_threads()
         );

@@ -140,6 +140,9 @@ fn box_field() -> (romflex::shape_space::ShapeFieldWeights, LoadedFamily) {
     (field, family)
 }
 
+/// The functions used (the field may have a few more, trained as guards).
+const USED: usize = 16;
+
 /// The field's continuum Ritz values at box a × 1 × 0.5 and the analytic Neumann ones.
 fn box_spectrum(a: f64) -> (Vec<f64>, Vec<f64>, faer::Mat<f64>) {
     let (field, family) = box_field();
@@ -147,8 +150,8 @@ fn box_spectrum(a: f64) -> (Vec<f64>, Vec<f64>, faer::Mat<f64>) {
     let cubature = family.sample(&[a], 40_000, &mut rng).unwrap();
     let (ritz, t) =
         romflex::shape_space::spectrum::continuous_ritz(&field, &cubature, &[a]).unwrap();
-    let exact = box_laplace_eigenvalues([a, 1.0, 0.5], field.functions);
-    (ritz, exact, t)
+    let exact = box_laplace_eigenvalues([a, 1.0, 0.5], USED);
+    (ritz[..USED].to_vec(), exact, t)
 }
 
 #[test]
@@ -219,7 +222,7 @@ fn box_field_against_the_fem_eigensolver() {
     let a = 1.05;
     let mesh = family.mesh(&[a], 24).unwrap();
     let mats = MaterialField::uniform(material, mesh.num_tets());
-    let c = compare_with_fem(&field, &mesh, &mats, &[a]).unwrap();
+    let c = compare_with_fem(&field, &mesh, &mats, &[a], USED).unwrap();
     let worst8 = c.relative_error[1..9]
         .iter()
         .fold(0.0f64, |m, e| m.max(e.abs()));
@@ -231,7 +234,7 @@ fn box_field_against_the_fem_eigensolver() {
         .collect();
     eprintln!("FEM comparison: worst error 1-8 {worst8:.4}, angles {angles:?}");
     assert!(worst8 < 0.02, "{:?}", c.relative_error);
-    // Measured up to 6.8° (a = 1.05 lies near the crossing at a = 1, where modes mix).
+    // Measured up to 5.4° (a = 1.05 lies near the crossing at a = 1, where modes mix).
     assert!(
         angles.iter().all(|&x| x < 15.0),
         "subspace angles (modes 1–8): {angles:?}"
@@ -279,7 +282,7 @@ fn the_fast_evaluator_matches_a_plain_f64_network() {
         }
     }
     eprintln!("f32 evaluator vs f64: {worst:e} of {size}");
-    assert!(worst < 1e-5 * size, "{worst} of {size}");
+    assert!(worst < 2e-6 * size, "{worst} of {size}");
 }
 
 #[test]

@@ -194,17 +194,26 @@ pub struct SpectrumComparison {
     pub field_s: f64,
 }
 
-/// Compares the field's m Ritz pairs with the m smallest FEM skinning eigenpairs (free body,
-/// lumped mass) of the same mesh. Two more FEM pairs are computed to see whether the last
-/// group continues past m.
+/// Compares the field's `count` lowest Ritz pairs (taken in the span of all its functions; a
+/// field trained with a few more functions than are used keeps its top used ones accurate, as
+/// guard vectors do in block eigensolvers) with the `count` smallest FEM skinning eigenpairs
+/// (free body, lumped mass) of the same mesh. Two more FEM pairs are computed to see whether
+/// the last group continues past `count`.
 pub fn compare_with_fem(
     field: &ShapeFieldWeights,
     mesh: &TetMesh,
     materials: &MaterialField,
     beta: &[f64],
+    count: usize,
 ) -> Result<SpectrumComparison> {
+    if count == 0 || count > field.functions {
+        return Err(Error::param(
+            "count",
+            format!("compare 1 to {} functions, not {count}", field.functions),
+        ));
+    }
     let fm = field_modes(field, mesh, materials, beta)?;
-    let m = field.functions;
+    let m = count;
     let t = Instant::now();
     let fem = compute_modes(
         mesh,
@@ -261,7 +270,7 @@ pub fn compare_with_fem(
         beta: beta.to_vec(),
         vertices: mesh.num_vertices(),
         fem: lam[..m].to_vec(),
-        field: mu.clone(),
+        field: mu[..m].to_vec(),
         relative_error,
         groups,
         fem_s,
