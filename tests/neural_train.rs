@@ -368,3 +368,90 @@ loss_plot = "out/loss.png"
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn shape_space_train_and_simulate_from_the_command_line() {
+    let dir = std::env::temp_dir().join(format!("romflex-shape-cli-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::write(
+        dir.join("boxes.toml"),
+        r#"
+[family]
+kind = "box"
+size = [[0.8, 1.2], 0.5, 0.3]
+[network]
+kind = "shape_space"
+functions = 5
+width = 16
+depth = 2
+fourier_features = 4
+[schedule]
+steps = 30
+shapes_per_batch = 2
+points_per_shape = 128
+[output]
+model = "out/field.json"
+checkpoints = "out/checkpoints"
+checkpoint_every = 1
+loss_plot = "out/loss.png"
+"#,
+    )
+    .unwrap();
+    let (code, out, err) = romflex(&["train", "boxes.toml", "--json"], &dir);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+    assert_eq!(v["steps_run"], 30);
+    assert_eq!(v["parameters"], serde_json::json!(["a"]));
+    assert!(v["final_loss"].as_f64().unwrap() < v["first_loss"].as_f64().unwrap());
+    for f in [
+        "out/field.json",
+        "out/loss.png",
+        "out/checkpoints/state.json",
+    ] {
+        assert!(dir.join(f).exists(), "{f} missing");
+    }
+    // A member of the family, meshed from the model and simulated in its field's subspace.
+    std::fs::write(
+        dir.join("hang.toml"),
+        r#"
+[mesh]
+shape = { model = "out/field.json", beta = [1.1], cells = 8 }
+[material]
+model = "arap"
+youngs = 1e5
+poisson = 0.3
+density = 1000.0
+[[pin]]
+center = [0.0, 0.25, 0.15]
+radius = 0.1
+[solve]
+integrator = "reduced"
+dt = 0.01
+steps = 5
+gravity = [0.0, -9.81, 0.0]
+[subspace]
+kind = "shape_space"
+model = "out/field.json"
+beta = [1.1]
+clusters = 8
+"#,
+    )
+    .unwrap();
+    let (code, out, err) = romflex(
+        &["simulate", "hang.toml", "--json", "--out", "frames"],
+        &dir,
+    );
+    assert_eq!(code, 0, "{err}");
+    let s: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+    assert_eq!(s["steps"], 5, "{s}");
+    // β outside the trained range is refused with the parameter named.
+    let bad = std::fs::read_to_string(dir.join("hang.toml"))
+        .unwrap()
+        .replace("beta = [1.1]\nclusters", "beta = [1.5]\nclusters");
+    std::fs::write(dir.join("bad.toml"), bad).unwrap();
+    let (code, _, err) = romflex(&["simulate", "bad.toml", "--json", "--out", "frames"], &dir);
+    assert_ne!(code, 0);
+    assert!(err.contains("outside the trained range"), "{err}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -181,8 +181,8 @@ pub enum SubspaceKind {
     /// A trained neural field (`model`), evaluated at this mesh's vertices.
     Neural,
     /// A trained shape-space field (`model`) at parameters `beta`: its functions on this mesh
-    /// are the skinning weights, with no eigensolve. Pins are held by constraints (the field's
-    /// functions are the free body's).
+    /// are the skinning weights, with no eigensolve (`modes` of them, the lowest Ritz pairs;
+    /// omitted: all). Pins are held by constraints (the field's functions are the free body's).
     #[serde(rename = "shape_space")]
     ShapeSpace,
 }

@@ -266,7 +266,7 @@ fn frequencies(count: usize, sigma: f64, seed: u64) -> Vec<[f64; 3]> {
 
 impl ShapeModel {
     fn new(config: &ShapeNetConfig, domain: &ShapeDomain, seed: u64, device: &Device) -> Self {
-        let mut meta = ShapeFieldWeights {
+        let meta = ShapeFieldWeights {
             functions: config.functions,
             objective: config.objective,
             activation: config.activation,
@@ -284,7 +284,6 @@ impl ShapeModel {
         let net = FieldNet {
             layers: init_layers(&sizes, config.activation, seed, device),
         };
-        meta.layers.clear();
         ShapeModel { net, meta }
     }
 
@@ -418,20 +417,17 @@ fn inputs(meta: &ShapeFieldWeights, shapes: &[ShapeSample]) -> (Vec<f32>, Vec<f3
     let mut x = vec![0f32; rows * width];
     let mut t = vec![0f32; 3 * rows * width];
     let mut row = vec![0.0; width];
-    let mut tangent = vec![vec![0.0; width]; 3];
+    let mut tangent = vec![0.0; 3 * width];
     let mut r = 0;
     for s in shapes {
         let beta_hat = meta.normalize_beta(&s.beta);
         for &p in &s.points {
             meta.features(p, &beta_hat, &mut row);
-            let [t0, t1, t2] = &mut tangent[..] else {
-                unreachable!()
-            };
-            meta.feature_tangents(p, [t0, t1, t2]);
+            meta.feature_tangents(p, &mut tangent);
             for j in 0..width {
                 x[r * width + j] = row[j] as f32;
                 for d in 0..3 {
-                    t[(d * rows + r) * width + j] = tangent[d][j] as f32;
+                    t[(d * rows + r) * width + j] = tangent[d * width + j] as f32;
                 }
             }
             r += 1;

@@ -136,13 +136,14 @@ impl ShapeFieldWeights {
         out[3 + 2 * nf..].copy_from_slice(beta_hat);
     }
 
-    /// ∂features/∂X_d for d = 0, 1, 2 (each written to `out[d]`): the seeds of forward-mode
-    /// tangents through the network.
-    pub fn feature_tangents(&self, x: [f64; 3], out: [&mut [f64]; 3]) {
+    /// ∂features/∂X_d for d = 0, 1, 2, written to `out[d·w..(d+1)·w]` (w = [`Self::input_dim`]):
+    /// the seeds of forward-mode tangents through the network.
+    pub fn feature_tangents(&self, x: [f64; 3], out: &mut [f64]) {
+        let width = self.input_dim();
         let xh = [0, 1, 2].map(|d| (x[d] - self.center[d]) * self.scale);
         let nf = self.frequencies.len();
         let pi = std::f64::consts::PI;
-        for (d, row) in out.into_iter().enumerate() {
+        for (d, row) in out[..3 * width].chunks_exact_mut(width).enumerate() {
             row.fill(0.0);
             row[d] = self.scale;
             for (f, b) in self.frequencies.iter().enumerate() {
