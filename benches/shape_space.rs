@@ -7,7 +7,9 @@
 //! Ritz step against the eigensolve. For boxes, also the analytic Neumann eigenvalues. Then the
 //! evaluation speed at 50k points.
 //! Run: `cargo bench --bench shape_space [-- --model FILE ...] [--cells N] [--functions M]
-//! [--json OUT]` (default: 48 cells along the longest side, the 16 lowest functions).
+//! [--refine L] [--json OUT]` (default: 48 cells along the longest side, the 16 lowest
+//! functions; `--refine` halves every edge L times, e.g. for a deformed mesh, whose own
+//! resolution is fixed).
 
 use romflex::fem::{Material, MaterialField};
 use romflex::shape_space::{
@@ -66,6 +68,7 @@ fn main() {
     let mut models: Vec<PathBuf> = Vec::new();
     let mut cells = 48usize;
     let mut functions = 16usize;
+    let mut refine = 0usize;
     let mut json: Option<PathBuf> = None;
     let mut i = 1;
     while i < args.len() {
@@ -76,6 +79,10 @@ fn main() {
             }
             "--cells" => {
                 cells = args[i + 1].parse().expect("--cells N");
+                i += 1;
+            }
+            "--refine" => {
+                refine = args[i + 1].parse().expect("--refine LEVELS");
                 i += 1;
             }
             "--functions" => {
@@ -124,7 +131,10 @@ fn main() {
         let family = LoadedFamily::of_model(&field, path).expect("family");
         let name = path.file_stem().unwrap().to_string_lossy().to_string();
         for beta in members(&family.family.parameters()) {
-            let mesh = family.mesh(&beta, cells).expect("mesh");
+            let mut mesh = family.mesh(&beta, cells).expect("mesh");
+            for _ in 0..refine {
+                mesh = romflex::mesh::refine::refine(&mesh);
+            }
             let mats = MaterialField::uniform(material, mesh.num_tets());
             let used = functions.min(field.functions);
             let c = compare_with_fem(&field, &mesh, &mats, &beta, used).expect("compare");

@@ -2,6 +2,7 @@
 
 pub mod generate;
 pub mod io;
+pub mod refine;
 mod topology;
 pub mod transfer;
 mod validate;
