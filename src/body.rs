@@ -409,7 +409,6 @@ impl Body {
         pins: PinHandling,
     ) -> Result<BuiltSubspace> {
         let t0 = Instant::now();
-        let n = self.mesh.num_vertices();
         let pinned = self.pinned.iter().any(|&p| p);
         let (m, from_cache) = match pins {
             PinHandling::Constraint if pinned => {
@@ -417,12 +416,30 @@ impl Body {
             }
             _ => self.modes(kind, count, mass, cache)?,
         };
+        self.subspace_of_modes(
+            &m,
+            pins == PinHandling::Constraint && pinned,
+            t0,
+            from_cache,
+        )
+    }
+
+    /// Modes as a subspace ready for clustering: the skinning or displacement basis of `m`,
+    /// held at the pins by constraints when `constrain`, timed from `t0`.
+    fn subspace_of_modes(
+        &self,
+        m: &Modes,
+        constrain: bool,
+        t0: Instant,
+        from_cache: bool,
+    ) -> Result<BuiltSubspace> {
+        let n = self.mesh.num_vertices();
         let (features, feature_dim) = m.cluster_features(n);
-        let mut basis: Arc<dyn Subspace> = match kind {
+        let mut basis: Arc<dyn Subspace> = match m.kind {
             ModeKind::Skinning => Arc::new(m.skinning_basis(&self.mesh)),
             ModeKind::Displacement => Arc::new(m.displacement_basis(n)),
         };
-        if pins == PinHandling::Constraint && pinned {
+        if constrain {
             basis = Arc::new(ConstrainedBasis::new(basis, &self.pinned)?);
         }
         Ok(BuiltSubspace {
@@ -464,19 +481,7 @@ impl Body {
             fm.pairs.residuals.truncate(count);
             fm.pairs.vectors = fm.pairs.vectors.subcols(0, count).to_owned();
         }
-        let n = self.mesh.num_vertices();
-        let (features, feature_dim) = fm.cluster_features(n);
-        let mut basis: Arc<dyn Subspace> = Arc::new(fm.skinning_basis(&self.mesh));
-        if self.pinned.iter().any(|&p| p) {
-            basis = Arc::new(ConstrainedBasis::new(basis, &self.pinned)?);
-        }
-        Ok(BuiltSubspace {
-            basis,
-            features,
-            feature_dim,
-            seconds: t0.elapsed().as_secs_f64(),
-            from_cache: false,
-        })
+        self.subspace_of_modes(&fm, self.pinned.iter().any(|&p| p), t0, false)
     }
 
     /// The eigenpairs behind [`Body::eigenmodes`] (values, vectors on the free vertices), and

@@ -76,17 +76,23 @@ pub struct TrainReport {
     pub history: Vec<EpochLoss>,
 }
 
+/// A training config's TOML table, parse errors naming the file and line (every trainer's
+/// config starts here; `[network] kind` then picks the trainer).
+pub fn config_table(path: &Path) -> Result<toml::Table> {
+    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+    toml::from_str(&text).map_err(|e| Error::Parse {
+        file: path.to_path_buf(),
+        at: e
+            .span()
+            .map(|s| crate::error::Location::Line(text[..s.start].lines().count().max(1)))
+            .unwrap_or(crate::error::Location::File),
+        msg: e.message().to_string(),
+    })
+}
+
 impl TrainJob {
     pub fn load(path: &Path) -> Result<Self> {
-        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
-        let mut table: toml::Table = toml::from_str(&text).map_err(|e| Error::Parse {
-            file: path.to_path_buf(),
-            at: e
-                .span()
-                .map(|s| crate::error::Location::Line(text[..s.start].lines().count().max(1)))
-                .unwrap_or(crate::error::Location::File),
-            msg: e.message().to_string(),
-        })?;
+        let mut table = config_table(path)?;
         // `[network] kind` chooses the trainer (crate::shape_space::train::network_kind);
         // this one is "licrom".
         if let Some(toml::Value::Table(network)) = table.get_mut("network")

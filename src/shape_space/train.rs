@@ -6,7 +6,7 @@ use super::LoadedFamily;
 use super::family::ShapeFamily;
 use crate::error::{Error, Result};
 use crate::fem::Material;
-use crate::neural::train::TrainOutput;
+use crate::neural::train::{TrainOutput, config_table};
 use crate::rng::SplitMix64;
 use romflex_training::Objective;
 use romflex_training::shape_space::{
@@ -95,9 +95,7 @@ impl ShapeSampler for FamilySampler<'_> {
 
 impl ShapeTrainJob {
     pub fn load(path: &Path) -> Result<Self> {
-        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
-        let mut table: toml::Table =
-            toml::from_str(&text).map_err(|e| parse_error(path, &text, e))?;
+        let mut table = config_table(path)?;
         // `kind` chose this trainer; the network's own settings follow it.
         if let Some(toml::Value::Table(network)) = table.get_mut("network") {
             network.remove("kind");
@@ -224,17 +222,6 @@ impl ShapeTrainJob {
     }
 }
 
-fn parse_error(path: &Path, text: &str, e: toml::de::Error) -> Error {
-    Error::Parse {
-        file: path.to_path_buf(),
-        at: e
-            .span()
-            .map(|s| crate::error::Location::Line(text[..s.start].lines().count().max(1)))
-            .unwrap_or(crate::error::Location::File),
-        msg: e.message().to_string(),
-    }
-}
-
 /// The loss Σ_t log ρ_t (batch mean over each record) against the step.
 pub fn loss_curve(history: &[ShapeRecord], path: &Path) -> Result<()> {
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
@@ -260,9 +247,7 @@ pub fn loss_curve(history: &[ShapeRecord], path: &Path) -> Result<()> {
 /// Which trainer a config asks for: `[network] kind` ("licrom", the default, or
 /// "shape_space").
 pub fn network_kind(path: &Path) -> Result<String> {
-    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
-    let table: toml::Table = toml::from_str(&text).map_err(|e| parse_error(path, &text, e))?;
-    Ok(table
+    Ok(config_table(path)?
         .get("network")
         .and_then(|n| n.get("kind"))
         .and_then(|k| k.as_str())

@@ -7,7 +7,7 @@
 //! span the low eigenspaces; they are not themselves orthonormal on a mesh, so users take a
 //! Rayleigh–Ritz step on the mesh they evaluate on.
 
-use crate::weights::{Activation, DenseLayer, validate_layers};
+use crate::weights::{Activation, DenseLayer, read_json, validate_layers, write_json};
 use crate::{Error, Result};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -171,27 +171,14 @@ impl ShapeFieldWeights {
     }
 
     pub fn save(&self, path: &Path) -> Result<()> {
-        let text = serde_json::to_string(self).map_err(|e| Error::Model(e.to_string()))?;
-        std::fs::write(path, text).map_err(|e| Error::Io(path.display().to_string(), e))
+        write_json(self, path)
     }
 
+    /// Reads and validates a field written by [`ShapeFieldWeights::save`].
     pub fn load(path: &Path) -> Result<Self> {
-        let text =
-            std::fs::read_to_string(path).map_err(|e| Error::Io(path.display().to_string(), e))?;
-        Self::parse(&path.display().to_string(), &text)
-    }
-
-    /// Parses and validates model JSON; `origin` names the source in errors.
-    pub fn parse(origin: &str, text: &str) -> Result<Self> {
-        let w: ShapeFieldWeights = serde_json::from_str(text).map_err(|e| {
-            Error::Model(format!(
-                "{origin}: line {}, column {}: {e}",
-                e.line(),
-                e.column()
-            ))
-        })?;
+        let w: Self = read_json(path)?;
         w.validate()
-            .map_err(|e| Error::Model(format!("{origin}: {e}")))?;
+            .map_err(|e| Error::Model(format!("{}: {e}", path.display())))?;
         Ok(w)
     }
 }

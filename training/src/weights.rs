@@ -122,30 +122,48 @@ impl FieldWeights {
 
     /// Writes the field as JSON (f32 parameters print and parse back bit-exactly).
     pub fn save(&self, path: &Path) -> Result<()> {
-        let text = serde_json::to_string(self).map_err(|e| Error::Model(e.to_string()))?;
-        std::fs::write(path, text).map_err(|e| Error::Io(path.display().to_string(), e))
+        write_json(self, path)
     }
 
     /// Reads and validates a field written by [`FieldWeights::save`].
     pub fn load(path: &Path) -> Result<Self> {
-        let text =
-            std::fs::read_to_string(path).map_err(|e| Error::Io(path.display().to_string(), e))?;
-        Self::parse(&path.display().to_string(), &text)
+        let w: Self = read_json(path)?;
+        w.validate()
+            .map_err(|e| Error::Model(format!("{}: {e}", path.display())))?;
+        Ok(w)
     }
 
     /// Parses and validates model JSON; `origin` names the source in errors.
     pub fn parse(origin: &str, text: &str) -> Result<Self> {
-        let w: FieldWeights = serde_json::from_str(text).map_err(|e| {
-            Error::Model(format!(
-                "{origin}: line {}, column {}: {e}",
-                e.line(),
-                e.column()
-            ))
-        })?;
+        let w: Self = parse_json(origin, text)?;
         w.validate()
             .map_err(|e| Error::Model(format!("{origin}: {e}")))?;
         Ok(w)
     }
+}
+
+/// Writes a model as JSON.
+pub(crate) fn write_json(value: &impl serde::Serialize, path: &Path) -> Result<()> {
+    let text = serde_json::to_string(value).map_err(|e| Error::Model(e.to_string()))?;
+    std::fs::write(path, text).map_err(|e| Error::Io(path.display().to_string(), e))
+}
+
+/// Reads a model's JSON, naming the file (and line) in errors.
+pub(crate) fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T> {
+    let text =
+        std::fs::read_to_string(path).map_err(|e| Error::Io(path.display().to_string(), e))?;
+    parse_json(&path.display().to_string(), &text)
+}
+
+/// Parses a model's JSON; `origin` names the source in errors.
+pub(crate) fn parse_json<T: serde::de::DeserializeOwned>(origin: &str, text: &str) -> Result<T> {
+    serde_json::from_str(text).map_err(|e| {
+        Error::Model(format!(
+            "{origin}: line {}, column {}: {e}",
+            e.line(),
+            e.column()
+        ))
+    })
 }
 
 /// Checks that `layers` chain from `inputs` values (sizes agree, parameters finite) and returns
