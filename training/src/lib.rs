@@ -1,9 +1,12 @@
-//! romflex-training: neural displacement fields (LiCROM-style) for romflex.
+//! romflex-training: neural fields for romflex, trained with burn.
 //!
-//! Without the `burn` feature this crate is only [`weights`]: a trained field as plain numbers,
-//! its file format and an f64 evaluator, which romflex's core reads. With it (the default),
-//! [`field`] is the network in burn (flex CPU backend, autodiff) and [`licrom`] trains it from
-//! point samples, weights and snapshot displacements. The crate knows nothing about meshes.
+//! Without the `burn` feature this crate is only [`weights`] and [`shape_weights`]: trained
+//! fields as plain numbers and their file formats (and LiCROM's f64 evaluator), which romflex's
+//! core reads. With it (the default), [`field`] is the network in burn (flex CPU backend,
+//! autodiff, forward-mode tangents), [`licrom`] trains a linear displacement basis from point
+//! samples, weights and snapshot displacements, and [`shape_space`] trains shape-space
+//! eigenfunctions φ(X, β) from Monte-Carlo cubatures of shapes. The crate knows nothing about
+//! meshes or geometry: callers give it points.
 
 pub mod shape_weights;
 pub mod weights;
