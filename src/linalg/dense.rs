@@ -151,3 +151,55 @@ fn symmetric_eigen_seq(m: faer::MatRef<'_, f64>) -> Option<(Vec<f64>, faer::Mat<
     .ok()?;
     Some(((0..k).map(|i| s[i]).collect(), u))
 }
+
+/// x = H⁻¹b for a dense SPD system (lower triangle given; the mixed step's and the latent
+/// Gauss–Newton's). H is scaled symmetrically to a unit diagonal first: with a stiffness
+/// contrast of 1e12 its diagonal spans as many orders of magnitude, and Cholesky on the
+/// unscaled matrix loses the soft directions to roundoff and can meet a non-positive pivot; on
+/// the scaled one its error is relative to each entry's own scale (van der Sluis). A matrix still not numerically positive definite is solved through
+/// its symmetric eigendecomposition with the eigenvalues clamped at 1e-14 of the largest.
+pub fn solve_spd(mut hess: faer::Mat<f64>, b: &[f64]) -> crate::error::Result<Vec<f64>> {
+    let k = b.len();
+    let scale: Vec<f64> = (0..k)
+        .map(|i| {
+            let d = hess[(i, i)];
+            if d > 0.0 && d.is_finite() {
+                1.0 / d.sqrt()
+            } else {
+                1.0
+            }
+        })
+        .collect();
+    for j in 0..k {
+        for i in j..k {
+            hess[(i, j)] *= scale[i] * scale[j];
+        }
+    }
+    let rhs = faer::Col::<f64>::from_fn(k, |i| b[i] * scale[i]);
+    use faer::linalg::solvers::Solve;
+    let y = match hess.llt(faer::Side::Lower) {
+        Ok(llt) => llt.solve(rhs),
+        Err(_) => {
+            for j in 0..k {
+                for i in 0..j {
+                    hess[(i, j)] = hess[(j, i)];
+                }
+            }
+            let eig = hess.self_adjoint_eigen(faer::Side::Lower).map_err(|_| {
+                crate::error::Error::Solver("a dense SPD system has no eigendecomposition".into())
+            })?;
+            let (u, s) = (eig.U(), eig.S());
+            let top = (0..k).map(|i| s[i]).fold(0.0f64, f64::max);
+            if !(top > 0.0 && top.is_finite()) {
+                return Err(crate::error::Error::Solver(
+                    "a dense SPD system is not positive definite".into(),
+                ));
+            }
+            let floor = 1e-14 * top;
+            let ut_b = u.transpose() * &rhs;
+            let w = faer::Col::<f64>::from_fn(k, |i| ut_b[i] / s[i].max(floor));
+            u * w
+        }
+    };
+    Ok((0..k).map(|i| y[i] * scale[i]).collect())
+}

@@ -470,7 +470,7 @@ impl MixedSim {
                     *r -= a - b;
                 }
             }
-            let dz = solve_spd(hess, &rhs)?;
+            let dz = crate::linalg::dense::solve_spd(hess, &rhs)?;
             // ds_c = S_c − s_c + J_c dz, and the multipliers λ_c = ∇Ψ(s_c) + H_c ds_c.
             let mut ds = vec![Vec6::zeros(); p];
             let mut rho = 0.0f64;
@@ -639,57 +639,6 @@ fn psd_factor<const N: usize>(h: &SMatrix<f64, N, N>) -> Option<SMatrix<f64, N, 
     let shift = 1e-12 * h.trace().abs().max(f64::MIN_POSITIVE);
     let shifted = h + SMatrix::<f64, N, N>::identity() * shift;
     shifted.cholesky().map(|c| c.l())
-}
-
-/// x = H⁻¹b for the step's SPD system (lower triangle given). H is scaled symmetrically to a
-/// unit diagonal first: with a stiffness contrast of 1e12 its diagonal spans as many orders of
-/// magnitude, and Cholesky on the unscaled matrix loses the soft directions to roundoff and
-/// can meet a non-positive pivot; on the scaled one its error is relative to each entry's own
-/// scale (van der Sluis). A matrix still not numerically positive definite is solved through
-/// its symmetric eigendecomposition with the eigenvalues clamped at 1e-14 of the largest.
-fn solve_spd(mut hess: Mat<f64>, b: &[f64]) -> Result<Vec<f64>> {
-    let k = b.len();
-    let scale: Vec<f64> = (0..k)
-        .map(|i| {
-            let d = hess[(i, i)];
-            if d > 0.0 && d.is_finite() {
-                1.0 / d.sqrt()
-            } else {
-                1.0
-            }
-        })
-        .collect();
-    for j in 0..k {
-        for i in j..k {
-            hess[(i, j)] *= scale[i] * scale[j];
-        }
-    }
-    let rhs = faer::Col::<f64>::from_fn(k, |i| b[i] * scale[i]);
-    let y = match hess.llt(faer::Side::Lower) {
-        Ok(llt) => llt.solve(rhs),
-        Err(_) => {
-            for j in 0..k {
-                for i in 0..j {
-                    hess[(i, j)] = hess[(j, i)];
-                }
-            }
-            let eig = hess.self_adjoint_eigen(faer::Side::Lower).map_err(|_| {
-                Error::Solver("the mixed step's system has no eigendecomposition".into())
-            })?;
-            let (u, s) = (eig.U(), eig.S());
-            let top = (0..k).map(|i| s[i]).fold(0.0f64, f64::max);
-            if !(top > 0.0 && top.is_finite()) {
-                return Err(Error::Solver(
-                    "the mixed step's system is not positive definite".into(),
-                ));
-            }
-            let floor = 1e-14 * top;
-            let ut_b = u.transpose() * &rhs;
-            let w = faer::Col::<f64>::from_fn(k, |i| ut_b[i] / s[i].max(floor));
-            u * w
-        }
-    };
-    Ok((0..k).map(|i| y[i] * scale[i]).collect())
 }
 
 /// c₁M_r + A Aᵀ, lower triangle (all the Cholesky factorization reads). The product is split

@@ -2,7 +2,6 @@
 //! (burn's format) and a JSON state of the trainer's choosing (its settings and history),
 //! which a resume checks before it loads the records.
 
-use crate::field::FieldNet;
 use crate::{Error, Result};
 use burn::module::Module;
 use burn::optim::ModuleOptimizer;
@@ -16,9 +15,9 @@ const OPTIM_FILE: &str = "optimizer.bpk";
 const STATE_FILE: &str = "state.json";
 
 /// Writes the network, the optimizer and `state` into `dir` (created if missing).
-pub fn save(
+pub fn save<M: Module>(
     dir: &Path,
-    net: &FieldNet,
+    net: &M,
     optim: &ModuleOptimizer,
     state: &impl Serialize,
 ) -> Result<()> {
@@ -50,11 +49,7 @@ pub fn read_state<S: DeserializeOwned>(dir: &Path) -> Result<S> {
 }
 
 /// `net` and `optim` with the records of the checkpoint in `dir` loaded into them.
-pub fn load(
-    dir: &Path,
-    net: FieldNet,
-    optim: ModuleOptimizer,
-) -> Result<(FieldNet, ModuleOptimizer)> {
+pub fn load<M: Module>(dir: &Path, net: M, optim: ModuleOptimizer) -> Result<(M, ModuleOptimizer)> {
     let record = ModuleRecord::load(dir.join(NET_FILE)).map_err(|e| record_err(dir, e))?;
     let net = net
         .try_load_record(record)
