@@ -113,7 +113,7 @@ fn main() {
     };
     let mut rows = Vec::new();
     println!(
-        "{:<16} {:<15} {:>6} {:>8} {:>8} {:>7} {:>7} {:>14} {:>8} {:>8} {:>7}",
+        "{:<16} {:<15} {:>6} {:>8} {:>8} {:>7} {:>7} {:>14} {:>8} {:>14} {:>8} {:>7}",
         "model",
         "beta",
         "verts",
@@ -123,6 +123,7 @@ fn main() {
         "ang all",
         "anl 1-8/all",
         "FEM/anl",
+        "cont/FEM",
         "field s",
         "FEM s"
     );
@@ -175,8 +176,24 @@ fn main() {
                 }
                 _ => (None, None),
             };
+            // The field's Ritz values in the continuum (no mesh) against the FEM eigenvalues:
+            // how much of the mesh comparison's error is the field's and how much its nodal
+            // interpolant's on this mesh.
+            let continuum_vs_fem = {
+                let mut rng = romflex::rng::SplitMix64(2);
+                let cubature = family.sample(&beta, 40_000, &mut rng).expect("cubature");
+                let (ritz, _) = continuous_ritz(&field, &cubature, &beta).expect("ritz");
+                let l = material.lame();
+                let s = (4.0 * l.mu + l.lambda) / material.density;
+                let worst = |to: usize| {
+                    (1..to.min(used).min(c.fem.len()))
+                        .map(|i| (s * ritz[i] / c.fem[i] - 1.0).abs())
+                        .fold(0.0, f64::max)
+                };
+                (worst(9), worst(used))
+            };
             println!(
-                "{:<16} {:<15} {:>6} {:>7.2}% {:>7.2}% {:>7.1} {:>7.1} {:>14} {:>8} {:>8.3} {:>7.3}",
+                "{:<16} {:<15} {:>6} {:>7.2}% {:>7.2}% {:>7.1} {:>7.1} {:>14} {:>8} {:>14} {:>8.3} {:>7.3}",
                 name.trim_end_matches("_field"),
                 format!("{:.3?}", beta),
                 c.vertices,
@@ -190,6 +207,11 @@ fn main() {
                     100.0 * b
                 )),
                 fem_vs_analytic.map_or("-".into(), |e| format!("{:.2}%", 100.0 * e)),
+                format!(
+                    "{:.2}%/{:.2}%",
+                    100.0 * continuum_vs_fem.0,
+                    100.0 * continuum_vs_fem.1
+                ),
                 c.field_s,
                 c.fem_s
             );
