@@ -78,6 +78,9 @@ pub struct SweepOptions<'a> {
     pub reference: Option<&'a std::path::Path>,
     /// Measure the error budget (two more runs per cluster count, one per mode count).
     pub budget: bool,
+    /// The CROM model for `kinds` containing crom (default: the scene's `model` when its kind
+    /// is crom), so that it can be compared with a neural `model` in one sweep.
+    pub crom_model: Option<&'a std::path::Path>,
 }
 
 /// A reduced run's frames (secondary motion with a rig), timings and convergence.
@@ -128,6 +131,46 @@ pub(crate) fn run_reduced(
         dim: sim.dim(),
         clusters_used: sim.num_clusters(),
     })
+}
+
+/// Runs CROM's latent integrator for `steps` steps with `samples` sample clusters, keeping
+/// every frame (decoded at full resolution outside the timed step).
+pub(crate) fn run_latent(
+    prep: &crate::body::Body,
+    spec: &crate::scene::SceneSpec,
+    model: &crate::crom::CromWeights,
+    samples: usize,
+    seed: u64,
+    steps: usize,
+) -> Result<(ReducedRun, crate::crom::scene::LatentBuild)> {
+    let (mut sim, build) =
+        crate::crom::scene::latent_sim(prep, model, samples, seed, spec.sim_config())?;
+    let mut frames = Mat::<f64>::zeros(3 * prep.mesh.num_vertices(), steps);
+    let mut step_seconds = Vec::with_capacity(steps);
+    let (mut iterations, mut unconverged_steps) = (0usize, 0usize);
+    for s in 0..steps {
+        let t = Instant::now();
+        let stats = sim.step()?;
+        step_seconds.push(t.elapsed().as_secs_f64());
+        iterations += stats.iterations;
+        unconverged_steps += usize::from(!stats.converged);
+        let u = sim.displacement();
+        frames
+            .col_mut(s)
+            .iter_mut()
+            .zip(&u)
+            .for_each(|(f, v)| *f = *v);
+    }
+    let run = ReducedRun {
+        frames,
+        step_seconds,
+        setup_s: build.cubature_s + build.setup_s,
+        iterations,
+        unconverged_steps,
+        dim: build.latent,
+        clusters_used: build.samples,
+    };
+    Ok((run, build))
 }
 
 /// Per step, ‖a_t − ref_t‖_M over the reference's RMS size (Σ_t ‖ref_t‖²_M / T)^½: the
@@ -316,6 +359,24 @@ pub fn sweep(
             "a shape-space subspace needs `model` and `beta` in the scene's [subspace]",
         ));
     }
+    let crom_model = match (options.crom_model, sub.kind) {
+        (Some(p), _) => Some(p.to_path_buf()),
+        (None, SubspaceKind::Crom) => sub.model.clone(),
+        (None, _) => None,
+    };
+    if kinds.contains(&SubspaceKind::Crom) && crom_model.is_none() {
+        return Err(Error::param(
+            "kinds",
+            "comparing CROM needs --crom-model (or a scene whose [subspace] kind is crom)",
+        ));
+    }
+    if sub.kind == SubspaceKind::Crom && kinds.contains(&SubspaceKind::Neural) {
+        return Err(Error::param(
+            "kinds",
+            "neural reads the scene's `model`, which here is the CROM model: give the scene the \
+             neural model and the CROM one with --crom-model",
+        ));
+    }
     if kinds.contains(&SubspaceKind::ShapeSpace) && kinds.contains(&SubspaceKind::Neural) {
         return Err(Error::param(
             "kinds",
@@ -347,6 +408,38 @@ pub fn sweep(
     let mut training: Option<Mat<f64>> = None;
     let mut pod_training_s = 0.0;
     for (&kind, &dim) in kinds.iter().flat_map(|k| modes.iter().map(move |m| (k, m))) {
+        if kind == SubspaceKind::Crom {
+            // A CROM model has its own r: one entry per cluster count, at the first mode entry.
+            if dim != modes[0] {
+                continue;
+            }
+            let path = crom_model.as_ref().expect("checked above");
+            let model = crate::crom::load_model(path)?;
+            progress("CROM latent projection of the reference (its floor)");
+            let floor = crate::crom::scene::projection_floor(&prep, &model, full, &dof_mass)?;
+            for &r in clusters {
+                progress(&format!("CROM, r = {}, {r} sample clusters", model.latent));
+                let (run, _) = run_latent(&prep, spec, &model, r, sub.seed, steps)?;
+                runs.push(SweepRun {
+                    kind,
+                    modes: model.latent,
+                    clusters: r,
+                    dim: run.dim,
+                    clusters_used: run.clusters_used,
+                    precompute_s: run.setup_s,
+                    ms_per_step: median_ms(run.step_seconds),
+                    max_rel_error: max_relative_error(full, &run.frames, &dof_mass),
+                    trajectory_rel_error: trajectory_relative_error(full, &run.frames, &dof_mass),
+                    error_over_time: error_over_time(&run.frames, full, &dof_mass),
+                    projection_rel_error: floor,
+                    mean_iterations: run.iterations as f64 / steps as f64,
+                    unconverged_steps: run.unconverged_steps,
+                    in_sample: false,
+                    budget: None,
+                });
+            }
+            continue;
+        }
         let m = match (compare, kind) {
             (_, SubspaceKind::Neural) => 0,
             (true, k) => modes_for_dimension(k, dim),

@@ -8,6 +8,7 @@
 pub mod actuation;
 pub mod bench;
 pub mod body;
+pub mod crom;
 pub mod cubature;
 pub mod demo;
 pub mod error;

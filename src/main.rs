@@ -114,6 +114,10 @@ enum Command {
         /// integration run per mode count and one tightly solved run per cluster count).
         #[arg(long)]
         no_budget: bool,
+        /// The CROM model for `--kinds crom,…` (default: the scene's model when its kind is
+        /// crom).
+        #[arg(long)]
+        crom_model: Option<PathBuf>,
         #[arg(long)]
         json: bool,
     },
@@ -214,6 +218,7 @@ enum KindArg {
     Neural,
     #[value(name = "shape_space")]
     ShapeSpace,
+    Crom,
 }
 
 impl From<KindArg> for romflex::scene::SubspaceKind {
@@ -225,6 +230,7 @@ impl From<KindArg> for romflex::scene::SubspaceKind {
             KindArg::Pod => S::Pod,
             KindArg::Neural => S::Neural,
             KindArg::ShapeSpace => S::ShapeSpace,
+            KindArg::Crom => S::Crom,
         }
     }
 }
@@ -425,8 +431,10 @@ fn bench(
 
 #[cfg(feature = "train")]
 fn train(config: &Path, json: bool, resume: bool) -> Result<()> {
-    if romflex::shape_space::train::network_kind(config)? == "shape_space" {
-        return train_shape_space(config, json, resume);
+    match romflex::shape_space::train::network_kind(config)?.as_str() {
+        "shape_space" => return train_shape_space(config, json, resume),
+        "crom" => return train_crom(config, json, resume),
+        _ => {}
     }
     let job = romflex::neural::train::TrainJob::load(config)?;
     let bar = progress_bar(json);
@@ -452,6 +460,46 @@ fn train(config: &Path, json: bool, resume: bool) -> Result<()> {
         );
         println!(
             "{} epochs in {:.1} s ({:.3e} point-frames/s): loss {:.3e} -> {:.3e}",
+            report.epochs_run,
+            report.training_s,
+            report.samples_per_second,
+            report.first_loss,
+            report.final_loss
+        );
+        println!("model: {}", report.model.display());
+        if let Some(p) = &report.loss_plot {
+            println!("loss curve: {}", p.display());
+        }
+    }
+    Ok(())
+}
+
+#[cfg(feature = "train")]
+fn train_crom(config: &Path, json: bool, resume: bool) -> Result<()> {
+    let job = romflex::crom::train::CromTrainJob::load(config)?;
+    let bar = progress_bar(json);
+    bar.set_length(job.config.schedule.epochs as u64);
+    let report = job.run(
+        resume,
+        |m| {
+            bar.set_message(m.to_string());
+            bar.tick();
+        },
+        |e| {
+            bar.set_position(e.epoch as u64 + 1);
+            bar.set_message(format!("loss {:.3e}", e.loss));
+        },
+    )?;
+    bar.finish_and_clear();
+    if json {
+        print_json(&report);
+    } else {
+        println!(
+            "CROM, r = {}: {} sequences, {} frames over {} points; snapshots {:.1} s",
+            report.latent, report.sequences, report.frames, report.points, report.snapshot_s
+        );
+        println!(
+            "{} epochs in {:.1} s ({:.3e} decoder point evaluations/s): loss {:.3e} -> {:.3e}",
             report.epochs_run,
             report.training_s,
             report.samples_per_second,
@@ -1204,6 +1252,7 @@ fn main() {
             plot,
             reference,
             no_budget,
+            crom_model,
             json,
         } => bench(
             &scene,
@@ -1214,6 +1263,7 @@ fn main() {
             romflex::bench::SweepOptions {
                 reference: reference.as_deref(),
                 budget: !no_budget,
+                crom_model: crom_model.as_deref(),
             },
             json,
         ),

@@ -7,7 +7,7 @@ use crate::error::{Error, Result};
 use crate::output::{FrameWriter, Surface};
 use crate::rig::playback::RigPlayback;
 use crate::scene::reduced::{build_clusters, build_subspace};
-use crate::scene::{Integrator, Scene, SceneSpec, SolveKind, prepare};
+use crate::scene::{Integrator, Scene, SceneSpec, SolveKind, SubspaceKind, prepare};
 use crate::sim::mixed::MixedSim;
 use crate::sim::{FullSpaceSim, ReducedSim};
 use serde::Serialize;
@@ -68,6 +68,8 @@ pub enum Simulator {
     Full(Box<FullSpaceSim>),
     Reduced(Box<ReducedSim>),
     Mixed(Box<MixedSim>),
+    /// CROM's latent dynamics (`[subspace] kind = "crom"`).
+    Latent(Box<crate::crom::LatentSim>),
     Rig(Box<RigPlayback>),
 }
 
@@ -115,6 +117,18 @@ impl Simulator {
                     converged: st.converged,
                 })
             }
+            Simulator::Latent(s) => {
+                if kind == SolveKind::Static {
+                    return Err(Error::Unsupported(
+                        "static solves with CROM's latent integrator".into(),
+                    ));
+                }
+                let st = s.step()?;
+                Ok(StepSummary {
+                    iterations: st.iterations,
+                    converged: st.converged,
+                })
+            }
             Simulator::Rig(s) => {
                 s.step();
                 Ok(StepSummary {
@@ -130,6 +144,7 @@ impl Simulator {
             Simulator::Full(s) => s.time,
             Simulator::Reduced(s) => s.time,
             Simulator::Mixed(s) => s.time,
+            Simulator::Latent(s) => s.time(),
             Simulator::Rig(s) => s.time,
         }
     }
@@ -140,6 +155,7 @@ impl Simulator {
             Simulator::Full(s) => Cow::Borrowed(&s.x),
             Simulator::Reduced(s) => Cow::Owned(s.positions()),
             Simulator::Mixed(s) => Cow::Owned(s.positions()),
+            Simulator::Latent(s) => Cow::Owned(s.positions()),
             Simulator::Rig(s) => Cow::Owned(s.positions()),
         }
     }
@@ -149,6 +165,7 @@ impl Simulator {
             Simulator::Full(s) => Cow::Borrowed(&s.v),
             Simulator::Reduced(s) => Cow::Owned(s.velocities()),
             Simulator::Mixed(s) => Cow::Owned(s.velocities()),
+            Simulator::Latent(s) => Cow::Owned(s.velocities()),
             Simulator::Rig(s) => Cow::Owned(s.velocities()),
         }
     }
@@ -158,6 +175,7 @@ impl Simulator {
             Simulator::Full(s) => s.displacement(),
             Simulator::Reduced(s) => s.displacement(),
             Simulator::Mixed(s) => s.displacement(),
+            Simulator::Latent(s) => s.displacement(),
             Simulator::Rig(s) => s.displacement_at(s.time),
         }
     }
@@ -169,6 +187,7 @@ impl Simulator {
             Simulator::Full(s) => s.total_energy().map(Some),
             Simulator::Reduced(s) => s.total_energy().map(Some),
             Simulator::Mixed(s) => s.total_energy().map(Some),
+            Simulator::Latent(s) => s.total_energy().map(Some),
             Simulator::Rig(_) => Ok(None),
         }
     }
@@ -180,6 +199,7 @@ impl Simulator {
             Simulator::Full(s) => s.secondary_displacement(),
             Simulator::Reduced(s) => s.secondary_displacement(),
             Simulator::Mixed(s) => s.displacement(),
+            Simulator::Latent(s) => s.displacement(),
             Simulator::Rig(s) => vec![0.0; s.positions().len()],
         }
     }
@@ -199,6 +219,30 @@ pub fn build_simulator(scene: &Scene, prep: &Body) -> Result<(Simulator, Option<
             Simulator::Full(Box::new(prep.full_space_sim(spec.sim_config())?)),
             None,
         )),
+        Integrator::Reduced
+            if spec.subspace.as_ref().map(|s| s.kind) == Some(SubspaceKind::Crom) =>
+        {
+            let sub = spec.subspace.as_ref().expect("matched");
+            let model = crate::crom::load_model(sub.model.as_ref().expect("validated"))?;
+            let t = Instant::now();
+            let (sim, build) = crate::crom::scene::latent_sim(
+                prep,
+                &model,
+                sub.clusters,
+                sub.seed,
+                spec.sim_config(),
+            )?;
+            let report = SubspaceReport {
+                kind: sub.kind,
+                dim: build.latent,
+                clusters: build.samples,
+                from_cache: false,
+                subspace_s: 0.0,
+                clusters_s: build.cubature_s,
+                reduced_matrices_s: t.elapsed().as_secs_f64() - build.cubature_s,
+            };
+            Ok((Simulator::Latent(Box::new(sim)), Some(report)))
+        }
         Integrator::Reduced => {
             let (sub, built, clusters, clusters_s) = scene_subspace(scene, prep)?;
             let built = match sub.planar {

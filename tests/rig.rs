@@ -780,6 +780,7 @@ fn error_budget_bounds_the_error_and_isolates_each_cause() {
         let options = romflex::bench::SweepOptions {
             reference: None,
             budget: true,
+            crom_model: None,
         };
         romflex::bench::sweep(&scene, &[], &[4], &[10, tets], &options, |_| {}).unwrap()
     };

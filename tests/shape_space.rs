@@ -340,6 +340,7 @@ fn a_scene_simulates_in_the_field_subspace_about_as_well_as_in_fem_eigenmodes() 
         &romflex::bench::SweepOptions {
             reference: None,
             budget: false,
+            crom_model: None,
         },
         |_| {},
     )

@@ -131,62 +131,9 @@ impl TrainJob {
         crate::scene::resolve_against(self.file.parent().unwrap_or(Path::new("")), p)
     }
 
-    /// Snapshots and per-point weights (lumped masses for scenes, uniform for datasets,
-    /// which carry no mesh).
-    pub fn snapshots(&self, mut progress: impl FnMut(&str)) -> Result<(SnapshotSet, Vec<f64>)> {
-        let data = &self.config.data;
-        if let Some(d) = &data.dataset {
-            let set = SnapshotSet::read(&self.resolve(d))?;
-            let n = set.sequences[0].points.len();
-            return Ok((set, vec![1.0; n]));
-        }
-        let mut set = SnapshotSet::default();
-        let mut weights: Option<Vec<f64>> = None;
-        for path in &data.scenes {
-            let scene = Scene::load(&self.resolve(path))?;
-            progress(&format!("simulating {}", path.display()));
-            let prep = prepare(&scene)?;
-            let geom = ElementGeometry::new(&prep.mesh)?;
-            let vm = mass::lumped_vertex_masses(&prep.mesh, &geom, &prep.materials.density());
-            match &weights {
-                None => weights = Some(vm),
-                Some(w) if w.len() == vm.len() => {}
-                Some(_) => {
-                    return Err(Error::Scene {
-                        file: scene.file.clone(),
-                        msg: "training scenes must share one mesh".into(),
-                    });
-                }
-            }
-            let steps = scene.spec.solve.steps;
-            let run = full_space_run(&prep, &scene.spec, steps)?;
-            let name = path.file_stem().and_then(|s| s.to_str()).unwrap_or("scene");
-            set.sequences.push(run.to_sequence(
-                name,
-                &prep.mesh.vertices,
-                scene.spec.solve.dt,
-                data.every,
-            ));
-        }
-        set.validate(&self.file.display().to_string())?;
-        if let Some(out) = &data.save_dataset {
-            let out = self.resolve(out);
-            if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
-                std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
-            }
-            if out.extension().is_none() {
-                #[cfg(feature = "hdf5")]
-                crate::io::hdf5::write_crom_dataset(&out, &set)?;
-                #[cfg(not(feature = "hdf5"))]
-                return Err(Error::Unsupported(format!(
-                    "{}: CROM's HDF5 layout needs `--features hdf5` (or give a file name)",
-                    out.display()
-                )));
-            } else {
-                set.save(&out)?;
-            }
-        }
-        Ok((set, weights.expect("at least one scene")))
+    /// Snapshots and per-point weights ([`snapshots`]).
+    pub fn snapshots(&self, progress: impl FnMut(&str)) -> Result<(SnapshotSet, Vec<f64>)> {
+        snapshots(&self.config.data, &self.file, progress)
     }
 
     /// Runs the whole job: snapshots, training, model file, loss plot.
@@ -268,14 +215,24 @@ pub fn training_set(set: &SnapshotSet, weights: Vec<f64>) -> Result<TrainingSet>
 
 /// log10 of the epoch loss against the epoch.
 pub fn loss_curve(history: &[EpochLoss], path: &Path) -> Result<()> {
-    let points: Vec<(f64, f64)> = history
+    let losses: Vec<(usize, f64)> = history.iter().map(|h| (h.epoch, h.loss)).collect();
+    epoch_loss_plot(
+        path,
+        "LiCROM training: relative reconstruction loss",
+        &losses,
+    )
+}
+
+/// log10 of (epoch, loss) pairs against the epoch: every epoch-based trainer's loss curve.
+pub fn epoch_loss_plot(path: &Path, title: &str, losses: &[(usize, f64)]) -> Result<()> {
+    let points: Vec<(f64, f64)> = losses
         .iter()
-        .filter(|h| h.loss > 0.0)
-        .map(|h| (h.epoch as f64, h.loss.log10()))
+        .filter(|(_, l)| *l > 0.0)
+        .map(|&(e, l)| (e as f64, l.log10()))
         .collect();
     crate::plot::line_plot(
         path,
-        "LiCROM training: relative reconstruction loss",
+        title,
         "epoch",
         "log10 loss",
         &[crate::plot::Series {
@@ -283,4 +240,68 @@ pub fn loss_curve(history: &[EpochLoss], path: &Path) -> Result<()> {
             points: &points,
         }],
     )
+}
+
+/// A training config's snapshots and per-point weights (lumped masses for scenes, uniform for
+/// datasets, which carry no mesh); `file` is the config, which paths are relative to. Every
+/// trainer that learns from full-space runs (LiCROM, CROM) reads its data here.
+pub fn snapshots(
+    data: &DataSpec,
+    file: &Path,
+    mut progress: impl FnMut(&str),
+) -> Result<(SnapshotSet, Vec<f64>)> {
+    let resolve =
+        |p: &Path| crate::scene::resolve_against(file.parent().unwrap_or(Path::new("")), p);
+    if let Some(d) = &data.dataset {
+        let set = SnapshotSet::read(&resolve(d))?;
+        let n = set.sequences[0].points.len();
+        return Ok((set, vec![1.0; n]));
+    }
+    let mut set = SnapshotSet::default();
+    let mut weights: Option<Vec<f64>> = None;
+    for path in &data.scenes {
+        let scene = Scene::load(&resolve(path))?;
+        progress(&format!("simulating {}", path.display()));
+        let prep = prepare(&scene)?;
+        let geom = ElementGeometry::new(&prep.mesh)?;
+        let vm = mass::lumped_vertex_masses(&prep.mesh, &geom, &prep.materials.density());
+        match &weights {
+            None => weights = Some(vm),
+            Some(w) if w.len() == vm.len() => {}
+            Some(_) => {
+                return Err(Error::Scene {
+                    file: scene.file.clone(),
+                    msg: "training scenes must share one mesh".into(),
+                });
+            }
+        }
+        let steps = scene.spec.solve.steps;
+        let run = full_space_run(&prep, &scene.spec, steps)?;
+        let name = path.file_stem().and_then(|s| s.to_str()).unwrap_or("scene");
+        set.sequences.push(run.to_sequence(
+            name,
+            &prep.mesh.vertices,
+            scene.spec.solve.dt,
+            data.every,
+        ));
+    }
+    set.validate(&file.display().to_string())?;
+    if let Some(out) = &data.save_dataset {
+        let out = resolve(out);
+        if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+        }
+        if out.extension().is_none() {
+            #[cfg(feature = "hdf5")]
+            crate::io::hdf5::write_crom_dataset(&out, &set)?;
+            #[cfg(not(feature = "hdf5"))]
+            return Err(Error::Unsupported(format!(
+                "{}: CROM's HDF5 layout needs `--features hdf5` (or give a file name)",
+                out.display()
+            )));
+        } else {
+            set.save(&out)?;
+        }
+    }
+    Ok((set, weights.expect("at least one scene")))
 }

@@ -231,6 +231,12 @@ pub fn build_subspace(
         SubspaceKind::Skinning => Some(ModeKind::Skinning),
         SubspaceKind::Displacement => Some(ModeKind::Displacement),
         SubspaceKind::Pod | SubspaceKind::Neural | SubspaceKind::ShapeSpace => None,
+        SubspaceKind::Crom => {
+            return Err(crate::error::Error::param(
+                "subspace.kind",
+                "a CROM decoder is not a linear basis: it runs with CROM's latent integrator",
+            ));
+        }
     };
     if let Some(mk) = mode_kind {
         let format = spec

@@ -185,6 +185,9 @@ pub enum SubspaceKind {
     /// omitted: all). Pins are held by constraints (the field's functions are the free body's).
     #[serde(rename = "shape_space")]
     ShapeSpace,
+    /// A trained CROM decoder (`model`): nonlinear in its latent, run by the latent-space
+    /// integrator on `clusters` sample tets (`modes` is the model's r).
+    Crom,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -876,7 +879,8 @@ impl SceneSpec {
                     "the reduced integrator needs a [subspace] section",
                 ));
             };
-            if self.material.model != EnergyModel::Arap {
+            // CROM's latent integrator evaluates any energy on its sample tets.
+            if self.material.model != EnergyModel::Arap && sub.kind != SubspaceKind::Crom {
                 return Err(Error::param(
                     "material.model",
                     "the reduced integrator simulates ARAP (set model = \"arap\")",
@@ -894,7 +898,10 @@ impl SceneSpec {
                     "the reduced integrator supports mass-proportional damping only",
                 ));
             }
-            let trained = matches!(sub.kind, SubspaceKind::Neural | SubspaceKind::ShapeSpace);
+            let trained = matches!(
+                sub.kind,
+                SubspaceKind::Neural | SubspaceKind::ShapeSpace | SubspaceKind::Crom
+            );
             match sub.modes {
                 ModeCount::Count(0) if !trained => {
                     return Err(Error::param("subspace.modes", "must be ≥ 1"));
@@ -928,7 +935,7 @@ impl SceneSpec {
             if sub.model.is_some() != trained {
                 return Err(Error::param(
                     "subspace.model",
-                    "kind = \"neural\" and \"shape_space\" need a model file, and only they take one",
+                    "kind = \"neural\", \"shape_space\" and \"crom\" need a model file, and only they take one",
                 ));
             }
             if sub.beta.is_some() != (sub.kind == SubspaceKind::ShapeSpace) {

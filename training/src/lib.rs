@@ -8,11 +8,14 @@
 //! eigenfunctions φ(X, β) from Monte-Carlo cubatures of shapes. The crate knows nothing about
 //! meshes or geometry: callers give it points.
 
+pub mod crom_weights;
 pub mod shape_weights;
 pub mod weights;
 
 #[cfg(feature = "burn")]
 mod checkpoint;
+#[cfg(feature = "burn")]
+pub mod crom;
 #[cfg(feature = "burn")]
 pub mod field;
 #[cfg(feature = "burn")]
@@ -20,6 +23,7 @@ pub mod licrom;
 #[cfg(feature = "burn")]
 pub mod shape_space;
 
+pub use crom_weights::{CromEncoder, CromWeights, DecodeScratch};
 pub use shape_weights::{Objective, ShapeFieldWeights};
 pub use weights::{Activation, DenseLayer, FieldWeights};
 

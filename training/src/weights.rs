@@ -30,6 +30,20 @@ impl Activation {
             Activation::Siren { omega0 } => (omega0 * z).sin(),
         }
     }
+
+    /// σ'(z) in f64 (forward-mode tangents through a layer).
+    pub fn slope(self, z: f64) -> f64 {
+        match self {
+            Activation::Elu => {
+                if z > 0.0 {
+                    1.0
+                } else {
+                    z.exp()
+                }
+            }
+            Activation::Siren { omega0 } => omega0 * (omega0 * z).cos(),
+        }
+    }
 }
 
 /// One dense layer, y = x W + b, W stored row-major as `inputs × outputs`.

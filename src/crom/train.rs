@@ -1,0 +1,133 @@
+//! `romflex train CONFIG.toml` with `[network] kind = "crom"`: the same snapshot data as
+//! LiCROM (full-space runs of training scenes, or a dataset), CROM's autoencoder trained in
+//! burn, then the model file, a loss-curve PNG and a report.
+
+use crate::error::{Error, Result};
+use crate::neural::train::{
+    DataSpec, TrainOutput, config_table, epoch_loss_plot, snapshots, training_set,
+};
+use romflex_training::crom::{self, CromCheckpoints, CromConfig, CromEpoch, CromSchedule};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CromTrainConfig {
+    pub data: DataSpec,
+    pub network: CromConfig,
+    pub schedule: CromSchedule,
+    pub output: TrainOutput,
+}
+
+pub struct CromTrainJob {
+    pub config: CromTrainConfig,
+    pub file: PathBuf,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct CromTrainReport {
+    pub model: PathBuf,
+    pub latent: usize,
+    pub sequences: usize,
+    pub frames: usize,
+    pub points: usize,
+    pub epochs_run: usize,
+    pub first_loss: f64,
+    pub final_loss: f64,
+    pub snapshot_s: f64,
+    pub training_s: f64,
+    /// Decoder point evaluations per second of training.
+    pub samples_per_second: f64,
+    pub loss_plot: Option<PathBuf>,
+    pub history: Vec<CromEpoch>,
+}
+
+impl CromTrainJob {
+    pub fn load(path: &Path) -> Result<Self> {
+        let mut table = config_table(path)?;
+        if let Some(toml::Value::Table(network)) = table.get_mut("network") {
+            network.remove("kind");
+        }
+        let config =
+            CromTrainConfig::deserialize(toml::Value::Table(table)).map_err(|e| Error::Scene {
+                file: path.to_path_buf(),
+                msg: e.to_string(),
+            })?;
+        let bad = |msg: &str| Error::Scene {
+            file: path.to_path_buf(),
+            msg: msg.into(),
+        };
+        if config.data.scenes.is_empty() == config.data.dataset.is_none() {
+            return Err(bad("give exactly one of data.scenes and data.dataset"));
+        }
+        if config.data.every == 0 {
+            return Err(bad("data.every must be ≥ 1"));
+        }
+        config.network.validate()?;
+        config.schedule.validate()?;
+        Ok(CromTrainJob {
+            config,
+            file: path.to_path_buf(),
+        })
+    }
+
+    fn resolve(&self, p: &Path) -> PathBuf {
+        crate::scene::resolve_against(self.file.parent().unwrap_or(Path::new("")), p)
+    }
+
+    pub fn run(
+        &self,
+        resume: bool,
+        mut progress: impl FnMut(&str),
+        on_epoch: impl FnMut(&CromEpoch),
+    ) -> Result<CromTrainReport> {
+        let t = Instant::now();
+        let (set, weights) = snapshots(&self.config.data, &self.file, &mut progress)?;
+        let snapshot_s = t.elapsed().as_secs_f64();
+        let training = training_set(&set, weights)?;
+        let out = &self.config.output;
+        let checkpoints = CromCheckpoints {
+            dir: out.checkpoints.as_ref().map(|c| self.resolve(c)),
+            every: out.checkpoint_every,
+            resume,
+        };
+        progress("training");
+        let trained = crom::train(
+            &training,
+            &self.config.network,
+            &self.config.schedule,
+            &checkpoints,
+            on_epoch,
+        )?;
+        let model = self.resolve(&out.model);
+        if let Some(dir) = model.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+        }
+        trained.weights.save(&model)?;
+        let loss_plot = out.loss_plot.as_ref().map(|p| self.resolve(p));
+        if let Some(p) = &loss_plot {
+            if let Some(dir) = p.parent().filter(|d| !d.as_os_str().is_empty()) {
+                std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+            }
+            let losses: Vec<(usize, f64)> =
+                trained.history.iter().map(|h| (h.epoch, h.loss)).collect();
+            epoch_loss_plot(p, "CROM training: relative reconstruction loss", &losses)?;
+        }
+        Ok(CromTrainReport {
+            model,
+            latent: trained.weights.latent,
+            sequences: set.sequences.len(),
+            frames: training.frames.len(),
+            points: training.points.len(),
+            epochs_run: trained.epochs_run,
+            first_loss: trained.history.first().map_or(f64::NAN, |h| h.loss),
+            final_loss: trained.history.last().map_or(f64::NAN, |h| h.loss),
+            snapshot_s,
+            training_s: trained.seconds,
+            samples_per_second: trained.samples_per_second,
+            loss_plot,
+            history: trained.history,
+        })
+    }
+}
