@@ -1,0 +1,111 @@
+//! Training throughput of the MLPs romflex trains, in burn (flex CPU backend, autodiff), as
+//! issue 17 defines it: Adam on a plain regression loss, batch 4096, f32, samples = point
+//! evaluations per second. Architectures: LiCROM's 3 → 60×5 → 60 (ELU), a 3 → 64 → 64 → 12
+//! MLP, and CROM's decoder at r = 4, (3 + 4) → 64×5 → 3. The PyTorch figures printed beside
+//! them are the issue's measurements on this machine (PyTorch 2.15 CPU, 2 threads); they are
+//! not rerun here (no PyTorch in this project).
+//! Run: `cargo bench -p romflex-training --bench throughput [-- --steps N]`.
+
+use burn::optim::{AdamConfig, GradientsParams};
+use burn::tensor::{Device, Tensor, TensorData};
+use romflex_training::Activation;
+use romflex_training::field::{FieldNet, activate, init_layers, to_f32};
+use std::time::Instant;
+
+const BATCH: usize = 4096;
+
+fn uniform(count: usize, seed: u64) -> Vec<f32> {
+    let mut s = seed;
+    (0..count)
+        .map(|_| {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((s >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
+        })
+        .collect()
+}
+
+/// Samples per second over `steps` Adam steps (after 5 warm-up steps).
+fn samples_per_second(sizes: &[usize], steps: usize) -> f64 {
+    let device = Device::flex().autodiff();
+    let (n_in, n_out) = (sizes[0], *sizes.last().unwrap());
+    let mut net = FieldNet {
+        layers: init_layers(sizes, Activation::Elu, 1, &device),
+    };
+    let mut optim = AdamConfig::new().init();
+    let x = Tensor::<2>::from_data(
+        TensorData::new(uniform(BATCH * n_in, 1), [BATCH, n_in]),
+        &device,
+    );
+    let y = Tensor::<2>::from_data(
+        TensorData::new(uniform(BATCH * n_out, 2), [BATCH, n_out]),
+        &device,
+    );
+    let mut step = |net: FieldNet| -> (FieldNet, Tensor<1>) {
+        let last = net.layers.len() - 1;
+        let mut h = x.clone();
+        for (l, layer) in net.layers.iter().enumerate() {
+            let z = layer.forward(h);
+            h = if l < last {
+                activate(Activation::Elu, z)
+            } else {
+                z
+            };
+        }
+        let loss = (h - y.clone()).square().mean();
+        let grads = GradientsParams::from_grads(loss.backward(), &net);
+        (optim.step(1e-3, net, grads), loss.detach())
+    };
+    for _ in 0..5 {
+        net = step(net).0;
+    }
+    let t = Instant::now();
+    let mut last = None;
+    for _ in 0..steps {
+        let (n, loss) = step(net);
+        net = n;
+        last = Some(loss);
+    }
+    // Reading the last loss waits for all queued work.
+    let value = to_f32(last.expect("steps ≥ 1").into_data()).expect("loss")[0];
+    assert!(value.is_finite());
+    (steps * BATCH) as f64 / t.elapsed().as_secs_f64()
+}
+
+fn main() {
+    let args: Vec<String> = std::env::args().collect();
+    let steps = args
+        .iter()
+        .position(|a| a == "--steps")
+        .and_then(|i| args.get(i + 1))
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(50);
+    let cases: [(&str, Vec<usize>, Option<f64>); 3] = [
+        (
+            "LiCROM 3 → 60×5 → 60 (ELU)",
+            vec![3, 60, 60, 60, 60, 60, 60],
+            Some(355e3),
+        ),
+        ("MLP 3 → 64 → 64 → 12", vec![3, 64, 64, 12], Some(1.0e6)),
+        (
+            "CROM decoder 7 → 64×5 → 3",
+            vec![7, 64, 64, 64, 64, 64, 3],
+            None,
+        ),
+    ];
+    println!(
+        "{:<30} {:>14} {:>16} {:>8}",
+        "network", "burn samples/s", "PyTorch samples/s", "ratio"
+    );
+    for (name, sizes, torch) in cases {
+        let s = samples_per_second(&sizes, steps);
+        println!(
+            "{:<30} {:>14.0} {:>16} {:>8}",
+            name,
+            s,
+            torch.map_or("-".into(), |t| format!("{t:.0}")),
+            torch.map_or("-".into(), |t| format!("{:.2}×", s / t))
+        );
+    }
+}
