@@ -104,14 +104,36 @@ pub(crate) fn run_reduced(
     steps: usize,
 ) -> Result<ReducedRun> {
     let t = Instant::now();
-    let mut sim = prep.reduced_sim(built.basis.clone(), clusters, spec.sim_config())?;
+    let sim = prep.reduced_sim(built.basis.clone(), clusters, spec.sim_config())?;
     let setup_s = t.elapsed().as_secs_f64();
-    let mut frames = Mat::<f64>::zeros(3 * prep.mesh.num_vertices(), steps);
+    let (dim, clusters_used) = (sim.dim(), sim.num_clusters());
+    let mut sim = crate::run::Simulator::Reduced(Box::new(sim));
+    record(
+        &mut sim,
+        3 * prep.mesh.num_vertices(),
+        steps,
+        setup_s,
+        dim,
+        clusters_used,
+    )
+}
+
+/// Steps `sim` `steps` times, timing each step and keeping every frame of its secondary motion
+/// (decoded outside the timed step): one loop for every integrator `bench` and `tune` score.
+fn record(
+    sim: &mut crate::run::Simulator,
+    dofs: usize,
+    steps: usize,
+    setup_s: f64,
+    dim: usize,
+    clusters_used: usize,
+) -> Result<ReducedRun> {
+    let mut frames = Mat::<f64>::zeros(dofs, steps);
     let mut step_seconds = Vec::with_capacity(steps);
     let (mut iterations, mut unconverged_steps) = (0usize, 0usize);
     for s in 0..steps {
         let t = Instant::now();
-        let stats = sim.step()?;
+        let stats = sim.step(crate::scene::SolveKind::Dynamic)?;
         step_seconds.push(t.elapsed().as_secs_f64());
         iterations += stats.iterations;
         unconverged_steps += usize::from(!stats.converged);
@@ -128,8 +150,8 @@ pub(crate) fn run_reduced(
         setup_s,
         iterations,
         unconverged_steps,
-        dim: sim.dim(),
-        clusters_used: sim.num_clusters(),
+        dim,
+        clusters_used,
     })
 }
 
@@ -143,33 +165,17 @@ pub(crate) fn run_latent(
     seed: u64,
     steps: usize,
 ) -> Result<(ReducedRun, crate::crom::scene::LatentBuild)> {
-    let (mut sim, build) =
+    let (sim, build) =
         crate::crom::scene::latent_sim(prep, model, samples, seed, spec.sim_config())?;
-    let mut frames = Mat::<f64>::zeros(3 * prep.mesh.num_vertices(), steps);
-    let mut step_seconds = Vec::with_capacity(steps);
-    let (mut iterations, mut unconverged_steps) = (0usize, 0usize);
-    for s in 0..steps {
-        let t = Instant::now();
-        let stats = sim.step()?;
-        step_seconds.push(t.elapsed().as_secs_f64());
-        iterations += stats.iterations;
-        unconverged_steps += usize::from(!stats.converged);
-        let u = sim.displacement();
-        frames
-            .col_mut(s)
-            .iter_mut()
-            .zip(&u)
-            .for_each(|(f, v)| *f = *v);
-    }
-    let run = ReducedRun {
-        frames,
-        step_seconds,
-        setup_s: build.cubature_s + build.setup_s,
-        iterations,
-        unconverged_steps,
-        dim: build.latent,
-        clusters_used: build.samples,
-    };
+    let mut sim = crate::run::Simulator::Latent(Box::new(sim));
+    let run = record(
+        &mut sim,
+        3 * prep.mesh.num_vertices(),
+        steps,
+        build.cubature_s + build.setup_s,
+        build.latent,
+        build.samples,
+    )?;
     Ok((run, build))
 }
 

@@ -3,9 +3,7 @@
 //! burn, then the model file, a loss-curve PNG and a report.
 
 use crate::error::{Error, Result};
-use crate::neural::train::{
-    DataSpec, TrainOutput, config_table, epoch_loss_plot, snapshots, training_set,
-};
+use crate::neural::train::{DataSpec, TrainOutput, config_table, snapshots, training_set};
 use romflex_training::crom::{self, CromCheckpoints, CromConfig, CromEpoch, CromSchedule};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -54,16 +52,7 @@ impl CromTrainJob {
                 file: path.to_path_buf(),
                 msg: e.to_string(),
             })?;
-        let bad = |msg: &str| Error::Scene {
-            file: path.to_path_buf(),
-            msg: msg.into(),
-        };
-        if config.data.scenes.is_empty() == config.data.dataset.is_none() {
-            return Err(bad("give exactly one of data.scenes and data.dataset"));
-        }
-        if config.data.every == 0 {
-            return Err(bad("data.every must be ≥ 1"));
-        }
+        config.data.validate(path)?;
         config.network.validate()?;
         config.schedule.validate()?;
         Ok(CromTrainJob {
@@ -100,20 +89,13 @@ impl CromTrainJob {
             &checkpoints,
             on_epoch,
         )?;
-        let model = self.resolve(&out.model);
-        if let Some(dir) = model.parent().filter(|d| !d.as_os_str().is_empty()) {
-            std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
-        }
-        trained.weights.save(&model)?;
-        let loss_plot = out.loss_plot.as_ref().map(|p| self.resolve(p));
-        if let Some(p) = &loss_plot {
-            if let Some(dir) = p.parent().filter(|d| !d.as_os_str().is_empty()) {
-                std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
-            }
-            let losses: Vec<(usize, f64)> =
-                trained.history.iter().map(|h| (h.epoch, h.loss)).collect();
-            epoch_loss_plot(p, "CROM training: relative reconstruction loss", &losses)?;
-        }
+        let losses: Vec<(usize, f64)> = trained.history.iter().map(|h| (h.epoch, h.loss)).collect();
+        let (model, loss_plot) = out.write(
+            &self.file,
+            |p| Ok(trained.weights.save(p)?),
+            "CROM training: relative reconstruction loss",
+            &losses,
+        )?;
         Ok(CromTrainReport {
             model,
             latent: trained.weights.latent,

@@ -53,6 +53,53 @@ pub struct TrainOutput {
     pub loss_plot: Option<PathBuf>,
 }
 
+impl DataSpec {
+    /// Exactly one source, and a positive stride; errors name the config `file`.
+    pub fn validate(&self, file: &Path) -> Result<()> {
+        let bad = |msg: &str| Error::Scene {
+            file: file.to_path_buf(),
+            msg: msg.into(),
+        };
+        if self.scenes.is_empty() == self.dataset.is_none() {
+            return Err(bad("give exactly one of data.scenes and data.dataset"));
+        }
+        if self.every == 0 {
+            return Err(bad("data.every must be ≥ 1"));
+        }
+        Ok(())
+    }
+}
+
+impl TrainOutput {
+    /// Writes the model through `save` and the loss curve of (epoch, loss) pairs, each at its
+    /// path relative to the config `file` (directories created); returns both paths.
+    pub fn write(
+        &self,
+        file: &Path,
+        save: impl FnOnce(&Path) -> Result<()>,
+        title: &str,
+        losses: &[(usize, f64)],
+    ) -> Result<(PathBuf, Option<PathBuf>)> {
+        let resolve =
+            |p: &Path| crate::scene::resolve_against(file.parent().unwrap_or(Path::new("")), p);
+        let create_parent = |p: &Path| -> Result<()> {
+            if let Some(dir) = p.parent().filter(|d| !d.as_os_str().is_empty()) {
+                std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+            }
+            Ok(())
+        };
+        let model = resolve(&self.model);
+        create_parent(&model)?;
+        save(&model)?;
+        let loss_plot = self.loss_plot.as_ref().map(|p| resolve(p));
+        if let Some(p) = &loss_plot {
+            create_parent(p)?;
+            epoch_loss_plot(p, title, losses)?;
+        }
+        Ok((model, loss_plot))
+    }
+}
+
 /// A parsed config and the directory its paths are relative to.
 pub struct TrainJob {
     pub config: TrainConfig,
@@ -109,16 +156,7 @@ impl TrainJob {
                 file: path.to_path_buf(),
                 msg: e.to_string(),
             })?;
-        let bad = |msg: &str| Error::Scene {
-            file: path.to_path_buf(),
-            msg: msg.into(),
-        };
-        if config.data.scenes.is_empty() == config.data.dataset.is_none() {
-            return Err(bad("give exactly one of data.scenes and data.dataset"));
-        }
-        if config.data.every == 0 {
-            return Err(bad("data.every must be ≥ 1"));
-        }
+        config.data.validate(path)?;
         config.network.validate()?;
         config.schedule.validate()?;
         Ok(TrainJob {
@@ -161,18 +199,13 @@ impl TrainJob {
             &checkpoints,
             on_epoch,
         )?;
-        let model = self.resolve(&out.model);
-        if let Some(dir) = model.parent().filter(|d| !d.as_os_str().is_empty()) {
-            std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
-        }
-        trained.weights.save(&model)?;
-        let loss_plot = out.loss_plot.as_ref().map(|p| self.resolve(p));
-        if let Some(p) = &loss_plot {
-            if let Some(dir) = p.parent().filter(|d| !d.as_os_str().is_empty()) {
-                std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
-            }
-            loss_curve(&trained.history, p)?;
-        }
+        let losses: Vec<(usize, f64)> = trained.history.iter().map(|h| (h.epoch, h.loss)).collect();
+        let (model, loss_plot) = out.write(
+            &self.file,
+            |p| Ok(trained.weights.save(p)?),
+            "LiCROM training: relative reconstruction loss",
+            &losses,
+        )?;
         Ok(TrainReport {
             model,
             sequences: set.sequences.len(),
@@ -211,16 +244,6 @@ pub fn training_set(set: &SnapshotSet, weights: Vec<f64>) -> Result<TrainingSet>
             .flat_map(|s| s.frames.iter().cloned())
             .collect(),
     })
-}
-
-/// log10 of the epoch loss against the epoch.
-pub fn loss_curve(history: &[EpochLoss], path: &Path) -> Result<()> {
-    let losses: Vec<(usize, f64)> = history.iter().map(|h| (h.epoch, h.loss)).collect();
-    epoch_loss_plot(
-        path,
-        "LiCROM training: relative reconstruction loss",
-        &losses,
-    )
 }
 
 /// log10 of (epoch, loss) pairs against the epoch: every epoch-based trainer's loss curve.
