@@ -331,3 +331,23 @@ fn assembly_is_identical_for_one_and_two_threads() {
             .all(|(p, q)| p.to_bits() == q.to_bits())
     );
 }
+
+#[test]
+fn vertex_gradients_of_an_affine_field_are_exact() {
+    let mesh = jittered_box([3, 2, 2]);
+    let geom = romflex::fem::ElementGeometry::new(&mesh).unwrap();
+    let a = [[0.3, -1.2, 0.5], [2.0, 0.1, -0.7], [-0.4, 0.9, 1.5]];
+    let u: Vec<f64> = mesh
+        .vertices
+        .iter()
+        .flat_map(|x| {
+            std::array::from_fn::<f64, 3, _>(|c| 0.2 + (0..3).map(|d| a[c][d] * x[d]).sum::<f64>())
+        })
+        .collect();
+    let g = geom.vertex_gradients(&mesh, &u);
+    let worst = (0..mesh.num_vertices())
+        .flat_map(|v| (0..9).map(move |k| (v, k)))
+        .map(|(v, k)| (g[9 * v + k] - a[k / 3][k % 3]).abs())
+        .fold(0.0f64, f64::max);
+    assert!(worst < 1e-12, "{worst:e}");
+}

@@ -75,6 +75,29 @@ impl CromTrainJob {
         let (set, weights) = snapshots(&self.config.data, &self.file, &mut progress)?;
         let snapshot_s = t.elapsed().as_secs_f64();
         let training = training_set(&set, weights)?;
+        let gradients =
+            if self.config.schedule.gradient_weight > 0.0 {
+                let first =
+                    self.config.data.scenes.first().ok_or_else(|| {
+                        Error::Scene {
+                file: self.file.clone(),
+                msg: "schedule.gradient_weight > 0 needs data.scenes (their mesh gives ∂u/∂X)"
+                    .into(),
+            }
+                    })?;
+                let scene = crate::scene::Scene::load(&self.resolve(first))?;
+                let body = crate::scene::prepare(&scene)?;
+                let geom = crate::fem::ElementGeometry::new(&body.mesh)?;
+                Some(
+                    training
+                        .frames
+                        .iter()
+                        .map(|u| geom.vertex_gradients(&body.mesh, u))
+                        .collect::<Vec<_>>(),
+                )
+            } else {
+                None
+            };
         let out = &self.config.output;
         let checkpoints = CromCheckpoints {
             dir: out.checkpoints.as_ref().map(|c| self.resolve(c)),
@@ -84,6 +107,7 @@ impl CromTrainJob {
         progress("training");
         let trained = crom::train(
             &training,
+            gradients.as_deref(),
             &self.config.network,
             &self.config.schedule,
             &checkpoints,

@@ -58,6 +58,38 @@ impl ElementGeometry {
         self.volume.len()
     }
 
+    /// The displacement gradient at every vertex of a field `u` (flat 3n): the volume-weighted
+    /// mean of its tets' constant gradients Σ_a u_a g_aᵀ, 9 values ∂u_c/∂X_d at 3c + d per
+    /// vertex (exact for an affine field). What CROM's gradient loss is trained against.
+    pub fn vertex_gradients(&self, mesh: &TetMesh, u: &[f64]) -> Vec<f64> {
+        let n = mesh.num_vertices();
+        let mut weight = vec![0.0; n];
+        let mut g = vec![0.0; 9 * n];
+        for (t, tet) in mesh.tets.iter().enumerate() {
+            let mut grad = [0.0; 9];
+            for (a, &v) in tet.iter().enumerate() {
+                let ga = self.grads[t][a];
+                for c in 0..3 {
+                    for d in 0..3 {
+                        grad[3 * c + d] += u[3 * v as usize + c] * ga[d];
+                    }
+                }
+            }
+            for &v in tet {
+                weight[v as usize] += self.volume[t];
+                for k in 0..9 {
+                    g[9 * v as usize + k] += self.volume[t] * grad[k];
+                }
+            }
+        }
+        for (v, w) in weight.iter().enumerate() {
+            if *w > 0.0 {
+                g[9 * v..9 * v + 9].iter_mut().for_each(|x| *x /= w);
+            }
+        }
+        g
+    }
+
     /// Deformation gradient of tet `t` for corner positions `x` (each a 3-vector).
     #[inline]
     pub fn deformation_gradient(&self, t: usize, x: &[Vector3<f64>; 4]) -> Matrix3<f64> {

@@ -94,6 +94,11 @@ pub struct CromSchedule {
     pub learning_rate: f64,
     #[serde(default = "default_final_lr")]
     pub final_learning_rate: f64,
+    /// Weight of the displacement-gradient term Σ w|∂g/∂X − ∂u/∂X|² / Σ w|∂u/∂X|² (0: values
+    /// only). Elastic energy reads ∂u/∂X: a decoder fitted to values alone carries strain noise
+    /// that multiplies the energy of its shapes, and the latent dynamics follow that energy.
+    #[serde(default)]
+    pub gradient_weight: f64,
     #[serde(default)]
     pub seed: u64,
 }
@@ -131,6 +136,12 @@ impl CromSchedule {
             if !(v.is_finite() && v > 0.0) {
                 return bad(format!("schedule.{name} must be positive, got {v}"));
             }
+        }
+        if !(self.gradient_weight.is_finite() && self.gradient_weight >= 0.0) {
+            return bad(format!(
+                "schedule.gradient_weight must be ≥ 0, got {}",
+                self.gradient_weight
+            ));
         }
         Ok(())
     }
@@ -233,8 +244,12 @@ fn tensor2(values: Vec<f32>, shape: [usize; 2], device: &Device) -> Tensor<2> {
 /// Trains a CROM autoencoder on `set`. Deterministic for a given seed; epoch e draws its frame
 /// order and decoder points from a generator seeded by (seed, e), so a resumed run replays the
 /// same batches.
+///
+/// `gradients` (with `schedule.gradient_weight` > 0): per frame, the displacement gradient at
+/// every point, 9 values ∂u_c/∂X_d at 3c + d.
 pub fn train(
     set: &TrainingSet,
+    gradients: Option<&[Vec<f64>]>,
     network: &CromConfig,
     schedule: &CromSchedule,
     checkpoints: &CromCheckpoints,
@@ -243,6 +258,27 @@ pub fn train(
     set.validate()?;
     network.validate()?;
     schedule.validate()?;
+    let gradients = match (schedule.gradient_weight > 0.0, gradients) {
+        (false, _) => None,
+        (true, None) => {
+            return Err(Error::Config(
+                "schedule.gradient_weight > 0 needs the snapshots' displacement gradients".into(),
+            ));
+        }
+        (true, Some(g)) => {
+            let n = set.points.len();
+            if g.len() != set.frames.len() || g.iter().any(|f| f.len() != 9 * n) {
+                return Err(Error::Data(format!(
+                    "need 9 gradient values per point ({n} points) for each of {} frames",
+                    set.frames.len()
+                )));
+            }
+            if g.iter().flatten().any(|v| !v.is_finite()) {
+                return Err(Error::Data("a displacement gradient is not finite".into()));
+            }
+            Some(g)
+        }
+    };
     let device = Device::flex().autodiff();
     let (center, scale) = set.normalization();
     let displacement_scale = set
@@ -319,7 +355,13 @@ pub fn train(
                 .iter()
                 .map(|_| (0..dp).map(|_| rng.random_range(0..n)).collect())
                 .collect();
-            let loss = batch_loss(&net, &meta, set, frames, &encoder_subset, &points, &device)?;
+            let batch = Batch {
+                frames,
+                encoder_subset: &encoder_subset,
+                points: &points,
+                gradients: gradients.map(|g| (g, schedule.gradient_weight)),
+            };
+            let loss = batch_loss(&net, &meta, set, &batch, &device)?;
             let value = to_f32(loss.clone().detach().into_data())?[0] as f64;
             if !value.is_finite() {
                 return Err(Error::Diverged(format!(
@@ -383,18 +425,26 @@ pub fn train(
     })
 }
 
-/// The batch's relative reconstruction loss: encode each frame at `encoder_subset`, decode at
-/// its `points`.
+/// One minibatch: its frames, the encoder's points, each frame's decoder points, and the
+/// gradient targets with their weight.
+struct Batch<'a> {
+    frames: &'a [usize],
+    encoder_subset: &'a [usize],
+    points: &'a [Vec<usize>],
+    gradients: Option<(&'a [Vec<f64>], f64)>,
+}
+
+/// The batch's relative reconstruction loss (plus the weighted relative gradient loss): encode
+/// each frame at the encoder subset, decode at its points.
 fn batch_loss(
     net: &CromNet,
     meta: &Meta,
     set: &TrainingSet,
-    frames: &[usize],
-    encoder_subset: &[usize],
-    points: &[Vec<usize>],
+    batch: &Batch,
     device: &Device,
 ) -> Result<Tensor<1>> {
-    let (b, pe, r) = (frames.len(), encoder_subset.len(), meta.latent);
+    let frames = batch.frames;
+    let (b, pe, r) = (frames.len(), batch.encoder_subset.len(), meta.latent);
     let su = meta.displacement_scale;
     let xhat = |p: usize| -> [f32; 3] {
         let x = set.points[p];
@@ -402,7 +452,7 @@ fn batch_loss(
     };
     let mut enc_in = Vec::with_capacity(b * pe * 6);
     for &f in frames {
-        for &p in encoder_subset {
+        for &p in batch.encoder_subset {
             enc_in.extend(xhat(p));
             enc_in.extend((0..3).map(|c| (set.frames[f][3 * p + c] / su) as f32));
         }
@@ -419,12 +469,13 @@ fn batch_loss(
         .mean_dim(1)
         .reshape([b, width]);
     let q = mlp(&net.head_layers, meta.activation, pooled, false);
-    let dp = points[0].len();
-    let mut x_in = Vec::with_capacity(b * dp * 3);
-    let mut target = Vec::with_capacity(b * dp * 3);
-    let mut weight = Vec::with_capacity(b * dp);
+    let dp = batch.points[0].len();
+    let rows = b * dp;
+    let mut x_in = Vec::with_capacity(rows * 3);
+    let mut target = Vec::with_capacity(rows * 3);
+    let mut weight = Vec::with_capacity(rows);
     let mut size = 0.0;
-    for (&f, pts) in frames.iter().zip(points) {
+    for (&f, pts) in frames.iter().zip(batch.points) {
         for &p in pts {
             x_in.extend(xhat(p));
             let u: [f64; 3] = std::array::from_fn(|c| set.frames[f][3 * p + c] / su);
@@ -433,12 +484,57 @@ fn batch_loss(
             size += set.weights[p] * u.iter().map(|v| v * v).sum::<f64>();
         }
     }
-    let q_rows: Tensor<2> = q.reshape([b, 1, r]).repeat_dim(1, dp).reshape([b * dp, r]);
-    let input = Tensor::cat(vec![tensor2(x_in, [b * dp, 3], device), q_rows], 1);
-    let out = mlp(&net.decoder, meta.activation, input, false);
-    let residual = out - tensor2(target, [b * dp, 3], device);
-    let w = tensor2(weight, [b * dp, 1], device);
-    Ok((residual.square() * w)
+    let q_rows: Tensor<2> = q.reshape([b, 1, r]).repeat_dim(1, dp).reshape([rows, r]);
+    let input = Tensor::cat(vec![tensor2(x_in, [rows, 3], device), q_rows], 1);
+    let w = tensor2(weight.clone(), [rows, 1], device);
+    let Some((gradients, lambda)) = batch.gradients else {
+        let out = mlp(&net.decoder, meta.activation, input, false);
+        let residual = out - tensor2(target, [rows, 3], device);
+        return Ok((residual.square() * w)
+            .sum()
+            .div_scalar(size.max(f64::MIN_POSITIVE)));
+    };
+    // ∂g/∂X by forward-mode tangents along X_0, X_1, X_2 (∂x̂/∂X = scale; q held fixed).
+    let mut seed = vec![0f32; 3 * rows * (3 + r)];
+    for d in 0..3 {
+        for i in 0..rows {
+            seed[(d * rows + i) * (3 + r) + d] = meta.scale as f32;
+        }
+    }
+    let (out, tangents) = crate::field::forward_tangents(
+        &net.decoder,
+        meta.activation,
+        input,
+        tensor2(seed, [3 * rows, 3 + r], device),
+    );
+    // Row d·rows + i, column c: ∂u_c/∂X_d / s_u at decoder point i.
+    let mut grad_target = vec![0f32; 3 * rows * 3];
+    let mut grad_size = 0.0;
+    let mut i = 0;
+    for (&f, pts) in frames.iter().zip(batch.points) {
+        for &p in pts {
+            for d in 0..3 {
+                for c in 0..3 {
+                    let v = gradients[f][9 * p + 3 * c + d] / su;
+                    grad_target[(d * rows + i) * 3 + c] = v as f32;
+                    grad_size += set.weights[p] * v * v;
+                }
+            }
+            i += 1;
+        }
+    }
+    let residual = out - tensor2(target, [rows, 3], device);
+    let values = (residual.square() * w.clone())
         .sum()
-        .div_scalar(size.max(f64::MIN_POSITIVE)))
+        .div_scalar(size.max(f64::MIN_POSITIVE));
+    let w3 = tensor2(
+        (0..3).flat_map(|_| weight.iter().copied()).collect(),
+        [3 * rows, 1],
+        device,
+    );
+    let grad_residual = tangents - tensor2(grad_target, [3 * rows, 3], device);
+    let grads = (grad_residual.square() * w3)
+        .sum()
+        .div_scalar(grad_size.max(f64::MIN_POSITIVE));
+    Ok(values + grads.mul_scalar(lambda))
 }

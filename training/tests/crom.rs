@@ -64,6 +64,7 @@ fn schedule(epochs: usize) -> CromSchedule {
         decoder_points: 192,
         learning_rate: 3e-3,
         final_learning_rate: 2e-4,
+        gradient_weight: 0.0,
         seed: 3,
     }
 }
@@ -122,6 +123,7 @@ fn one_latent_holds_a_rotation_that_one_linear_vector_cannot() {
     let train_set = set(&training_angles());
     let trained = train(
         &train_set,
+        None,
         &network(),
         &schedule(400),
         &CromCheckpoints::default(),
@@ -183,6 +185,7 @@ fn a_resumed_crom_run_ends_on_the_bit_identical_loss() {
     let _ = std::fs::remove_dir_all(&snapshot);
     let straight = train(
         &train_set,
+        None,
         &network(),
         &schedule(8),
         &CromCheckpoints::default(),
@@ -194,7 +197,7 @@ fn a_resumed_crom_run_ends_on_the_bit_identical_loss() {
         every: 4,
         resume: false,
     };
-    train(&train_set, &network(), &schedule(8), &ck, |e| {
+    train(&train_set, None, &network(), &schedule(8), &ck, |e| {
         if e.epoch == 3 {
             std::fs::create_dir_all(&snapshot).unwrap();
             for f in ["field.bpk", "optimizer.bpk", "state.json"] {
@@ -205,6 +208,7 @@ fn a_resumed_crom_run_ends_on_the_bit_identical_loss() {
     .unwrap();
     let resumed = train(
         &train_set,
+        None,
         &network(),
         &schedule(8),
         &CromCheckpoints {
@@ -227,6 +231,7 @@ fn a_resumed_crom_run_ends_on_the_bit_identical_loss() {
     other.width = 16;
     let e = train(
         &train_set,
+        None,
         &other,
         &schedule(8),
         &CromCheckpoints {
@@ -241,4 +246,89 @@ fn a_resumed_crom_run_ends_on_the_bit_identical_loss() {
     assert!(e.contains("another network"), "{e}");
     let _ = std::fs::remove_dir_all(&dir);
     let _ = std::fs::remove_dir_all(&snapshot);
+}
+
+/// The decoder's ∂g/∂X against the turn's analytic R(θ) − I, by central differences of the f64
+/// decoder at every point of the held-out frames (latents by projection): relative error.
+fn gradient_error(model: &CromWeights, points: &[[f64; 3]], angles: &[f64]) -> f64 {
+    let mut scratch = DecodeScratch::default();
+    let (mut num, mut den) = (0.0, 0.0);
+    for &theta in angles {
+        let u = turned(points, theta);
+        let q = [project_1d(model, points, &u, 0.0)];
+        let (s, c) = theta.sin_cos();
+        let exact = [[c - 1.0, -s, 0.0], [s, c - 1.0, 0.0], [0.0, 0.0, 0.0]];
+        for x in points {
+            for d in 0..3 {
+                let (mut xp, mut xm) = (*x, *x);
+                xp[d] += 1e-4;
+                xm[d] -= 1e-4;
+                let gp = model.decode(xp, &q, None, &mut scratch);
+                let gm = model.decode(xm, &q, None, &mut scratch);
+                for k in 0..3 {
+                    let fd = (gp[k] - gm[k]) / 2e-4;
+                    num += (fd - exact[k][d]).powi(2);
+                    den += exact[k][d].powi(2);
+                }
+            }
+        }
+    }
+    (num / den).sqrt()
+}
+
+#[test]
+fn the_gradient_loss_trains_the_decoders_strain() {
+    let angles = training_angles();
+    let train_set = set(&angles);
+    // ∂u/∂X of the turn, 9 per point (3c + d), the same at every point.
+    let gradients: Vec<Vec<f64>> = angles
+        .iter()
+        .map(|&t| {
+            let (s, c) = t.sin_cos();
+            let g = [c - 1.0, -s, 0.0, s, c - 1.0, 0.0, 0.0, 0.0, 0.0];
+            (0..train_set.points.len()).flat_map(|_| g).collect()
+        })
+        .collect();
+    let mut with = schedule(400);
+    with.gradient_weight = 1.0;
+    let held_out: Vec<f64> = (0..8).map(|f| 1.5 * (f as f64 + 0.5) / 8.0).collect();
+    let plain = train(
+        &train_set,
+        None,
+        &network(),
+        &schedule(400),
+        &CromCheckpoints::default(),
+        |_| {},
+    )
+    .unwrap();
+    let strained = train(
+        &train_set,
+        Some(&gradients),
+        &network(),
+        &with,
+        &CromCheckpoints::default(),
+        |_| {},
+    )
+    .unwrap();
+    let points = &train_set.points;
+    let (e_plain, e_strained) = (
+        gradient_error(&plain.weights, points, &held_out),
+        gradient_error(&strained.weights, points, &held_out),
+    );
+    eprintln!(
+        "held-out ∂g/∂X error: values only {e_plain:.4}, with the gradient loss {e_strained:.4}"
+    );
+    assert!(e_strained < 0.5 * e_plain, "{e_strained} vs {e_plain}");
+    // Asking for the term without targets is a clear error.
+    let e = train(
+        &train_set,
+        None,
+        &network(),
+        &with,
+        &CromCheckpoints::default(),
+        |_| {},
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("gradient_weight"), "{e}");
 }
