@@ -459,3 +459,50 @@ fn the_batched_decoder_equals_the_per_point_one() {
         assert!(worst < 1e-12, "{sizes:?}: {worst:e}");
     }
 }
+
+/// The shipped cantilever models (data/crom, trained by train_swing.toml and
+/// train_swing_licrom.toml) on the held-out load, against the full-space run: every step
+/// converges, and CROM's trajectory error (measured 0.136) stays level with LiCROM's at the
+/// same r (measured 0.207), its floor (measured 0.056) below its trajectory error.
+#[test]
+fn the_shipped_cantilever_decoder_tracks_the_held_out_swing() {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("data/crom");
+    let scene = romflex::scene::Scene::load(&dir.join("swing_g10.toml")).unwrap();
+    let crom_model = dir.join("swing_crom_r4.json");
+    let report = romflex::bench::sweep(
+        &scene,
+        &[
+            romflex::scene::SubspaceKind::Crom,
+            romflex::scene::SubspaceKind::Neural,
+        ],
+        &[4],
+        &[50],
+        &romflex::bench::SweepOptions {
+            reference: None,
+            budget: false,
+            crom_model: Some(&crom_model),
+        },
+        |_| {},
+    )
+    .unwrap();
+    let crom = &report.runs[0];
+    let licrom = &report.runs[1];
+    eprintln!(
+        "CROM {:.3} (floor {:.3}), LiCROM {:.3}",
+        crom.trajectory_rel_error, crom.projection_rel_error, licrom.trajectory_rel_error
+    );
+    assert_eq!(crom.modes, 4);
+    assert_eq!(
+        crom.unconverged_steps + report.reference_unconverged_steps,
+        0
+    );
+    assert!(
+        crom.trajectory_rel_error < 0.25,
+        "{}",
+        crom.trajectory_rel_error
+    );
+    assert!(crom.trajectory_rel_error < 1.2 * licrom.trajectory_rel_error);
+    assert!(
+        crom.projection_rel_error < 0.1 && crom.projection_rel_error < crom.trajectory_rel_error
+    );
+}
