@@ -224,7 +224,6 @@ pub fn build_simulator(scene: &Scene, prep: &Body) -> Result<(Simulator, Option<
         {
             let sub = spec.subspace.as_ref().expect("matched");
             let model = crate::crom::load_model(sub.model.as_ref().expect("validated"))?;
-            let t = Instant::now();
             let (sim, build) = crate::crom::scene::latent_sim(
                 prep,
                 &model,
@@ -239,7 +238,7 @@ pub fn build_simulator(scene: &Scene, prep: &Body) -> Result<(Simulator, Option<
                 from_cache: false,
                 subspace_s: 0.0,
                 clusters_s: build.cubature_s,
-                reduced_matrices_s: t.elapsed().as_secs_f64() - build.cubature_s,
+                reduced_matrices_s: build.setup_s,
             };
             Ok((Simulator::Latent(Box::new(sim)), Some(report)))
         }

@@ -280,18 +280,34 @@ impl LatentDecoder for LinearDecoder {
     }
 }
 
-/// The decoded displacement of every vertex (flat 3n), in parallel.
+/// The decoded displacement of every vertex (flat 3n), through [`LatentDecoder::decode_many`].
 pub fn decode_all(decoder: &dyn LatentDecoder, q: &[f64]) -> Vec<f64> {
-    use rayon::prelude::*;
-    let n = decoder.num_vertices();
-    let mut out = vec![0.0; 3 * n];
-    out.par_chunks_mut(3 * 256).enumerate().for_each_init(
-        DecodeScratch::default,
-        |scratch, (c, chunk)| {
-            for (i, u) in chunk.chunks_mut(3).enumerate() {
-                u.copy_from_slice(&decoder.displacement(c * 256 + i, q, None, scratch));
+    let all: Vec<usize> = (0..decoder.num_vertices()).collect();
+    decoder
+        .decode_many(&all, q, None)
+        .into_iter()
+        .flatten()
+        .collect()
+}
+
+/// Adds one vertex's term to weighted normal equations in q: `jtj` += w JᵀJ (lower triangle)
+/// and `rhs` += Jᵀ `residual`, J its 3 × r Jacobian (row-major). The projection, the latent
+/// velocity fit and the latent step's inertia all assemble through it.
+pub fn add_normal_term(
+    jacobian: &[f64],
+    weight: f64,
+    residual: [f64; 3],
+    jtj: &mut Mat<f64>,
+    rhs: &mut [f64],
+) {
+    let r = rhs.len();
+    for c in 0..3 {
+        let row = &jacobian[c * r..(c + 1) * r];
+        for a in 0..r {
+            rhs[a] += row[a] * residual[c];
+            for b in 0..=a {
+                jtj[(a, b)] += weight * row[a] * row[b];
             }
-        },
-    );
-    out
+        }
+    }
 }

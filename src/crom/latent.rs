@@ -18,7 +18,7 @@
 //! latent-space dynamics); with a linear decoder and every tet sampled it is exactly the
 //! reduced implicit Euler of the linear subspace, which is what the tests check.
 
-use super::decoder::LatentDecoder;
+use super::decoder::{LatentDecoder, add_normal_term};
 use super::projection::{ProjectionOptions, project};
 use crate::cubature::Clusters;
 use crate::error::{Error, Result};
@@ -278,16 +278,14 @@ impl LatentSim {
         let mut jtj = Mat::<f64>::zeros(r, r);
         let mut rhs = vec![0.0; r];
         for (i, (&g, &m)) in self.stencil.iter().zip(&self.mass).enumerate() {
-            let j = &d.jac[3 * r * i..3 * r * (i + 1)];
-            for c in 0..3 {
-                let row = &j[c * r..(c + 1) * r];
-                for a in 0..r {
-                    rhs[a] += m * row[a] * v[3 * g + c];
-                    for b in 0..=a {
-                        jtj[(a, b)] += m * row[a] * row[b];
-                    }
-                }
-            }
+            let residual = std::array::from_fn(|c| m * v[3 * g + c]);
+            add_normal_term(
+                &d.jac[3 * r * i..3 * r * (i + 1)],
+                m,
+                residual,
+                &mut jtj,
+                &mut rhs,
+            );
         }
         self.qdot = solve_spd(jtj, &rhs)?;
         Ok(())
@@ -336,14 +334,10 @@ impl LatentSim {
                 e += 0.5 * m * v * v - f[c] * d.u[i][c];
             }
         }
-        for t in &self.tets {
-            let f = Self::deformation_gradient(t, &d.u);
-            e += t.weight
-                * self.energy.density(&f, t.lame).ok_or_else(|| {
-                    Error::Solver("a sample tet's energy is undefined (inverted?)".into())
-                })?;
-        }
-        Ok(e)
+        let elastic = self.elastic_energy(&d.u).ok_or_else(|| {
+            Error::Solver("a sample tet's energy is undefined (inverted?)".into())
+        })?;
+        Ok(e + elastic)
     }
 
     fn project_stencil(&self, targets: &[[f64; 3]], q0: &[f64]) -> Result<Vec<f64>> {
@@ -393,8 +387,14 @@ impl LatentSim {
                 phi += m / (2.0 * h2) * (ui[c] - ti[c]).powi(2) - f[c] * ui[c];
             }
         }
-        // Fixed chunks, summed in order: the total does not depend on the thread count or on
-        // work stealing, so line-search decisions are reproducible.
+        let total = phi + self.elastic_energy(u)?;
+        total.is_finite().then_some(total)
+    }
+
+    /// Σ_t w_t vol_t Ψ(F_t) over the sample tets at decoded displacements `u` (None where a
+    /// tet's energy is undefined). Fixed chunks, summed in order: the total does not depend on
+    /// the thread count or on work stealing, so line-search decisions are reproducible.
+    fn elastic_energy(&self, u: &[[f64; 3]]) -> Option<f64> {
         let parts: Vec<Option<f64>> = self
             .tets
             .par_chunks(CHUNK)
@@ -407,11 +407,7 @@ impl LatentSim {
                 })
             })
             .collect();
-        let mut total = phi;
-        for p in parts {
-            total += p?;
-        }
-        total.is_finite().then_some(total)
+        parts.into_iter().sum()
     }
 
     /// ∇Φ and the Gauss–Newton matrix JᵀHJ (lower triangle) at `d`.
@@ -425,17 +421,9 @@ impl LatentSim {
         let mut grad = vec![0.0; r];
         let mut hess = Mat::<f64>::zeros(r, r);
         for (i, (m, f)) in self.mass.iter().zip(&self.force).enumerate() {
+            let residual = std::array::from_fn(|c| m / h2 * (d.u[i][c] - target[i][c]) - f[c]);
             let j = &d.jac[3 * r * i..3 * r * (i + 1)];
-            for c in 0..3 {
-                let e = m / h2 * (d.u[i][c] - target[i][c]) - f[c];
-                let row = &j[c * r..(c + 1) * r];
-                for a in 0..r {
-                    grad[a] += row[a] * e;
-                    for b in 0..=a {
-                        hess[(a, b)] += m / h2 * row[a] * row[b];
-                    }
-                }
-            }
+            add_normal_term(j, m / h2, residual, &mut hess, &mut grad);
         }
         type Acc = (Vec<f64>, Vec<f64>);
         let zero = || -> Acc { (vec![0.0; r], vec![0.0; r * r]) };
@@ -548,7 +536,7 @@ impl LatentSim {
                 break;
             }
             let first = *first_decrement.get_or_insert(decrement);
-            if decrement <= self.config.newton_tol * first && stats.iterations > 1 {
+            if decrement <= self.config.newton_tol * first {
                 stats.converged = true;
                 break;
             }

@@ -3,11 +3,10 @@
 //! back to the manifold). Used for the initial latent of a run (no encoder at run time) and to
 //! read a full-space state into a CROM model.
 
-use super::decoder::LatentDecoder;
+use super::decoder::{LatentDecoder, add_normal_term};
 use crate::error::{Error, Result};
 use crate::linalg::dense::solve_spd;
 use faer::Mat;
-use romflex_training::DecodeScratch;
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ProjectionOptions {
@@ -44,33 +43,26 @@ fn misfit(
     normal: Option<(&mut Mat<f64>, &mut [f64])>,
 ) -> f64 {
     let r = q.len();
-    let mut scratch = DecodeScratch::default();
-    let mut jac = vec![0.0; 3 * r];
-    let mut value = 0.0;
-    match normal {
-        None => {
-            for ((&v, &w), t) in vertices.iter().zip(weights).zip(targets) {
-                let u = decoder.displacement(v, q, None, &mut scratch);
-                value += 0.5 * w * (0..3).map(|c| (u[c] - t[c]).powi(2)).sum::<f64>();
-            }
+    let mut jac = vec![
+        0.0;
+        if normal.is_some() {
+            3 * r * vertices.len()
+        } else {
+            0
         }
-        Some((jtj, rhs)) => {
-            jtj.fill(0.0);
-            rhs.fill(0.0);
-            for ((&v, &w), t) in vertices.iter().zip(weights).zip(targets) {
-                let u = decoder.displacement(v, q, Some(&mut jac), &mut scratch);
-                for c in 0..3 {
-                    let e = u[c] - t[c];
-                    value += 0.5 * w * e * e;
-                    let row = &jac[c * r..(c + 1) * r];
-                    for a in 0..r {
-                        rhs[a] -= w * row[a] * e;
-                        for b in 0..=a {
-                            jtj[(a, b)] += w * row[a] * row[b];
-                        }
-                    }
-                }
-            }
+    ];
+    let u = decoder.decode_many(vertices, q, normal.is_some().then_some(jac.as_mut_slice()));
+    let error = |i: usize| -> [f64; 3] { std::array::from_fn(|c| u[i][c] - targets[i][c]) };
+    let value = (0..vertices.len())
+        .map(|i| 0.5 * weights[i] * error(i).iter().map(|e| e * e).sum::<f64>())
+        .sum();
+    if let Some((jtj, rhs)) = normal {
+        jtj.fill(0.0);
+        rhs.fill(0.0);
+        for (i, &w) in weights.iter().enumerate() {
+            let e = error(i);
+            let residual = [-w * e[0], -w * e[1], -w * e[2]];
+            add_normal_term(&jac[3 * r * i..3 * r * (i + 1)], w, residual, jtj, rhs);
         }
     }
     value
