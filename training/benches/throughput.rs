@@ -4,7 +4,9 @@
 //! MLP, and CROM's decoder at r = 4, (3 + 4) → 64×5 → 3. The PyTorch figures printed beside
 //! them are the measurements on this machine (PyTorch 2.15 CPU, 2 threads); they are
 //! not rerun here (no PyTorch in this project).
-//! Run: `cargo bench -p romflex-training --bench throughput [-- --steps N]`.
+//! Each case runs `--repeats` times (default 3) and prints the median and the range, for
+//! romflex's ELU (`field::activate`) and, as the in-process baseline, burn's own `elu`.
+//! Run: `cargo bench -p romflex-training --bench throughput [-- --steps N --repeats R]`.
 
 use burn::optim::{AdamConfig, GradientsParams};
 use burn::tensor::{Device, Tensor, TensorData};
@@ -26,8 +28,9 @@ fn uniform(count: usize, seed: u64) -> Vec<f32> {
         .collect()
 }
 
-/// Samples per second over `steps` Adam steps (after 5 warm-up steps).
-fn samples_per_second(sizes: &[usize], steps: usize) -> f64 {
+/// Samples per second over `steps` Adam steps (after 5 warm-up steps), with `act` between
+/// the layers.
+fn samples_per_second(sizes: &[usize], steps: usize, act: fn(Tensor<2>) -> Tensor<2>) -> f64 {
     let device = Device::flex().autodiff();
     let (n_in, n_out) = (sizes[0], *sizes.last().unwrap());
     let mut net = FieldNet {
@@ -47,11 +50,7 @@ fn samples_per_second(sizes: &[usize], steps: usize) -> f64 {
         let mut h = x.clone();
         for (l, layer) in net.layers.iter().enumerate() {
             let z = layer.forward(h);
-            h = if l < last {
-                activate(Activation::Elu, z)
-            } else {
-                z
-            };
+            h = if l < last { act(z) } else { z };
         }
         let loss = (h - y.clone()).square().mean();
         let grads = GradientsParams::from_grads(loss.backward(), &net);
@@ -73,14 +72,25 @@ fn samples_per_second(sizes: &[usize], steps: usize) -> f64 {
     (steps * BATCH) as f64 / t.elapsed().as_secs_f64()
 }
 
-fn main() {
-    let args: Vec<String> = std::env::args().collect();
-    let steps = args
-        .iter()
-        .position(|a| a == "--steps")
+fn arg(args: &[String], name: &str, default: usize) -> usize {
+    args.iter()
+        .position(|a| a == name)
         .and_then(|i| args.get(i + 1))
         .and_then(|s| s.parse().ok())
-        .unwrap_or(50);
+        .unwrap_or(default)
+}
+
+/// Median and range of `repeats` runs.
+fn measure(repeats: usize, mut run: impl FnMut() -> f64) -> (f64, f64, f64) {
+    let mut runs: Vec<f64> = (0..repeats.max(1)).map(|_| run()).collect();
+    runs.sort_by(f64::total_cmp);
+    (runs[runs.len() / 2], runs[0], runs[runs.len() - 1])
+}
+
+fn main() {
+    let args: Vec<String> = std::env::args().collect();
+    let steps = arg(&args, "--steps", 50);
+    let repeats = arg(&args, "--repeats", 3);
     let cases: [(&str, Vec<usize>, Option<f64>); 3] = [
         (
             "LiCROM 3 → 60×5 → 60 (ELU)",
@@ -95,17 +105,30 @@ fn main() {
         ),
     ];
     println!(
-        "{:<30} {:>14} {:>16} {:>8}",
-        "network", "burn samples/s", "PyTorch samples/s", "ratio"
+        "{:<30} {:>22} {:>22} {:>9} {:>10} {:>8}",
+        "network (median, range)",
+        "burn samples/s",
+        "with burn's elu",
+        "speed-up",
+        "PyTorch",
+        "ratio"
     );
+    let romflex_elu: fn(Tensor<2>) -> Tensor<2> = |z| activate(Activation::Elu, z);
+    let burn_elu: fn(Tensor<2>) -> Tensor<2> = |z| burn::tensor::activation::elu(z, 1.0);
+    let show = |(m, lo, hi): (f64, f64, f64)| {
+        format!("{:.0}k ({:.0}–{:.0}k)", m / 1e3, lo / 1e3, hi / 1e3)
+    };
     for (name, sizes, torch) in cases {
-        let s = samples_per_second(&sizes, steps);
+        let ours = measure(repeats, || samples_per_second(&sizes, steps, romflex_elu));
+        let theirs = measure(repeats, || samples_per_second(&sizes, steps, burn_elu));
         println!(
-            "{:<30} {:>14.0} {:>16} {:>8}",
+            "{:<30} {:>22} {:>22} {:>8.2}× {:>10} {:>8}",
             name,
-            s,
-            torch.map_or("-".into(), |t| format!("{t:.0}")),
-            torch.map_or("-".into(), |t| format!("{:.2}×", s / t))
+            show(ours),
+            show(theirs),
+            ours.0 / theirs.0,
+            torch.map_or("-".into(), |t| format!("{:.0}k", t / 1e3)),
+            torch.map_or("-".into(), |t| format!("{:.2}×", ours.0 / t))
         );
     }
 }

@@ -153,9 +153,9 @@ pub fn forward_tangents(
         let z = layer.forward(h);
         let dz = t.matmul(layer.weight.val());
         if l < last {
-            let s = slope(activation, z.clone()).repeat_dim(0, directions);
-            t = dz * s;
-            h = activate(activation, z);
+            let (value, s) = activate_with_slope(activation, z);
+            t = dz * s.repeat_dim(0, directions);
+            h = value;
         } else {
             t = dz;
             h = z;
@@ -164,23 +164,35 @@ pub fn forward_tangents(
     (h, t)
 }
 
-/// σ(z).
+/// σ(z). ELU is written as relu(z) + e^{min(z, 0)} − 1 rather than burn's `elu` (a mask
+/// select between z and eᶻ − 1): the same values bit for bit, but on flex the select and its
+/// two-sided backward cost more than the exponential, and eᶻ is taken for every entry anyway.
 pub fn activate(activation: Activation, z: Tensor<2>) -> Tensor<2> {
     match activation {
-        Activation::Elu => burn::tensor::activation::elu(z, 1.0),
+        Activation::Elu => elu_parts(z).0,
         Activation::Siren { omega0 } => z.mul_scalar(omega0).sin(),
     }
 }
 
-/// σ'(z): ELU 1 or eᶻ; SIREN ω₀ cos(ω₀ z).
-fn slope(activation: Activation, z: Tensor<2>) -> Tensor<2> {
+/// σ(z) and σ'(z) together: ELU's slope is e^{min(z, 0)} (1 for z > 0), the factor its
+/// value already needs; SIREN's is ω₀ cos(ω₀ z).
+pub fn activate_with_slope(activation: Activation, z: Tensor<2>) -> (Tensor<2>, Tensor<2>) {
     match activation {
-        Activation::Elu => {
-            let negative = z.clone().lower_equal_scalar(0);
-            z.clone().ones_like().mask_where(negative, z.exp())
+        Activation::Elu => elu_parts(z),
+        Activation::Siren { omega0 } => {
+            let scaled = z.mul_scalar(omega0);
+            (scaled.clone().sin(), scaled.cos().mul_scalar(omega0))
         }
-        Activation::Siren { omega0 } => z.mul_scalar(omega0).cos().mul_scalar(omega0),
     }
+}
+
+/// (ELU(z), ELU'(z)) = (relu(z) + e − 1, e) with e = e^{min(z, 0)}.
+fn elu_parts(z: Tensor<2>) -> (Tensor<2>, Tensor<2>) {
+    let e = z.clone().clamp_max(0.0).exp();
+    (
+        burn::tensor::activation::relu(z) + e.clone().sub_scalar(1.0),
+        e,
+    )
 }
 
 impl NeuralField {
