@@ -150,6 +150,7 @@ fn main() {
         final_learning_rate: 2e-4,
         smoothness: 0.0,
         ridge: 1e-6,
+        device: Default::default(),
         seed: 0,
     };
     let started = Instant::now();

@@ -171,6 +171,7 @@ fn neural_field_rivals_pod_and_beats_it_on_other_meshes() {
         final_learning_rate: 1e-5,
         smoothness: 0.0,
         ridge: 1e-6,
+        device: Default::default(),
         seed: 1,
     };
     let trained = train(&set, &field, &schedule, &Checkpoints::default(), |_| {}).unwrap();

@@ -6,11 +6,13 @@
 //! not rerun here (no PyTorch in this project).
 //! Each case runs `--repeats` times (default 3) and prints the median and the range, for
 //! romflex's ELU (`field::activate`) and, as the in-process baseline, burn's own `elu`.
-//! Run: `cargo bench -p romflex-training --bench throughput [-- --steps N --repeats R]`.
+//! Run: `cargo bench -p romflex-training --bench throughput [-- --steps N --repeats R]`; on a
+//! GPU, `cargo bench -p romflex-training --features wgpu --bench throughput -- --device wgpu`.
 
 use burn::optim::{AdamConfig, GradientsParams};
 use burn::tensor::{Device, Tensor, TensorData};
 use romflex_training::Activation;
+use romflex_training::device::TrainDevice;
 use romflex_training::field::{FieldNet, activate, init_layers, to_f32};
 use std::time::Instant;
 
@@ -30,8 +32,13 @@ fn uniform(count: usize, seed: u64) -> Vec<f32> {
 
 /// Samples per second over `steps` Adam steps (after 5 warm-up steps), with `act` between
 /// the layers.
-fn samples_per_second(sizes: &[usize], steps: usize, act: fn(Tensor<2>) -> Tensor<2>) -> f64 {
-    let device = Device::flex().autodiff();
+fn samples_per_second(
+    device: &Device,
+    sizes: &[usize],
+    steps: usize,
+    act: fn(Tensor<2>) -> Tensor<2>,
+) -> f64 {
+    let device = device.clone();
     let (n_in, n_out) = (sizes[0], *sizes.last().unwrap());
     let mut net = FieldNet {
         layers: init_layers(sizes, Activation::Elu, 1, &device),
@@ -87,10 +94,20 @@ fn measure(repeats: usize, mut run: impl FnMut() -> f64) -> (f64, f64, f64) {
     (runs[runs.len() / 2], runs[0], runs[runs.len() - 1])
 }
 
-fn main() {
+fn main() -> Result<(), String> {
     let args: Vec<String> = std::env::args().collect();
     let steps = arg(&args, "--steps", 50);
     let repeats = arg(&args, "--repeats", 3);
+    let device = match args
+        .iter()
+        .position(|a| a == "--device")
+        .and_then(|i| args.get(i + 1))
+    {
+        None => TrainDevice::Cpu,
+        Some(name) => serde_json::from_value(serde_json::Value::String(name.clone()))
+            .map_err(|_| format!("--device {name}: expected cpu or wgpu"))?,
+    };
+    let device = device.autodiff().map_err(|e| e.to_string())?;
     let cases: [(&str, Vec<usize>, Option<f64>); 3] = [
         (
             "LiCROM 3 → 60×5 → 60 (ELU)",
@@ -119,8 +136,12 @@ fn main() {
         format!("{:.0}k ({:.0}–{:.0}k)", m / 1e3, lo / 1e3, hi / 1e3)
     };
     for (name, sizes, torch) in cases {
-        let ours = measure(repeats, || samples_per_second(&sizes, steps, romflex_elu));
-        let theirs = measure(repeats, || samples_per_second(&sizes, steps, burn_elu));
+        let ours = measure(repeats, || {
+            samples_per_second(&device, &sizes, steps, romflex_elu)
+        });
+        let theirs = measure(repeats, || {
+            samples_per_second(&device, &sizes, steps, burn_elu)
+        });
         println!(
             "{:<30} {:>22} {:>22} {:>8.2}× {:>10} {:>8}",
             name,
@@ -131,4 +152,5 @@ fn main() {
             torch.map_or("-".into(), |t| format!("{:.2}×", ours.0 / t))
         );
     }
+    Ok(())
 }

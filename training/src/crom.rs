@@ -99,6 +99,10 @@ pub struct CromSchedule {
     /// that multiplies the energy of its shapes, and the latent dynamics follow that energy.
     #[serde(default)]
     pub gradient_weight: f64,
+    /// Where training runs: "cpu" (burn's flex backend, the default) or "wgpu" (a GPU; needs a
+    /// build with the `train-wgpu` feature).
+    #[serde(default)]
+    pub device: crate::device::TrainDevice,
     #[serde(default)]
     pub seed: u64,
 }
@@ -279,7 +283,7 @@ pub fn train(
             Some(g)
         }
     };
-    let device = Device::flex().autodiff();
+    let device = schedule.device.autodiff()?;
     let (center, scale) = set.normalization();
     let displacement_scale = set
         .frames

@@ -3,11 +3,12 @@
 //! Without the `burn` feature this crate is only [`weights`], [`shape_weights`] and
 //! [`crom_weights`]: trained fields as plain numbers and their file formats (and f64
 //! evaluators: LiCROM's, and CROM's decoder with ∂g/∂q), which romflex's core reads. With it
-//! (the default), [`field`] is the network in burn (flex CPU backend, autodiff, forward-mode
-//! tangents), [`licrom`] trains a linear displacement basis from point samples, weights and
-//! snapshot displacements, [`crom`] trains CROM's nonlinear autoencoder on the same data, and
-//! [`shape_space`] trains shape-space eigenfunctions φ(X, β) from Monte-Carlo cubatures of
-//! shapes. The crate knows nothing about meshes or geometry: callers give it points.
+//! (the default), [`field`] is the network in burn (autodiff, forward-mode tangents; on the
+//! CPU, or on a GPU with the `wgpu` feature: [`device`]), [`licrom`] trains a linear
+//! displacement basis from point samples, weights and snapshot displacements, [`crom`] trains
+//! CROM's nonlinear autoencoder on the same data, and [`shape_space`] trains shape-space
+//! eigenfunctions φ(X, β) from Monte-Carlo cubatures of shapes. The crate knows nothing about
+//! meshes or geometry: callers give it points.
 
 pub mod crom_weights;
 pub mod shape_weights;
@@ -17,6 +18,8 @@ pub mod weights;
 mod checkpoint;
 #[cfg(feature = "burn")]
 pub mod crom;
+#[cfg(feature = "burn")]
+pub mod device;
 #[cfg(feature = "burn")]
 pub mod field;
 #[cfg(feature = "burn")]

@@ -118,6 +118,10 @@ pub struct Schedule {
     /// Ridge of the projection relative to the mean diagonal of GᵀWG.
     #[serde(default = "default_ridge")]
     pub ridge: f64,
+    /// Where training runs: "cpu" (burn's flex backend, the default) or "wgpu" (a GPU; needs a
+    /// build with the `train-wgpu` feature).
+    #[serde(default)]
+    pub device: crate::device::TrainDevice,
     #[serde(default)]
     pub seed: u64,
 }
@@ -234,7 +238,7 @@ pub fn train(
     set.validate()?;
     field.validate()?;
     schedule.validate()?;
-    let device = Device::flex().autodiff();
+    let device = schedule.device.autodiff()?;
     let (center, scale) = set.normalization();
     let mut model = NeuralField::new(field, center, scale, schedule.seed, &device);
     let mut optim = AdamConfig::new().init();

@@ -122,6 +122,10 @@ pub struct ShapeSchedule {
     /// One history record per this many steps (their mean loss).
     #[serde(default = "default_record")]
     pub record_every: usize,
+    /// Where training runs: "cpu" (burn's flex backend, the default) or "wgpu" (a GPU; needs a
+    /// build with the `train-wgpu` feature).
+    #[serde(default)]
+    pub device: crate::device::TrainDevice,
     #[serde(default)]
     pub seed: u64,
 }
@@ -312,7 +316,7 @@ pub fn train(
     {
         return Err(Error::Config("the shape domain is malformed".into()));
     }
-    let device = Device::flex().autodiff();
+    let device = schedule.device.autodiff()?;
     let mut model = ShapeModel::new(config, domain, schedule.seed, &device);
     let mut optim = AdamConfig::new().init();
     let mut history: Vec<ShapeRecord> = Vec::new();

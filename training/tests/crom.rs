@@ -65,6 +65,7 @@ fn schedule(epochs: usize) -> CromSchedule {
         learning_rate: 3e-3,
         final_learning_rate: 2e-4,
         gradient_weight: 0.0,
+        device: Default::default(),
         seed: 3,
     }
 }

@@ -67,6 +67,7 @@ fn schedule(epochs: usize) -> Schedule {
         final_learning_rate: 3e-4,
         smoothness: 0.0,
         ridge: 1e-6,
+        device: Default::default(),
         seed: 7,
     }
 }
@@ -230,4 +231,62 @@ fn bad_data_and_settings_are_refused() {
     let mut s = schedule(1);
     s.learning_rate = -1.0;
     assert!(matches!(run(&set, &field(), &s), Error::Config(m) if m.contains("learning_rate")));
+}
+
+/// Without the `wgpu` feature a GPU device is refused with the build that provides it.
+#[cfg(not(feature = "wgpu"))]
+#[test]
+fn a_gpu_device_without_the_gpu_build_is_a_clear_error() {
+    let mut s = schedule(2);
+    s.device = romflex_training::device::TrainDevice::Wgpu;
+    let err = train(&bar_set(), &field(), &s, &Checkpoints::default(), |_| {}).unwrap_err();
+    assert!(err.to_string().contains("train-wgpu"), "{err}");
+}
+
+/// The same training code on burn's wgpu backend follows the CPU run: both start from the same
+/// weights and batches, and f32 reductions in another order keep the epoch losses close. Needs
+/// a wgpu adapter (any Vulkan driver; Mesa's lavapipe runs it on a CPU): without one it skips,
+/// unless ROMFLEX_REQUIRE_WGPU is set. Measured on lavapipe: 4.1e-7 at worst; the bound leaves
+/// room for a GPU's own reduction order.
+#[cfg(feature = "wgpu")]
+#[test]
+fn training_on_wgpu_follows_the_cpu_run() {
+    use romflex_training::device::TrainDevice;
+    let mut gpu = schedule(8);
+    gpu.device = TrainDevice::Wgpu;
+    let set = bar_set();
+    let on_gpu = match train(&set, &field(), &gpu, &Checkpoints::default(), |_| {}) {
+        Ok(t) => t,
+        Err(e) if std::env::var_os("ROMFLEX_REQUIRE_WGPU").is_none() => {
+            eprintln!("SKIP: {e}");
+            return;
+        }
+        Err(e) => panic!("{e}"),
+    };
+    let on_cpu = train(
+        &set,
+        &field(),
+        &schedule(8),
+        &Checkpoints::default(),
+        |_| {},
+    )
+    .unwrap();
+    let worst = on_cpu
+        .history
+        .iter()
+        .zip(&on_gpu.history)
+        .map(|(c, g)| ((c.loss - g.loss) / c.loss).abs())
+        .fold(0.0f64, f64::max);
+    let (first, last) = (on_cpu.history[0].loss, on_cpu.history[7].loss);
+    eprintln!(
+        "cpu loss {first:.4e} → {last:.4e}; worst relative gap to wgpu per epoch {worst:.2e}"
+    );
+    assert!(
+        last < 0.5 * first,
+        "the run did not train: {first} → {last}"
+    );
+    assert!(
+        worst < 1e-5,
+        "wgpu's losses part from the CPU's by {worst:.2e}"
+    );
 }

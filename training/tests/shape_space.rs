@@ -211,6 +211,7 @@ fn schedule(steps: usize) -> ShapeSchedule {
         learning_rate: 3e-3,
         final_learning_rate: 1e-3,
         record_every: 10,
+        device: Default::default(),
         seed: 4,
     }
 }
