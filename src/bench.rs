@@ -155,6 +155,25 @@ fn record(
     })
 }
 
+/// The budget of `run` from the subspace's exactly integrated, tightly solved run `galerkin`
+/// and the same clusters solved tightly, `converged` ([`ErrorBudget`]).
+fn error_budget(
+    galerkin: &ReducedRun,
+    converged: &ReducedRun,
+    run: &ReducedRun,
+    full: &Mat<f64>,
+    dof_mass: &[f64],
+) -> ErrorBudget {
+    let of = |a: &Mat<f64>, b: &Mat<f64>| space_time_difference(a, b, full, dof_mass);
+    ErrorBudget {
+        galerkin_rel_error: of(&galerkin.frames, full),
+        cubature_rel_error: of(&converged.frames, &galerkin.frames),
+        convergence_rel_error: of(&run.frames, &converged.frames),
+        galerkin_unconverged_steps: galerkin.unconverged_steps,
+        converged_unconverged_steps: converged.unconverged_steps,
+    }
+}
+
 /// Runs CROM's latent integrator for `steps` steps with `samples` sample clusters, keeping
 /// every frame (decoded at full resolution outside the timed step).
 pub(crate) fn run_latent(
@@ -423,9 +442,28 @@ pub fn sweep(
             let model = crate::crom::load_model(path)?;
             progress("CROM latent projection of the reference (its floor)");
             let floor = crate::crom::scene::projection_floor(&prep, &model, full, &dof_mass)?;
+            // The budget's Galerkin run: every tet sampled, every step solved tightly.
+            let galerkin = match budget {
+                true => {
+                    progress("CROM, every tet sampled (error budget)");
+                    let every = prep.mesh.num_tets();
+                    Some(run_latent(&prep, &tight, &model, every, sub.seed, steps)?.0)
+                }
+                false => None,
+            };
             for &r in clusters {
                 progress(&format!("CROM, r = {}, {r} sample clusters", model.latent));
                 let (run, _) = run_latent(&prep, spec, &model, r, sub.seed, steps)?;
+                let budget_errors = match &galerkin {
+                    Some(g) => {
+                        progress(&format!(
+                            "CROM, {r} sample clusters, converged (error budget)"
+                        ));
+                        let converged = run_latent(&prep, &tight, &model, r, sub.seed, steps)?.0;
+                        Some(error_budget(g, &converged, &run, full, &dof_mass))
+                    }
+                    None => None,
+                };
                 runs.push(SweepRun {
                     kind,
                     modes: model.latent,
@@ -441,7 +479,7 @@ pub fn sweep(
                     mean_iterations: run.iterations as f64 / steps as f64,
                     unconverged_steps: run.unconverged_steps,
                     in_sample: false,
-                    budget: None,
+                    budget: budget_errors,
                 });
             }
             continue;
@@ -493,15 +531,7 @@ pub fn sweep(
                         "{m} modes, {r} clusters, converged (error budget)"
                     ));
                     let converged = run_reduced(&prep, &tight, &built, &cl, steps)?;
-                    let of =
-                        |a: &Mat<f64>, b: &Mat<f64>| space_time_difference(a, b, full, &dof_mass);
-                    Some(ErrorBudget {
-                        galerkin_rel_error: of(&g.frames, full),
-                        cubature_rel_error: of(&converged.frames, &g.frames),
-                        convergence_rel_error: of(&run.frames, &converged.frames),
-                        galerkin_unconverged_steps: g.unconverged_steps,
-                        converged_unconverged_steps: converged.unconverged_steps,
-                    })
+                    Some(error_budget(g, &converged, &run, full, &dof_mass))
                 }
                 None => None,
             };

@@ -463,7 +463,10 @@ fn the_batched_decoder_equals_the_per_point_one() {
 /// The shipped cantilever models (data/crom, trained by train_swing.toml and
 /// train_swing_licrom.toml) on the held-out load, against the full-space run: every step
 /// converges, and CROM's trajectory error (measured 0.136) stays level with LiCROM's at the
-/// same r (measured 0.207), its floor (measured 0.056) below its trajectory error.
+/// same r (measured 0.207), its floor (measured 0.056) below its trajectory error. CROM's
+/// error budget is consistent: its parts bound the trajectory error (the triangle
+/// inequality), the exactly integrated run lies above the floor, and the run as configured
+/// is converged.
 #[test]
 fn the_shipped_cantilever_decoder_tracks_the_held_out_swing() {
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("data/crom");
@@ -479,7 +482,7 @@ fn the_shipped_cantilever_decoder_tracks_the_held_out_swing() {
         &[50],
         &romflex::bench::SweepOptions {
             reference: None,
-            budget: false,
+            budget: true,
             crom_model: Some(&crom_model),
         },
         |_| {},
@@ -505,4 +508,22 @@ fn the_shipped_cantilever_decoder_tracks_the_held_out_swing() {
     assert!(
         crom.projection_rel_error < 0.1 && crom.projection_rel_error < crom.trajectory_rel_error
     );
+    let budget = crom.budget.as_ref().expect("the budget was asked for");
+    eprintln!(
+        "CROM budget: Galerkin {:.3}, cubature {:.3}, convergence {:.2e} (unconverged {} / {})",
+        budget.galerkin_rel_error,
+        budget.cubature_rel_error,
+        budget.convergence_rel_error,
+        budget.galerkin_unconverged_steps,
+        budget.converged_unconverged_steps
+    );
+    let parts =
+        budget.galerkin_rel_error + budget.cubature_rel_error + budget.convergence_rel_error;
+    assert!(crom.trajectory_rel_error <= parts * (1.0 + 1e-12));
+    assert!(budget.galerkin_rel_error > crom.projection_rel_error);
+    // Measured 3.9e-6: the run as configured (10 iterations) is converged to that level.
+    assert!(budget.convergence_rel_error < 2e-5);
+    // The tight run on the same samples converges at every step. (The every-tet run stopped
+    // one step of 400 at the 500-iteration cap when measured; it is reported, not asserted.)
+    assert_eq!(budget.converged_unconverged_steps, 0);
 }

@@ -32,7 +32,8 @@ pub struct LatentBuild {
 /// Most vertices the rest latent is projected from (evenly strided).
 const REST_PROJECTION_VERTICES: usize = 4096;
 
-/// The latent simulator of `model` on `body` with `samples` k-means clusters of tets.
+/// The latent simulator of `model` on `body` with `samples` k-means clusters of tets (every
+/// tet when `samples` ≥ the tet count).
 pub fn latent_sim(
     body: &Body,
     model: &CromWeights,
@@ -86,23 +87,29 @@ pub fn latent_sim(
         );
     }
     let geometry = ElementGeometry::new(mesh)?;
-    let clusters = cluster_tets(
-        mesh,
-        &geometry.volume,
-        &features,
-        f,
-        &KMeansOptions {
-            count: samples,
-            seed,
-            max_iters: 100,
-        },
-    )?;
-    let cubature = LatentCubature::representatives(
-        &clusters,
-        &tet_features(mesh, &features, f),
-        f,
-        &geometry.volume,
-    )?;
+    // As many samples as tets: every tet with its own volume (exact integration, the error
+    // budget's Galerkin run), not k-means that could merge tets with equal features.
+    let cubature = if samples >= mesh.num_tets() {
+        LatentCubature::every_tet(mesh.num_tets())
+    } else {
+        let clusters = cluster_tets(
+            mesh,
+            &geometry.volume,
+            &features,
+            f,
+            &KMeansOptions {
+                count: samples,
+                seed,
+                max_iters: 100,
+            },
+        )?;
+        LatentCubature::representatives(
+            &clusters,
+            &tet_features(mesh, &features, f),
+            f,
+            &geometry.volume,
+        )?
+    };
     let cubature_s = t0.elapsed().as_secs_f64();
     let t1 = Instant::now();
     let mut sim = LatentSim::new(
