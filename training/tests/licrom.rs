@@ -49,6 +49,11 @@ fn bar_set() -> TrainingSet {
     }
 }
 
+/// A run of `field()` without checkpoints.
+fn train_plain(set: &TrainingSet, schedule: &Schedule) -> romflex_training::licrom::Trained {
+    train(set, &field(), schedule, &Checkpoints::default(), |_| {}).unwrap()
+}
+
 fn field() -> FieldConfig {
     FieldConfig {
         k: 4,
@@ -75,14 +80,7 @@ fn schedule(epochs: usize) -> Schedule {
 #[test]
 fn training_lowers_the_loss_deterministically() {
     let set = bar_set();
-    let a = train(
-        &set,
-        &field(),
-        &schedule(300),
-        &Checkpoints::default(),
-        |_| {},
-    )
-    .unwrap();
+    let a = train_plain(&set, &schedule(300));
     let first = a.history[0].loss;
     let last = a.history.last().unwrap().loss;
     assert!(
@@ -97,14 +95,7 @@ fn training_lowers_the_loss_deterministically() {
         a.samples_per_second,
         a.seconds
     );
-    let b = train(
-        &set,
-        &field(),
-        &schedule(300),
-        &Checkpoints::default(),
-        |_| {},
-    )
-    .unwrap();
+    let b = train_plain(&set, &schedule(300));
     assert_eq!(a.weights, b.weights, "same seed, same field");
     assert_eq!(
         a.history.last().unwrap().loss,
@@ -117,14 +108,7 @@ fn resume_continues_where_the_checkpoint_left_off() {
     let set = bar_set();
     let dir = std::env::temp_dir().join(format!("romflex-train-resume-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
-    let straight = train(
-        &set,
-        &field(),
-        &schedule(8),
-        &Checkpoints::default(),
-        |_| {},
-    )
-    .unwrap();
+    let straight = train_plain(&set, &schedule(8));
     // Stop after 4 epochs (a run of 8 whose callback is cut short is the same as one killed):
     // emulate with a checkpoint every 4 epochs and a copy of the state at epoch 4.
     let ck = Checkpoints {
@@ -190,7 +174,7 @@ fn smoothness_term_trains_and_stays_finite() {
     let set = bar_set();
     let mut s = schedule(300);
     s.smoothness = 1e-5;
-    let t = train(&set, &field(), &s, &Checkpoints::default(), |_| {}).unwrap();
+    let t = train_plain(&set, &s);
     let last = t.history.last().unwrap().loss;
     assert!(
         last.is_finite() && last < t.history[0].loss / 20.0,
@@ -263,14 +247,7 @@ fn training_on_wgpu_follows_the_cpu_run() {
         }
         Err(e) => panic!("{e}"),
     };
-    let on_cpu = train(
-        &set,
-        &field(),
-        &schedule(8),
-        &Checkpoints::default(),
-        |_| {},
-    )
-    .unwrap();
+    let on_cpu = train_plain(&set, &schedule(8));
     let worst = on_cpu
         .history
         .iter()
