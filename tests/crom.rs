@@ -465,8 +465,8 @@ fn the_batched_decoder_equals_the_per_point_one() {
 /// converges, and CROM's trajectory error (measured 0.136) stays level with LiCROM's at the
 /// same r (measured 0.207), its floor (measured 0.056) below its trajectory error. CROM's
 /// error budget is consistent: its parts bound the trajectory error (the triangle
-/// inequality), the exactly integrated run lies above the floor, and the run as configured
-/// is converged.
+/// inequality), the exactly integrated run lies above the floor, the run as configured is
+/// converged, and the tightly solved runs converge at every step.
 #[test]
 fn the_shipped_cantilever_decoder_tracks_the_held_out_swing() {
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("data/crom");
@@ -523,7 +523,9 @@ fn the_shipped_cantilever_decoder_tracks_the_held_out_swing() {
     assert!(budget.galerkin_rel_error > crom.projection_rel_error);
     // Measured 3.9e-6: the run as configured (10 iterations) is converged to that level.
     assert!(budget.convergence_rel_error < 2e-5);
-    // The tight run on the same samples converges at every step. (The every-tet run stopped
-    // one step of 400 at the 500-iteration cap when measured; it is reported, not asserted.)
-    assert_eq!(budget.converged_unconverged_steps, 0);
+    // Both tightly solved runs converge at every step.
+    assert_eq!(
+        budget.galerkin_unconverged_steps + budget.converged_unconverged_steps,
+        0
+    );
 }

@@ -545,8 +545,13 @@ impl LatentSim {
             for _ in 0..30 {
                 let trial: Vec<f64> = q.iter().zip(&step).map(|(a, s)| a + alpha * s).collect();
                 let dt = self.decode(&trial, false);
+                // Armijo, and a strict decrease: where 1e-4·α·decrement is below Φ's last
+                // digit the test alone accepts steps that change nothing, and the iteration
+                // idled to its cap (one step at tol 1e-11 on the cantilever). Such a step now
+                // ends in the converged-at-roundoff branch below.
                 if let Some(v) = self.objective(&dt.u, &target)
                     && v <= phi - 1e-4 * alpha * decrement
+                    && v < phi
                 {
                     accepted = Some((trial, v));
                     break;
