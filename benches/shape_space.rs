@@ -13,33 +13,74 @@
 
 use romflex::fem::{Material, MaterialField};
 use romflex::shape_space::{
-    LoadedFamily, ShapeFamily, box_laplace_eigenvalues, compare_with_fem, continuous_ritz,
-    evaluate, load_field,
+    LoadedFamily, ShapeFamily, SpectrumComparison, Transfer, box_laplace_eigenvalues, compare,
+    continuous_ritz, evaluate, fem_spectrum, field_modes, load_field,
 };
 use serde::Serialize;
 use std::path::PathBuf;
 use std::time::Instant;
+
+/// One transfer of the field onto a member's mesh against its FEM spectrum.
+#[derive(Serialize)]
+struct TransferRow {
+    transfer: Transfer,
+    worst_first8: f64,
+    worst_all: f64,
+    /// Largest subspace angle over the groups within modes 1–8, and over all uncut groups.
+    worst_angle_first8_deg: f64,
+    worst_angle_deg: f64,
+    /// Evaluating the field (and projecting it) plus the Ritz step.
+    field_s: f64,
+    relative_error: Vec<f64>,
+    /// (first, last, largest angle) per group; no angle for a group cut at m.
+    angles: Vec<(usize, usize, Option<f64>)>,
+}
+
+impl TransferRow {
+    fn of(transfer: Transfer, c: &SpectrumComparison) -> Self {
+        let worst = |to: usize| {
+            c.relative_error[1..to.min(c.relative_error.len())]
+                .iter()
+                .fold(0.0f64, |a, e| a.max(e.abs()))
+        };
+        let angle_upto = |last: usize| {
+            c.groups
+                .iter()
+                .filter(|g| g.first > 0 && g.last <= last)
+                .filter_map(|g| g.angle_deg)
+                .fold(0.0f64, f64::max)
+        };
+        TransferRow {
+            transfer,
+            worst_first8: worst(9),
+            worst_all: worst(c.relative_error.len()),
+            worst_angle_first8_deg: angle_upto(8),
+            worst_angle_deg: angle_upto(usize::MAX),
+            field_s: c.field_s,
+            relative_error: c.relative_error.clone(),
+            angles: c
+                .groups
+                .iter()
+                .map(|g| (g.first, g.last, g.angle_deg))
+                .collect(),
+        }
+    }
+}
 
 #[derive(Serialize)]
 struct MemberRow {
     model: String,
     beta: Vec<f64>,
     vertices: usize,
-    worst_first8: f64,
-    worst_all: f64,
-    /// Largest subspace angle over the groups within modes 1–8, and over all uncut groups.
-    worst_angle_first8_deg: f64,
-    worst_angle_deg: f64,
+    /// The field's vertex values, and its elliptic projection onto the mesh.
+    nodal: TransferRow,
+    projection: TransferRow,
     /// Boxes: the field's continuum Ritz values against the analytic Neumann eigenvalues
     /// (worst relative error over modes 1–8 and 1–15).
     field_vs_analytic: Option<(f64, f64)>,
     /// Worst relative error of the FEM eigenvalues against the analytic ones (boxes).
     fem_vs_analytic: Option<f64>,
-    field_s: f64,
     fem_s: f64,
-    relative_error: Vec<f64>,
-    /// (first, last, largest angle) per group; no angle for a group cut at m.
-    angles: Vec<(usize, usize, Option<f64>)>,
 }
 
 fn members(params: &[(&str, f64, f64)]) -> Vec<Vec<f64>> {
@@ -113,10 +154,11 @@ fn main() {
     };
     let mut rows = Vec::new();
     println!(
-        "{:<16} {:<15} {:>6} {:>8} {:>8} {:>7} {:>7} {:>14} {:>8} {:>14} {:>8} {:>7}",
+        "{:<16} {:<15} {:>6} {:<10} {:>8} {:>8} {:>7} {:>7} {:>14} {:>8} {:>14} {:>8} {:>7}",
         "model",
         "beta",
         "verts",
+        "transfer",
         "err 1-8",
         "err all",
         "ang 1-8",
@@ -138,28 +180,19 @@ fn main() {
             }
             let mats = MaterialField::uniform(material, mesh.num_tets());
             let used = functions.min(field.functions);
-            let c = compare_with_fem(&field, &mesh, &mats, &beta, used).expect("compare");
-            let worst = |to: usize| {
-                c.relative_error[1..to.min(c.relative_error.len())]
-                    .iter()
-                    .fold(0.0f64, |a, e| a.max(e.abs()))
-            };
-            let angle_upto = |last: usize| {
-                c.groups
-                    .iter()
-                    .filter(|g| g.first > 0 && g.last <= last)
-                    .filter_map(|g| g.angle_deg)
-                    .fold(0.0f64, f64::max)
-            };
-            let (angle8, worst_angle) = (angle_upto(8), angle_upto(usize::MAX));
+            let fem = fem_spectrum(&mesh, &mats, used).expect("eigensolve");
+            let [nodal, projection] = [Transfer::Nodal, Transfer::Projection].map(|t| {
+                let fm = field_modes(&field, &mesh, &mats, &beta, t).expect("field modes");
+                (t, compare(&fm, &fem, &beta).expect("compare"))
+            });
+            let c = &nodal.1;
             // H_w = (4μ + λ) × Laplacian for a homogeneous material: the analytic Neumann
             // eigenvalues scale by (4μ + λ)/ρ.
             let (fem_vs_analytic, field_vs_analytic) = match &family.family {
                 ShapeFamily::Box { .. } => {
                     let (lo, hi) = mesh.bounding_box();
                     let size = [0, 1, 2].map(|d| hi[d] - lo[d]);
-                    let l = material.lame();
-                    let s = (4.0 * l.mu + l.lambda) / material.density;
+                    let s = material.lame().block_trace_weight() / material.density;
                     let exact = box_laplace_eigenvalues(size, c.fem.len());
                     let fem = (1..c.fem.len())
                         .map(|i| (c.fem[i] / (s * exact[i]) - 1.0).abs())
@@ -183,8 +216,7 @@ fn main() {
                 let mut rng = romflex::rng::SplitMix64(2);
                 let cubature = family.sample(&beta, 40_000, &mut rng).expect("cubature");
                 let (ritz, _) = continuous_ritz(&field, &cubature, &beta).expect("ritz");
-                let l = material.lame();
-                let s = (4.0 * l.mu + l.lambda) / material.density;
+                let s = material.lame().block_trace_weight() / material.density;
                 let worst = |to: usize| {
                     (1..to.min(used).min(c.fem.len()))
                         .map(|i| (s * ritz[i] / c.fem[i] - 1.0).abs())
@@ -192,47 +224,42 @@ fn main() {
                 };
                 (worst(9), worst(used))
             };
-            println!(
-                "{:<16} {:<15} {:>6} {:>7.2}% {:>7.2}% {:>7.1} {:>7.1} {:>14} {:>8} {:>14} {:>8.3} {:>7.3}",
-                name.trim_end_matches("_field"),
-                format!("{:.3?}", beta),
-                c.vertices,
-                100.0 * worst(9),
-                100.0 * worst(c.relative_error.len()),
-                angle8,
-                worst_angle,
-                field_vs_analytic.map_or("-".into(), |(a, b)| format!(
-                    "{:.2}%/{:.2}%",
-                    100.0 * a,
-                    100.0 * b
-                )),
-                fem_vs_analytic.map_or("-".into(), |e| format!("{:.2}%", 100.0 * e)),
-                format!(
-                    "{:.2}%/{:.2}%",
-                    100.0 * continuum_vs_fem.0,
-                    100.0 * continuum_vs_fem.1
-                ),
-                c.field_s,
-                c.fem_s
-            );
+            for (transfer, c) in [&nodal, &projection] {
+                let row = TransferRow::of(*transfer, c);
+                println!(
+                    "{:<16} {:<15} {:>6} {:<10} {:>7.2}% {:>7.2}% {:>7.1} {:>7.1} {:>14} {:>8} {:>14} {:>8.3} {:>7.3}",
+                    name.trim_end_matches("_field"),
+                    format!("{:.3?}", beta),
+                    c.vertices,
+                    format!("{transfer:?}").to_lowercase(),
+                    100.0 * row.worst_first8,
+                    100.0 * row.worst_all,
+                    row.worst_angle_first8_deg,
+                    row.worst_angle_deg,
+                    field_vs_analytic.map_or("-".into(), |(a, b)| format!(
+                        "{:.2}%/{:.2}%",
+                        100.0 * a,
+                        100.0 * b
+                    )),
+                    fem_vs_analytic.map_or("-".into(), |e| format!("{:.2}%", 100.0 * e)),
+                    format!(
+                        "{:.2}%/{:.2}%",
+                        100.0 * continuum_vs_fem.0,
+                        100.0 * continuum_vs_fem.1
+                    ),
+                    c.field_s,
+                    c.fem_s
+                );
+            }
             rows.push(MemberRow {
                 model: name.clone(),
                 beta: beta.clone(),
                 vertices: c.vertices,
-                worst_first8: worst(9),
-                worst_all: worst(c.relative_error.len()),
-                worst_angle_first8_deg: angle8,
-                worst_angle_deg: worst_angle,
+                nodal: TransferRow::of(nodal.0, &nodal.1),
+                projection: TransferRow::of(projection.0, &projection.1),
                 field_vs_analytic,
                 fem_vs_analytic,
-                field_s: c.field_s,
                 fem_s: c.fem_s,
-                relative_error: c.relative_error.clone(),
-                angles: c
-                    .groups
-                    .iter()
-                    .map(|g| (g.first, g.last, g.angle_deg))
-                    .collect(),
             });
         }
         // Evaluation speed: the field at 50k points of the middle member (cubature points: a

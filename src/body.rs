@@ -460,6 +460,7 @@ impl Body {
         field: &crate::shape_space::ShapeFieldWeights,
         beta: &[f64],
         count: usize,
+        transfer: crate::shape_space::Transfer,
     ) -> Result<BuiltSubspace> {
         let t0 = Instant::now();
         if self.rig.is_some() {
@@ -475,7 +476,8 @@ impl Body {
             ));
         }
         let mut fm =
-            crate::shape_space::field_modes(field, &self.mesh, &self.materials, beta)?.modes;
+            crate::shape_space::field_modes(field, &self.mesh, &self.materials, beta, transfer)?
+                .modes;
         if count != 0 && count < field.functions {
             fm.pairs.values.truncate(count);
             fm.pairs.residuals.truncate(count);

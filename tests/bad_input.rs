@@ -153,6 +153,20 @@ fn bad_scenes_name_the_parameter() {
             format!("{MESH}{MAT}[solve]\nsteps = 3\ngravity = [0.0, 0.0]\n"),
             "line",
         ),
+        (
+            format!(
+                "{MESH}{}{pin}[solve]\nintegrator = \"reduced\"\n[subspace]\nkind = \"skinning\"\nmodes = 4\ntransfer = \"projection\"\n",
+                MAT.replace("linear", "arap")
+            ),
+            "subspace.transfer",
+        ),
+        (
+            format!(
+                "{MESH}{}{pin}[solve]\nintegrator = \"reduced\"\n[subspace]\nkind = \"skinning\"\nmodes = 4\ntransfer = \"splat\"\n",
+                MAT.replace("linear", "arap")
+            ),
+            "unknown variant `splat`",
+        ),
     ];
     for (body, want) in cases {
         let e = scene_error(&body);

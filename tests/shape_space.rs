@@ -8,8 +8,8 @@ mod common;
 use romflex::fem::{Material, MaterialField};
 use romflex::rng::SplitMix64;
 use romflex::shape_space::{
-    LoadedFamily, Range, ShapeFamily, box_laplace_eigenvalues, compare_with_fem, evaluate,
-    field_modes, load_field,
+    LoadedFamily, Range, ShapeFamily, Transfer, box_laplace_eigenvalues, compare, evaluate,
+    fem_spectrum, field_modes, load_field,
 };
 use std::path::{Path, PathBuf};
 
@@ -222,26 +222,33 @@ fn box_field_against_the_fem_eigensolver() {
     let a = 1.05;
     let mesh = family.mesh(&[a], 24).unwrap();
     let mats = MaterialField::uniform(material, mesh.num_tets());
-    let c = compare_with_fem(&field, &mesh, &mats, &[a], USED).unwrap();
-    let worst8 = c.relative_error[1..9]
-        .iter()
-        .fold(0.0f64, |m, e| m.max(e.abs()));
-    let angles: Vec<f64> = c
-        .groups
-        .iter()
-        .filter(|g| g.first > 0 && g.last <= 8)
-        .filter_map(|g| g.angle_deg)
-        .collect();
-    eprintln!("FEM comparison: worst error 1-8 {worst8:.4}, angles {angles:?}");
-    assert!(worst8 < 0.02, "{:?}", c.relative_error);
-    // Measured up to 5.4° (a = 1.05 lies near the crossing at a = 1, where modes mix).
-    assert!(
-        angles.iter().all(|&x| x < 15.0),
-        "subspace angles (modes 1–8): {angles:?}"
-    );
-    // Ritz values bound the FEM eigenvalues from above (both on this mesh).
-    for i in 1..c.fem.len() {
-        assert!(c.field[i] >= c.fem[i] * (1.0 - 1e-9), "mode {i}");
+    let fem = fem_spectrum(&mesh, &mats, USED).unwrap();
+    for transfer in [Transfer::Nodal, Transfer::Projection] {
+        let fm = field_modes(&field, &mesh, &mats, &[a], transfer).unwrap();
+        let c = compare(&fm, &fem, &[a]).unwrap();
+        let worst8 = c.relative_error[1..9]
+            .iter()
+            .fold(0.0f64, |m, e| m.max(e.abs()));
+        let angles: Vec<f64> = c
+            .groups
+            .iter()
+            .filter(|g| g.first > 0 && g.last <= 8)
+            .filter_map(|g| g.angle_deg)
+            .collect();
+        eprintln!("FEM comparison ({transfer:?}): worst error 1-8 {worst8:.4}, angles {angles:?}");
+        assert!(worst8 < 0.02, "{transfer:?}: {:?}", c.relative_error);
+        // Measured up to 5.4° (a = 1.05 lies near the crossing at a = 1, where modes mix).
+        assert!(
+            angles.iter().all(|&x| x < 15.0),
+            "{transfer:?}: subspace angles (modes 1–8): {angles:?}"
+        );
+        // Ritz values bound the FEM eigenvalues from above (both on this mesh).
+        for i in 1..c.fem.len() {
+            assert!(
+                c.field[i] >= c.fem[i] * (1.0 - 1e-9),
+                "{transfer:?}: mode {i}"
+            );
+        }
     }
 }
 
@@ -297,12 +304,14 @@ fn bad_models_and_parameters_are_clear_errors() {
         },
         mesh.num_tets(),
     );
-    let err = field_modes(&field, &mesh, &mats, &[2.5]).err().unwrap();
+    let err = field_modes(&field, &mesh, &mats, &[2.5], Transfer::Nodal)
+        .err()
+        .unwrap();
     assert!(
         err.to_string().contains("outside the trained range"),
         "{err}"
     );
-    let err = field_modes(&field, &mesh, &mats, &[1.0, 2.0])
+    let err = field_modes(&field, &mesh, &mats, &[1.0, 2.0], Transfer::Projection)
         .err()
         .unwrap();
     assert!(err.to_string().contains("beta has 2 values"), "{err}");
@@ -323,29 +332,38 @@ fn bad_models_and_parameters_are_clear_errors() {
 
 #[test]
 fn a_scene_simulates_in_the_field_subspace_about_as_well_as_in_fem_eigenmodes() {
-    // The shipped hanging box, shortened: the field's 16 functions against the FEM skinning
-    // eigenmodes of the same mesh (both free-body modes held at the pins by constraints),
-    // each against the full-space reference.
+    // The shipped hanging box, shortened: the field's 16 functions (carried onto the mesh by
+    // nodal values and by the elliptic projection) against the FEM skinning eigenmodes of the
+    // same mesh (all free-body modes held at the pins by constraints), each against the
+    // full-space reference, computed once and reused.
+    let dir = std::env::temp_dir().join(format!("romflex-shape-scene-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let reference = dir.join("reference.bin");
     let mut scene = romflex::scene::Scene::load(&data("shape_space_box.toml")).unwrap();
     scene.spec.solve.steps = 40;
-    let kinds = [
-        romflex::scene::SubspaceKind::Skinning,
-        romflex::scene::SubspaceKind::ShapeSpace,
-    ];
-    let report = romflex::bench::sweep(
-        &scene,
-        &kinds,
-        &[192],
-        &[100],
-        &romflex::bench::SweepOptions {
-            reference: None,
-            budget: false,
-            crom_model: None,
-        },
-        |_| {},
-    )
-    .unwrap();
-    let err = |k| {
+    let skinning = romflex::scene::SubspaceKind::Skinning;
+    let shape = romflex::scene::SubspaceKind::ShapeSpace;
+    // Several kinds take a dimension (192 = 16 skinning modes), one kind its mode count.
+    let run = |scene: &romflex::scene::Scene, kinds: &[romflex::scene::SubspaceKind]| {
+        let modes = if kinds.len() > 1 { 192 } else { 16 };
+        romflex::bench::sweep(
+            scene,
+            kinds,
+            &[modes],
+            &[100],
+            &romflex::bench::SweepOptions {
+                reference: Some(&reference),
+                budget: false,
+                crom_model: None,
+            },
+            |_| {},
+        )
+        .unwrap()
+    };
+    let nodal_report = run(&scene, &[skinning, shape]);
+    scene.spec.subspace.as_mut().unwrap().transfer = Some(Transfer::Projection);
+    let projected_report = run(&scene, &[shape]);
+    let err = |report: &romflex::bench::SweepReport, k| {
         report
             .runs
             .iter()
@@ -353,19 +371,86 @@ fn a_scene_simulates_in_the_field_subspace_about_as_well_as_in_fem_eigenmodes() 
             .map(|r| (r.trajectory_rel_error, r.unconverged_steps, r.dim))
             .unwrap()
     };
-    let (fem, fem_unconverged, fem_dim) = err(kinds[0]);
-    let (field, field_unconverged, field_dim) = err(kinds[1]);
-    eprintln!(
-        "trajectory error: FEM modes {fem:.4} (dim {fem_dim}), field {field:.4} (dim {field_dim})"
+    let (fem, fem_unconverged, fem_dim) = err(&nodal_report, skinning);
+    for (name, report) in [("nodal", &nodal_report), ("projection", &projected_report)] {
+        let (field, field_unconverged, field_dim) = err(report, shape);
+        eprintln!(
+            "trajectory error: FEM modes {fem:.4} (dim {fem_dim}), field ({name}) {field:.4} \
+             (dim {field_dim})"
+        );
+        assert_eq!(fem_dim, field_dim, "equal subspace sizes");
+        assert_eq!((fem_unconverged, field_unconverged), (0, 0));
+        assert!(
+            field < 0.5,
+            "the field's run ({name}) is far from the reference: {field}"
+        );
+        assert!(
+            field <= 1.5 * fem,
+            "field error ({name}) {field} vs FEM eigenmodes {fem}: more than 1.5×"
+        );
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+/// The knight family (a TetGen mesh with slivers, stretched and bent): its vertex values carry
+/// the field onto the mesh with inflated gradients on the slivers; the elliptic projection
+/// keeps the field's own accuracy. The member is held out (training draws β continuously) and
+/// the bench's worst; FEM eigenvalues of the same mesh are the truth.
+#[test]
+fn the_projection_carries_the_knight_field_onto_its_sliver_mesh() {
+    if common::shared_data("meshes/knight_10k.mesh").is_none() {
+        return;
+    }
+    let path = data("shape_space/knight_field.json");
+    let field = load_field(&path).unwrap();
+    let family = LoadedFamily::of_model(&field, &path).unwrap();
+    let beta = [0.89, 0.8];
+    let mesh = family.mesh(&beta, 48).unwrap();
+    let mats = MaterialField::uniform(
+        Material {
+            youngs: 1e5,
+            poisson: 0.3,
+            density: 1000.0,
+        },
+        mesh.num_tets(),
     );
-    assert_eq!(fem_dim, field_dim, "equal subspace sizes");
-    assert_eq!((fem_unconverged, field_unconverged), (0, 0));
+    let fem = fem_spectrum(&mesh, &mats, USED).unwrap();
+    let [nodal, projected] = [Transfer::Nodal, Transfer::Projection].map(|t| {
+        let c = compare(
+            &field_modes(&field, &mesh, &mats, &beta, t).unwrap(),
+            &fem,
+            &beta,
+        )
+        .unwrap();
+        for i in 1..USED {
+            assert!(
+                c.field[i] >= c.fem[i] * (1.0 - 1e-9),
+                "{t:?}: mode {i} below FEM"
+            );
+        }
+        let worst = c.relative_error[1..]
+            .iter()
+            .fold(0.0f64, |m, e| m.max(e.abs()));
+        let angle = c
+            .groups
+            .iter()
+            .filter(|g| g.first > 0 && g.last <= 8)
+            .filter_map(|g| g.angle_deg)
+            .fold(0.0f64, f64::max);
+        (worst, angle)
+    });
+    eprintln!("knight {beta:?}: nodal worst {nodal:?}, projection {projected:?}");
+    // Measured: nodal 9.32 % (3.2°), projection 4.93 % (2.6°).
     assert!(
-        field < 0.5,
-        "the field's run is far from the reference: {field}"
+        projected.0 < 0.06,
+        "projection: worst error {}",
+        projected.0
     );
     assert!(
-        field <= 1.5 * fem,
-        "field error {field} vs FEM eigenmodes {fem}: more than 1.5×"
+        projected.0 < 0.65 * nodal.0,
+        "projection {} vs nodal {}: no gain",
+        projected.0,
+        nodal.0
     );
+    assert!(projected.1 < 6.0, "projection: angle {}°", projected.1);
 }

@@ -17,6 +17,16 @@ pub struct Lame {
     pub lambda: f64,
 }
 
+impl Lame {
+    /// 4μ + λ: the trace of a linear element Hessian's diagonal 3 × 3 blocks per unit
+    /// vol·∇N_a·∇N_b (μ·3 from the Laplacian term, μ + λ from the others), so the skinning
+    /// operator H_w ([`crate::fem::stiffness_block_traces`]) is this weight times the P1
+    /// Laplacian.
+    pub fn block_trace_weight(&self) -> f64 {
+        4.0 * self.mu + self.lambda
+    }
+}
+
 impl Material {
     /// Checks E > 0, ν ∈ (−1, 0.5), ρ > 0, all finite; `ctx` prefixes the parameter names.
     pub fn validated(self, ctx: &str) -> Result<Self> {

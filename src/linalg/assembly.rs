@@ -395,6 +395,21 @@ pub fn symmetric_mul(a: SparseColMatRef<'_, usize, f64>, x: &[f64]) -> Vec<f64> 
         .collect()
 }
 
+/// Adds `d[i]` to each diagonal entry of a square CSC matrix whose pattern holds its
+/// diagonal (every matrix assembled on a [`Pattern`] does).
+pub fn add_to_diagonal(a: &mut faer::sparse::SparseColMat<usize, f64>, d: &[f64]) {
+    assert_eq!(a.nrows(), d.len(), "one diagonal value per row");
+    let col_ptr = a.symbolic().col_ptr().to_vec();
+    let rows = a.symbolic().row_idx().to_vec();
+    let values = a.val_mut();
+    for (j, &dj) in d.iter().enumerate() {
+        let slot = (col_ptr[j]..col_ptr[j + 1])
+            .find(|&s| rows[s] == j)
+            .expect("a stored diagonal entry");
+        values[slot] += dj;
+    }
+}
+
 /// A square sparse matrix on a [`Pattern`] (free DOFs only).
 #[derive(Debug, Clone)]
 pub struct BlockMatrix {

@@ -262,7 +262,7 @@ pub fn build_subspace(
             ));
         };
         let field = crate::shape_space::load_field(model)?;
-        return prep.shape_space(&field, beta, modes);
+        return prep.shape_space(&field, beta, modes, sub.transfer.unwrap_or_default());
     }
     if kind == SubspaceKind::Neural {
         let t0 = Instant::now();

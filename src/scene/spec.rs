@@ -225,6 +225,9 @@ pub struct SubspaceSpec {
     pub model: Option<PathBuf>,
     /// Shape_space: the family parameters of this mesh's shape.
     pub beta: Option<Vec<f64>>,
+    /// Shape_space: how the field reaches the mesh: "nodal" (its vertex values, the default)
+    /// or "projection" (the P1 functions nearest it in the energy norm; for meshes with slivers).
+    pub transfer: Option<crate::shape_space::Transfer>,
     #[serde(default = "default_clusters")]
     pub clusters: usize,
     /// Seed of the k-means++ cluster seeding.
@@ -942,6 +945,12 @@ impl SceneSpec {
                 return Err(Error::param(
                     "subspace.beta",
                     "kind = \"shape_space\" needs the shape's parameters, and only it takes them",
+                ));
+            }
+            if sub.transfer.is_some() && sub.kind != SubspaceKind::ShapeSpace {
+                return Err(Error::param(
+                    "subspace.transfer",
+                    "only kind = \"shape_space\" carries a field onto the mesh",
                 ));
             }
             if sub.clusters == 0 {

@@ -30,28 +30,67 @@ impl Layers {
     }
 }
 
+/// ∂φ/∂X_d for d = 0, 1, 2, each points × m.
+pub type Gradients = [Mat<f64>; 3];
+
 /// φ(X_p, β) for every point: `points.len() × m`, column 0 the constant 1.
 pub fn evaluate(field: &ShapeFieldWeights, points: &[[f64; 3]], beta: &[f64]) -> Result<Mat<f64>> {
+    let (values, _) = run(field, points, beta, false)?;
+    Ok(values)
+}
+
+/// φ(X_p, β) and its gradients ∂φ/∂X_d (d = 0, 1, 2), each `points.len() × m`, by forward-mode
+/// tangents through the layers (the constant's gradient is 0): what a projection onto a mesh's
+/// P1 space in the energy norm reads, at about four evaluations' cost.
+pub fn evaluate_with_gradients(
+    field: &ShapeFieldWeights,
+    points: &[[f64; 3]],
+    beta: &[f64],
+) -> Result<(Mat<f64>, Gradients)> {
+    let (values, grads) = run(field, points, beta, true)?;
+    Ok((values, grads.expect("tangents were asked for")))
+}
+
+/// The network on row blocks of points. With `tangents`, each block carries its three
+/// X-tangents as extra rows below the values (one product per layer for all four; no bias on
+/// the tangent rows, which ELU scales by σ'(z) = 1 for z > 0, e^z = σ(z) + 1 otherwise).
+fn run(
+    field: &ShapeFieldWeights,
+    points: &[[f64; 3]],
+    beta: &[f64],
+    tangents: bool,
+) -> Result<(Mat<f64>, Option<Gradients>)> {
     field.validate().map_err(model_error)?;
     field.check_beta(beta).map_err(model_error)?;
     let beta_hat = field.normalize_beta(beta);
     let layers = Layers::new(field);
     let m = field.functions;
     let width = field.input_dim();
+    let streams = if tangents { 4 } else { 1 };
     let blocks: Vec<Mat<f32>> = points
         .par_chunks(BLOCK)
         .map(|chunk| {
+            let c = chunk.len();
             let mut row = vec![0.0; width];
-            let mut h = Mat::<f32>::zeros(chunk.len(), width);
+            let mut seeds = vec![0.0; 3 * width];
+            let mut h = Mat::<f32>::zeros(streams * c, width);
             for (p, &x) in chunk.iter().enumerate() {
                 field.features(x, &beta_hat, &mut row);
                 for j in 0..width {
                     h[(p, j)] = row[j] as f32;
                 }
+                if tangents {
+                    field.feature_tangents(x, &mut seeds);
+                    for d in 0..3 {
+                        for j in 0..width {
+                            h[((d + 1) * c + p, j)] = seeds[d * width + j] as f32;
+                        }
+                    }
+                }
             }
             let last = layers.weights.len() - 1;
             for (l, (w, b)) in layers.weights.iter().zip(&layers.biases).enumerate() {
-                let mut z = Mat::<f32>::zeros(chunk.len(), w.ncols());
+                let mut z = Mat::<f32>::zeros(streams * c, w.ncols());
                 faer::linalg::matmul::matmul(
                     z.as_mut(),
                     faer::Accum::Replace,
@@ -64,9 +103,10 @@ pub fn evaluate(field: &ShapeFieldWeights, points: &[[f64; 3]], beta: &[f64]) ->
                 for o in 0..z.ncols() {
                     let col = z.col_mut(o).try_as_col_major_mut().expect("a fresh matrix");
                     let col = col.as_slice_mut();
-                    col.iter_mut().for_each(|v| *v += b[o]);
+                    let (value, tangent) = col.split_at_mut(c);
+                    value.iter_mut().for_each(|v| *v += b[o]);
                     if hidden {
-                        activate(field.activation, col);
+                        activate(field.activation, value, tangent);
                     }
                 }
                 h = z;
@@ -74,33 +114,62 @@ pub fn evaluate(field: &ShapeFieldWeights, points: &[[f64; 3]], beta: &[f64]) ->
             h
         })
         .collect();
-    let mut out = Mat::<f64>::zeros(points.len(), m);
+    let n = points.len();
+    let mut values = Mat::<f64>::zeros(n, m);
+    let mut grads = tangents.then(|| std::array::from_fn(|_| Mat::<f64>::zeros(n, m)));
     let mut at = 0;
     for block in &blocks {
-        for p in 0..block.nrows() {
-            out[(at + p, 0)] = 1.0;
+        let c = block.nrows() / streams;
+        for p in 0..c {
+            values[(at + p, 0)] = 1.0;
             for j in 0..m - 1 {
-                out[(at + p, j + 1)] = block[(p, j)] as f64;
+                values[(at + p, j + 1)] = block[(p, j)] as f64;
+            }
+            if let Some(g) = grads.as_mut() {
+                for (d, gd) in g.iter_mut().enumerate() {
+                    for j in 0..m - 1 {
+                        gd[(at + p, j + 1)] = block[((d + 1) * c + p, j)] as f64;
+                    }
+                }
             }
         }
-        at += block.nrows();
+        at += c;
     }
-    if out.col_iter().any(|c| c.iter().any(|v| !v.is_finite())) {
+    let finite = |x: &Mat<f64>| x.col_iter().all(|c| c.iter().all(|v| v.is_finite()));
+    if !finite(&values) || grads.as_ref().is_some_and(|g| !g.iter().all(finite)) {
         return Err(Error::param(
             "model",
             "the shape-space field evaluates to a non-finite value",
         ));
     }
-    Ok(out)
+    Ok((values, grads))
 }
 
-/// σ applied in place in f32 (the f64 definition is [`romflex_training::Activation::apply`]).
-fn activate(a: romflex_training::Activation, z: &mut [f32]) {
+/// σ applied in place in f32 to the values, and its derivative σ'(z) to each tangent stream
+/// (`tangent` holds whole multiples of `value.len()`, possibly none; the f64 definition is
+/// [`romflex_training::Activation::apply`]).
+fn activate(a: romflex_training::Activation, value: &mut [f32], tangent: &mut [f32]) {
+    let c = value.len();
     match a {
-        romflex_training::Activation::Elu => elu(z),
+        romflex_training::Activation::Elu => {
+            let positive: Vec<bool> = value.iter().map(|&v| v > 0.0).collect();
+            elu(value);
+            for t in tangent.chunks_exact_mut(c) {
+                for ((t, &pos), &e) in t.iter_mut().zip(&positive).zip(value.iter()) {
+                    if !pos {
+                        *t *= e + 1.0;
+                    }
+                }
+            }
+        }
         romflex_training::Activation::Siren { omega0 } => {
             let w = omega0 as f32;
-            z.iter_mut().for_each(|v| *v = (w * *v).sin());
+            for t in tangent.chunks_exact_mut(c) {
+                for (t, &v) in t.iter_mut().zip(value.iter()) {
+                    *t *= w * (w * v).cos();
+                }
+            }
+            value.iter_mut().for_each(|v| *v = (w * *v).sin());
         }
     }
 }
@@ -137,6 +206,78 @@ fn model_error(e: romflex_training::Error) -> Error {
 
 #[cfg(test)]
 mod tests {
+    use super::*;
+
+    /// The network in f64, point by point, from its definition (features, layers,
+    /// [`romflex_training::Activation::apply`]): functions 1..m at x.
+    fn plain_f64(field: &ShapeFieldWeights, x: [f64; 3], beta: &[f64]) -> Vec<f64> {
+        let mut h = vec![0.0; field.input_dim()];
+        field.features(x, &field.normalize_beta(beta), &mut h);
+        let last = field.layers.len() - 1;
+        for (l, layer) in field.layers.iter().enumerate() {
+            let mut z: Vec<f64> = layer.bias.iter().map(|&b| b as f64).collect();
+            for (i, hi) in h.iter().enumerate() {
+                for o in 0..layer.outputs {
+                    z[o] += hi * layer.weight[i * layer.outputs + o] as f64;
+                }
+            }
+            if l < last {
+                z.iter_mut().for_each(|v| *v = field.activation.apply(*v));
+            }
+            h = z;
+        }
+        h
+    }
+
+    /// The f32 forward-mode gradients against central differences of the f64 network (step
+    /// 1e-5 of the unit extent: truncation and rounding both ~1e-9 relative, far below f32's
+    /// 6e-8), worst over 300 points relative to the gradients' largest entry.
+    fn check_gradients(field: &ShapeFieldWeights, beta: &[f64]) -> f64 {
+        let points: Vec<[f64; 3]> = (0..300)
+            .map(|i| {
+                let t = i as f64 / 300.0;
+                let xh = [0.9 * t - 0.4, 0.3 * (7.0 * t).sin(), 0.2 * (11.0 * t).cos()];
+                std::array::from_fn(|d| field.center[d] + xh[d] / field.scale)
+            })
+            .collect();
+        let (values, grads) = evaluate_with_gradients(field, &points, beta).unwrap();
+        assert_eq!(values, evaluate(field, &points, beta).unwrap());
+        let h = 1e-5 / field.scale;
+        let scale = (0..3)
+            .flat_map(|d| grads[d].col_iter().flat_map(|c| c.iter().copied()))
+            .fold(0.0f64, |a, v| a.max(v.abs()));
+        let mut worst: f64 = 0.0;
+        for (i, p) in points.iter().enumerate() {
+            for d in 0..3 {
+                assert_eq!(grads[d][(i, 0)], 0.0, "the constant has no gradient");
+                let (mut plus, mut minus) = (*p, *p);
+                plus[d] += h;
+                minus[d] -= h;
+                let (fp, fm) = (plain_f64(field, plus, beta), plain_f64(field, minus, beta));
+                for j in 1..values.ncols() {
+                    let fd = (fp[j - 1] - fm[j - 1]) / (2.0 * h);
+                    worst = worst.max((grads[d][(i, j)] - fd).abs() / scale);
+                }
+            }
+        }
+        worst
+    }
+
+    #[test]
+    fn forward_gradients_match_differences() {
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("data/shape_space");
+        let mut field = ShapeFieldWeights::load(&dir.join("box_field.json")).unwrap();
+        let beta = [1.1];
+        let elu = check_gradients(&field, &beta);
+        eprintln!("ELU field: worst gradient error {elu:e} of the gradients' scale");
+        assert!(elu < 3e-6, "ELU tangents off by {elu:e}");
+        // The same layers as a SIREN (small weights keep sin's argument moderate).
+        field.activation = romflex_training::Activation::Siren { omega0: 3.0 };
+        let siren = check_gradients(&field, &beta);
+        eprintln!("SIREN: worst gradient error {siren:e}");
+        assert!(siren < 6e-6, "SIREN tangents off by {siren:e}");
+    }
+
     #[test]
     fn fast_elu_matches_expm1() {
         let mut worst: f64 = 0.0;

@@ -14,7 +14,10 @@ use crate::error::{Error, Result};
 pub use family::{Cubature, Range, RestMesh, ShapeFamily};
 pub use field::evaluate;
 pub use romflex_training::ShapeFieldWeights;
-pub use spectrum::{SpectrumComparison, compare_with_fem, continuous_ritz, field_modes};
+pub use spectrum::{
+    FemSpectrum, SpectrumComparison, Transfer, compare, compare_with_fem, continuous_ritz,
+    fem_spectrum, field_modes,
+};
 use std::path::{Path, PathBuf};
 
 /// A family with what it needs loaded (a deformed family's mesh).

@@ -3,18 +3,34 @@
 //! stiffness's diagonal blocks, and the lumped mass), and the comparison with the FEM
 //! eigensolver on the same mesh: eigenvalue errors and subspace angles.
 
-use super::field::evaluate;
+use super::field::{evaluate, evaluate_with_gradients};
 use crate::error::{Error, Result};
 use crate::fem::{ElementGeometry, MassKind, MaterialField, mass, stiffness_block_traces};
 use crate::linalg::dense::ritz_pairs;
-use crate::linalg::{DofMap, Pattern};
+use crate::linalg::{DofMap, Pattern, SparseCholesky};
 use crate::mesh::TetMesh;
 use crate::subspace::modes::{ModeKind, ModeOptions, Modes, compute_modes};
 use faer::Mat;
 use romflex_training::ShapeFieldWeights;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use std::sync::Arc;
 use std::time::Instant;
+
+/// How the field's functions become functions on a mesh (P1: one value per vertex).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Transfer {
+    /// The field's values at the vertices (P1 interpolation): one evaluation at the n vertices.
+    #[default]
+    Nodal,
+    /// The P1 functions closest to the field in the energy norm a(·,·) + α m(·,·) of H_w and
+    /// the lumped mass (the elliptic, or Ritz, projection): ∇φ at each tet's centroid, one
+    /// sparse Cholesky of H_w + αM and a solve per function. On a mesh with slivers the
+    /// interpolant's gradients are far from the field's (a flat tet turns small value errors
+    /// into large gradients), which inflates every Rayleigh quotient; the projection's gradients
+    /// are the best fit the mesh allows.
+    Projection,
+}
 
 /// The field's functions on a mesh as Ritz pairs of (H_w, M).
 pub struct FieldModes {
@@ -27,22 +43,26 @@ pub struct FieldModes {
     pub residuals: Vec<f64>,
 }
 
-/// Evaluates `field` at β on the mesh's vertices and takes the Ritz pairs in its span.
+/// Carries `field` at β onto the mesh (`transfer`) and takes the Ritz pairs in its span.
 pub fn field_modes(
     field: &ShapeFieldWeights,
     mesh: &TetMesh,
     materials: &MaterialField,
     beta: &[f64],
+    transfer: Transfer,
 ) -> Result<FieldModes> {
     let t0 = Instant::now();
-    let w = evaluate(field, &mesh.vertices, beta)?;
-    let evaluate_s = t0.elapsed().as_secs_f64();
-    let t1 = Instant::now();
     let n = mesh.num_vertices();
     let geom = Arc::new(ElementGeometry::new(mesh)?);
     let masses = mass::lumped_vertex_masses(mesh, &geom, &materials.density());
     let pattern = Pattern::new(&mesh.tets, DofMap::all_free(n));
-    let hw = stiffness_block_traces(mesh, geom, materials.lame(), &pattern);
+    let hw = stiffness_block_traces(mesh, geom.clone(), materials.lame(), &pattern);
+    let w = match transfer {
+        Transfer::Nodal => evaluate(field, &mesh.vertices, beta)?,
+        Transfer::Projection => project(field, mesh, &geom, materials, &hw, &masses, beta)?,
+    };
+    let evaluate_s = t0.elapsed().as_secs_f64();
+    let t1 = Instant::now();
     let m = w.ncols();
     let mut hw_w = Mat::<f64>::zeros(n, m);
     faer::sparse::linalg::matmul::sparse_dense_matmul(
@@ -98,6 +118,91 @@ pub fn field_modes(
         ritz_s: t1.elapsed().as_secs_f64(),
         residuals,
     })
+}
+
+/// The elliptic projection of the field's functions onto the mesh's P1 space: U minimizing
+/// a(u − φ) + α‖u − φ‖²_M per function, i.e. (H_w + αM) U = B with
+/// B_a = Σ_t w_t ∇N_a·∇φ(c_t) + α m_a φ(X_a) (w_t = V_t (4μ + λ)_t, M the lumped mass, ∇φ at
+/// the tet's centroid c_t:
+/// measured on the knight, a 4-point rule changes the Ritz values by < 0.1 %, the mean of the
+/// corners' gradients costs 1–2 % more error). α is the largest Rayleigh quotient of the
+/// field's functions on the mesh, the top of the band they resolve: there the energy and mass
+/// terms weigh alike (on the knight, 0.01 α or 100 α leave 0.3–1 % more error).
+fn project(
+    field: &ShapeFieldWeights,
+    mesh: &TetMesh,
+    geom: &ElementGeometry,
+    materials: &MaterialField,
+    hw: &faer::sparse::SparseColMat<usize, f64>,
+    masses: &[f64],
+    beta: &[f64],
+) -> Result<Mat<f64>> {
+    let nodal = evaluate(field, &mesh.vertices, beta)?;
+    let centroids: Vec<[f64; 3]> = (0..mesh.num_tets())
+        .map(|t| {
+            let c = mesh.tet_corners(t);
+            std::array::from_fn(|d| 0.25 * (c[0][d] + c[1][d] + c[2][d] + c[3][d]))
+        })
+        .collect();
+    let (_, grads) = evaluate_with_gradients(field, &centroids, beta)?;
+    let m = nodal.ncols();
+    let weights: Vec<f64> = (geom.volume.iter().zip(materials.lame()))
+        .map(|(v, l)| v * l.block_trace_weight())
+        .collect();
+    let alpha = (1..m)
+        .map(|j| {
+            let energy: f64 = (0..mesh.num_tets())
+                .map(|t| weights[t] * (0..3).map(|d| grads[d][(t, j)].powi(2)).sum::<f64>())
+                .sum();
+            let mass: f64 = (0..nodal.nrows())
+                .map(|i| masses[i] * nodal[(i, j)].powi(2))
+                .sum();
+            energy / mass.max(f64::MIN_POSITIVE)
+        })
+        .fold(0.0f64, f64::max);
+    if !(alpha.is_finite() && alpha > 0.0) {
+        return Err(Error::param(
+            "model",
+            "the field's functions are constant on this mesh: nothing to project",
+        ));
+    }
+    project_onto_p1(mesh, geom, &weights, hw, masses, &nodal, &grads, alpha)
+}
+
+/// Solves (H_w + αM) U = B for the load B_a = Σ_t w_t ∇N_a·g_t + α m_a v_a of per-tet
+/// gradients g (one matrix per direction, tets × m) and nodal values v (vertices × m), `hw` the
+/// operator of the per-tet weights w. A P1 function (v its values, g its gradients) is its own
+/// projection.
+#[allow(clippy::too_many_arguments)]
+fn project_onto_p1(
+    mesh: &TetMesh,
+    geom: &ElementGeometry,
+    weights: &[f64],
+    hw: &faer::sparse::SparseColMat<usize, f64>,
+    masses: &[f64],
+    nodal: &Mat<f64>,
+    grads: &[Mat<f64>; 3],
+    alpha: f64,
+) -> Result<Mat<f64>> {
+    let m = nodal.ncols();
+    let mut rhs = Mat::<f64>::from_fn(nodal.nrows(), m, |i, j| alpha * masses[i] * nodal[(i, j)]);
+    // Sequential scatter: a fixed summation order (thread-independent results), O(tets · m).
+    for (t, tet) in mesh.tets.iter().enumerate() {
+        for (a, &v) in tet.iter().enumerate() {
+            let dn = geom.grads[t][a];
+            for j in 0..m {
+                let flux: f64 = (0..3).map(|d| dn[d] * grads[d][(t, j)]).sum();
+                rhs[(v as usize, j)] += weights[t] * flux;
+            }
+        }
+    }
+    let mut system = hw.clone();
+    let shift: Vec<f64> = masses.iter().map(|&x| alpha * x).collect();
+    crate::linalg::assembly::add_to_diagonal(&mut system, &shift);
+    let mut chol = SparseCholesky::analyse(system.as_ref())?;
+    chol.factor(system.as_ref())?;
+    chol.solve_columns_in_place(rhs.as_mut())?;
+    Ok(rhs)
 }
 
 /// The field's Ritz pairs in the continuum: Rayleigh–Ritz in its span with the Gram matrices
@@ -194,42 +299,92 @@ pub struct SpectrumComparison {
     pub field_s: f64,
 }
 
+/// The FEM skinning eigenpairs of a mesh (free body, lumped mass) that field spectra are
+/// compared with, computed once for any number of comparisons.
+pub struct FemSpectrum {
+    /// `count` + 2 pairs: the two extra ones tell whether the last group continues past `count`.
+    pub modes: Modes,
+    pub count: usize,
+    /// The lumped vertex masses (the inner product of the subspace angles).
+    pub masses: Vec<f64>,
+    /// The eigensolve (assembly included).
+    pub seconds: f64,
+}
+
+/// The `count` smallest FEM skinning eigenpairs of the mesh, and two more.
+pub fn fem_spectrum(
+    mesh: &TetMesh,
+    materials: &MaterialField,
+    count: usize,
+) -> Result<FemSpectrum> {
+    let t = Instant::now();
+    let modes = compute_modes(
+        mesh,
+        materials,
+        &ModeOptions {
+            kind: ModeKind::Skinning,
+            count: (count + 2).min(mesh.num_vertices()),
+            pinned: None,
+            rig: None,
+            mass: MassKind::Lumped,
+        },
+    )?;
+    let seconds = t.elapsed().as_secs_f64();
+    let geom = ElementGeometry::new(mesh)?;
+    let masses = mass::lumped_vertex_masses(mesh, &geom, &materials.density());
+    Ok(FemSpectrum {
+        modes,
+        count,
+        masses,
+        seconds,
+    })
+}
+
 /// Compares the field's `count` lowest Ritz pairs (taken in the span of all its functions; a
 /// field trained with a few more functions than are used keeps its top used ones accurate, as
 /// guard vectors do in block eigensolvers) with the `count` smallest FEM skinning eigenpairs
-/// (free body, lumped mass) of the same mesh. Two more FEM pairs are computed to see whether
-/// the last group continues past `count`.
+/// (free body, lumped mass) of the same mesh.
 pub fn compare_with_fem(
     field: &ShapeFieldWeights,
     mesh: &TetMesh,
     materials: &MaterialField,
     beta: &[f64],
     count: usize,
+    transfer: Transfer,
 ) -> Result<SpectrumComparison> {
+    check_count(field, count)?;
+    let fem = fem_spectrum(mesh, materials, count)?;
+    compare(
+        &field_modes(field, mesh, materials, beta, transfer)?,
+        &fem,
+        beta,
+    )
+}
+
+fn check_count(field: &ShapeFieldWeights, count: usize) -> Result<()> {
     if count == 0 || count > field.functions {
         return Err(Error::param(
             "count",
             format!("compare 1 to {} functions, not {count}", field.functions),
         ));
     }
-    let fm = field_modes(field, mesh, materials, beta)?;
-    let m = count;
-    let t = Instant::now();
-    let fem = compute_modes(
-        mesh,
-        materials,
-        &ModeOptions {
-            kind: ModeKind::Skinning,
-            count: (m + 2).min(mesh.num_vertices()),
-            pinned: None,
-            rig: None,
-            mass: MassKind::Lumped,
-        },
-    )?;
-    let fem_s = t.elapsed().as_secs_f64();
-    let geom = ElementGeometry::new(mesh)?;
-    let masses = mass::lumped_vertex_masses(mesh, &geom, &materials.density());
-    let lam = &fem.pairs.values;
+    Ok(())
+}
+
+/// The field's Ritz pairs `fm` (of the member β) against the FEM spectrum of the same mesh:
+/// relative eigenvalue errors and the largest angle per (near-)degenerate group.
+pub fn compare(fm: &FieldModes, fem: &FemSpectrum, beta: &[f64]) -> Result<SpectrumComparison> {
+    let m = fem.count;
+    if m == 0 || m > fm.modes.pairs.values.len() {
+        return Err(Error::param(
+            "count",
+            format!(
+                "compare 1 to {} functions, not {m}",
+                fm.modes.pairs.values.len()
+            ),
+        ));
+    }
+    let lam = &fem.modes.pairs.values;
     let mu = &fm.modes.pairs.values;
     let top = lam.iter().fold(0.0f64, |a, &b| a.max(b.abs()));
     let relative_error = (0..m)
@@ -254,9 +409,9 @@ pub fn compare_with_fem(
                 angle_deg: next_apart
                     .then(|| {
                         largest_angle(
-                            &fem.pairs.vectors,
+                            &fem.modes.pairs.vectors,
                             &fm.modes.pairs.vectors,
-                            &masses,
+                            &fem.masses,
                             first,
                             i,
                         )
@@ -268,12 +423,12 @@ pub fn compare_with_fem(
     }
     Ok(SpectrumComparison {
         beta: beta.to_vec(),
-        vertices: mesh.num_vertices(),
+        vertices: fem.masses.len(),
         fem: lam[..m].to_vec(),
         field: mu[..m].to_vec(),
         relative_error,
         groups,
-        fem_s,
+        fem_s: fem.seconds,
         field_s: fm.evaluate_s + fm.ritz_s,
     })
 }
@@ -302,4 +457,67 @@ fn largest_angle(
     let s = svd.S();
     let smallest = (0..k).map(|i| s[i]).fold(f64::INFINITY, f64::min);
     Ok(smallest.clamp(0.0, 1.0).acos().to_degrees())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::fem::Material;
+
+    /// The projection's load and operator agree: a P1 function (its nodal values and per-tet
+    /// gradients) comes back unchanged, on a sheared, graded mesh with a stiffness contrast, so
+    /// the per-tet weights (4μ + λ)V must be H_w's own.
+    #[test]
+    fn a_p1_function_is_its_own_projection() {
+        let mut mesh = crate::mesh::generate::box_mesh([1.0, 0.5, 0.3], [6, 3, 2]).unwrap();
+        for v in &mut mesh.vertices {
+            v[0] += 0.3 * v[1] + 0.2 * v[0] * v[0];
+        }
+        let n = mesh.num_vertices();
+        let soft = Material {
+            youngs: 1e5,
+            poisson: 0.3,
+            density: 1000.0,
+        };
+        let stiff = Material {
+            youngs: 1e9,
+            poisson: 0.45,
+            density: 3000.0,
+        };
+        let materials = MaterialField {
+            materials: (0..mesh.num_tets())
+                .map(|t| if t % 3 == 0 { stiff } else { soft })
+                .collect(),
+        };
+        let geom = ElementGeometry::new(&mesh).unwrap();
+        let masses = mass::lumped_vertex_masses(&mesh, &geom, &materials.density());
+        let pattern = Pattern::new(&mesh.tets, DofMap::all_free(n));
+        let hw = stiffness_block_traces(&mesh, Arc::new(geom.clone()), materials.lame(), &pattern);
+        let weights: Vec<f64> = (geom.volume.iter().zip(materials.lame()))
+            .map(|(v, l)| v * l.block_trace_weight())
+            .collect();
+        let m = 3;
+        let u = Mat::<f64>::from_fn(n, m, |i, j| {
+            let x = mesh.vertices[i];
+            ((j + 1) as f64 * x[0] + x[1] * x[2]).sin() + 0.1 * j as f64
+        });
+        let grads: [Mat<f64>; 3] = std::array::from_fn(|d| {
+            Mat::<f64>::from_fn(mesh.num_tets(), m, |t, j| {
+                (0..4)
+                    .map(|a| geom.grads[t][a][d] * u[(mesh.tets[t][a] as usize, j)])
+                    .sum()
+            })
+        });
+        // α relative to the operator's own scale (its mean diagonal over the mean mass, the top
+        // of the spectrum): from near its bottom to its top.
+        let diagonal: f64 = (0..n).map(|i| hw.get(i, i).copied().unwrap_or(0.0)).sum();
+        let scale = diagonal / masses.iter().sum::<f64>();
+        for alpha in [1e-4 * scale, 1e-2 * scale, scale] {
+            let back =
+                project_onto_p1(&mesh, &geom, &weights, &hw, &masses, &u, &grads, alpha).unwrap();
+            let err = (&back - &u).norm_max() / u.norm_max();
+            eprintln!("alpha {alpha:e}: P1 function projected back to {err:e}");
+            assert!(err < 1e-11, "alpha {alpha:e}: {err:e}");
+        }
+    }
 }
