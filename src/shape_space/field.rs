@@ -73,28 +73,37 @@ fn run(
             let c = chunk.len();
             let mut row = vec![0.0; width];
             let mut seeds = vec![0.0; 3 * width];
-            let mut h = Mat::<f32>::zeros(streams * c, width);
+            // The inputs row-major (a point's features contiguous, as they are computed); the
+            // layers' outputs column-major (a unit's values contiguous, for bias and σ).
+            let mut input = vec![0f32; streams * c * width];
             for (p, &x) in chunk.iter().enumerate() {
                 field.features(x, &beta_hat, &mut row);
-                for j in 0..width {
-                    h[(p, j)] = row[j] as f32;
+                let at = |stream: usize| (stream * c + p) * width;
+                for (h, &v) in input[at(0)..at(0) + width].iter_mut().zip(&row) {
+                    *h = v as f32;
                 }
                 if tangents {
-                    field.feature_tangents(x, &mut seeds);
-                    for d in 0..3 {
-                        for j in 0..width {
-                            h[((d + 1) * c + p, j)] = seeds[d * width + j] as f32;
+                    field.feature_tangents(&row, &mut seeds);
+                    for (d, seed) in seeds.chunks_exact(width).enumerate() {
+                        let out = &mut input[at(d + 1)..at(d + 1) + width];
+                        for (h, &v) in out.iter_mut().zip(seed) {
+                            *h = v as f32;
                         }
                     }
                 }
             }
+            let mut h: Option<Mat<f32>> = None;
             let last = layers.weights.len() - 1;
             for (l, (w, b)) in layers.weights.iter().zip(&layers.biases).enumerate() {
                 let mut z = Mat::<f32>::zeros(streams * c, w.ncols());
+                let lhs = match &h {
+                    Some(h) => h.as_ref(),
+                    None => faer::MatRef::from_row_major_slice(&input, streams * c, width),
+                };
                 faer::linalg::matmul::matmul(
                     z.as_mut(),
                     faer::Accum::Replace,
-                    h.as_ref(),
+                    lhs,
                     w.as_ref(),
                     1.0,
                     faer::Par::Seq,
@@ -109,9 +118,9 @@ fn run(
                         activate(field.activation, value, tangent);
                     }
                 }
-                h = z;
+                h = Some(z);
             }
-            h
+            h.expect("a network has layers")
         })
         .collect();
     let n = points.len();
@@ -152,13 +161,12 @@ fn activate(a: romflex_training::Activation, value: &mut [f32], tangent: &mut [f
     let c = value.len();
     match a {
         romflex_training::Activation::Elu => {
-            let positive: Vec<bool> = value.iter().map(|&v| v > 0.0).collect();
             elu(value);
+            // σ'(z) from σ(z): 1 where σ(z) > 0, σ(z) + 1 = e^z where σ(z) ≤ 0 (so z ≤ 0);
+            // min(σ + 1, 1) is both, without a mask.
             for t in tangent.chunks_exact_mut(c) {
-                for ((t, &pos), &e) in t.iter_mut().zip(&positive).zip(value.iter()) {
-                    if !pos {
-                        *t *= e + 1.0;
-                    }
+                for (t, &e) in t.iter_mut().zip(value.iter()) {
+                    *t *= (e + 1.0).min(1.0);
                 }
             }
         }
@@ -178,23 +186,31 @@ fn activate(a: romflex_training::Activation, value: &mut [f32], tangent: &mut [f
 /// element and took most of the evaluation time). Written here: no maintained crate offers a
 /// vectorizable f32 exp; this is the textbook range reduction e^x = 2^n e^r, |r| ≤ ln2/2, with
 /// a degree-6 Taylor polynomial for e^r (relative error < 2e-7 on r's range, near f32's
-/// 6e-8 rounding), for x ≥ −87 (below, e^x − 1 = −1 in f32).
+/// 6e-8 rounding), for x ≥ −87 (below, e^x − 1 = −1 in f32). n is rounded by adding
+/// 1.5 · 2^23, which leaves it in the low mantissa bits, and 2^n is built from those bits with
+/// integer lane operations: Rust's saturating `as i32` cast had compiled to eight scalar
+/// conversions per vector and cost as much as the polynomial.
 #[multiversion::multiversion(targets(
     "x86_64+avx512f+avx512vl+fma",
     "x86_64+avx2+fma",
     "aarch64+neon"
 ))]
 fn elu(z: &mut [f32]) {
+    // 1.5 · 2^23: t = y + SHIFTER has ulp 1 for |y| < 2^22, so t − SHIFTER = round(y).
+    const SHIFTER: f32 = 12_582_912.0;
     for v in z.iter_mut() {
         // clamp keeps a NaN a NaN, which the evaluator then reports.
         let x = v.clamp(-87.0, 0.0);
-        let n = (x * std::f32::consts::LOG2_E).round();
+        let t = x * std::f32::consts::LOG2_E + SHIFTER;
+        let n = t - SHIFTER;
         let r = x - n * std::f32::consts::LN_2;
         let p = 1.0
             + r * (1.0
                 + r * (0.5
                     + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (1.0 / 720.0))))));
-        let scale = f32::from_bits(((n as i32 + 127) as u32) << 23);
+        // n ∈ [−126, 0] as a two's-complement integer, then the biased exponent n + 127 ≥ 1.
+        let k = t.to_bits().wrapping_sub(SHIFTER.to_bits());
+        let scale = f32::from_bits(k.wrapping_add(127) << 23);
         let e = p * scale - 1.0;
         *v = if *v > 0.0 { *v } else { e };
     }

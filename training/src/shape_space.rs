@@ -427,7 +427,7 @@ fn inputs(meta: &ShapeFieldWeights, shapes: &[ShapeSample]) -> (Vec<f32>, Vec<f3
         let beta_hat = meta.normalize_beta(&s.beta);
         for &p in &s.points {
             meta.features(p, &beta_hat, &mut row);
-            meta.feature_tangents(p, &mut tangent);
+            meta.feature_tangents(&row, &mut tangent);
             for j in 0..width {
                 x[r * width + j] = row[j] as f32;
                 for d in 0..3 {

@@ -137,20 +137,21 @@ impl ShapeFieldWeights {
     }
 
     /// ∂features/∂X_d for d = 0, 1, 2, written to `out[d·w..(d+1)·w]` (w = [`Self::input_dim`]):
-    /// the seeds of forward-mode tangents through the network.
-    pub fn feature_tangents(&self, x: [f64; 3], out: &mut [f64]) {
+    /// the seeds of forward-mode tangents through the network. Read from the point's
+    /// `features` (as [`Self::features`] wrote them), whose sines and cosines are the
+    /// derivatives' too: no trigonometry a second time.
+    pub fn feature_tangents(&self, features: &[f64], out: &mut [f64]) {
         let width = self.input_dim();
-        let xh = [0, 1, 2].map(|d| (x[d] - self.center[d]) * self.scale);
         let nf = self.frequencies.len();
         let pi = std::f64::consts::PI;
+        let (sin, cos) = features[3..3 + 2 * nf].split_at(nf);
         for (d, row) in out[..3 * width].chunks_exact_mut(width).enumerate() {
             row.fill(0.0);
             row[d] = self.scale;
             for (f, b) in self.frequencies.iter().enumerate() {
-                let arg = pi * (b[0] * xh[0] + b[1] * xh[1] + b[2] * xh[2]);
                 let da = pi * b[d] * self.scale;
-                row[3 + f] = da * arg.cos();
-                row[3 + nf + f] = -da * arg.sin();
+                row[3 + f] = da * cos[f];
+                row[3 + nf + f] = -da * sin[f];
             }
         }
     }
