@@ -67,7 +67,7 @@ fn run(
     let m = field.functions;
     let width = field.input_dim();
     let streams = if tangents { 4 } else { 1 };
-    let blocks: Vec<Mat<f32>> = points
+    let blocks: Vec<Vec<f32>> = points
         .par_chunks(BLOCK)
         .map(|chunk| {
             let c = chunk.len();
@@ -92,53 +92,66 @@ fn run(
                     }
                 }
             }
-            let mut h: Option<Mat<f32>> = None;
+            // Two buffers for the layers' outputs (column-major, `rows` × width), reused from
+            // layer to layer: fresh matrices per layer had cost page faults and zeroing.
+            let rows = streams * c;
+            let widest = layers.weights.iter().map(|w| w.ncols()).max().unwrap_or(0);
+            let (mut current, mut next) = (vec![0f32; rows * widest], vec![0f32; rows * widest]);
             let last = layers.weights.len() - 1;
             for (l, (w, b)) in layers.weights.iter().zip(&layers.biases).enumerate() {
-                let mut z = Mat::<f32>::zeros(streams * c, w.ncols());
-                let lhs = match &h {
-                    Some(h) => h.as_ref(),
-                    None => faer::MatRef::from_row_major_slice(&input, streams * c, width),
+                let lhs = if l == 0 {
+                    faer::MatRef::from_row_major_slice(&input, rows, width)
+                } else {
+                    faer::MatRef::from_column_major_slice(
+                        &current[..rows * w.nrows()],
+                        rows,
+                        w.nrows(),
+                    )
                 };
+                let out = &mut next[..rows * w.ncols()];
                 faer::linalg::matmul::matmul(
-                    z.as_mut(),
+                    faer::MatMut::from_column_major_slice_mut(out, rows, w.ncols()),
                     faer::Accum::Replace,
                     lhs,
                     w.as_ref(),
                     1.0,
                     faer::Par::Seq,
                 );
-                let hidden = l < last;
-                for o in 0..z.ncols() {
-                    let col = z.col_mut(o).try_as_col_major_mut().expect("a fresh matrix");
-                    let col = col.as_slice_mut();
+                for (col, &bias) in out.chunks_exact_mut(rows).zip(b) {
                     let (value, tangent) = col.split_at_mut(c);
-                    value.iter_mut().for_each(|v| *v += b[o]);
-                    if hidden {
+                    value.iter_mut().for_each(|v| *v += bias);
+                    if l < last {
                         activate(field.activation, value, tangent);
                     }
                 }
-                h = Some(z);
+                std::mem::swap(&mut current, &mut next);
             }
-            h.expect("a network has layers")
+            current.truncate(rows * (m - 1));
+            current
         })
         .collect();
     let n = points.len();
     let mut values = Mat::<f64>::zeros(n, m);
     let mut grads = tangents.then(|| std::array::from_fn(|_| Mat::<f64>::zeros(n, m)));
+    values.col_mut(0).fill(1.0);
+    // Column by column: each output function's values (and tangents) are contiguous in both.
+    let copy = |dst: &mut Mat<f64>, j: usize, at: usize, src: &[f32]| {
+        let col = dst
+            .col_mut(j)
+            .try_as_col_major_mut()
+            .expect("an owned matrix");
+        for (d, &v) in col.as_slice_mut()[at..at + src.len()].iter_mut().zip(src) {
+            *d = v as f64;
+        }
+    };
     let mut at = 0;
-    for block in &blocks {
-        let c = block.nrows() / streams;
-        for p in 0..c {
-            values[(at + p, 0)] = 1.0;
-            for j in 0..m - 1 {
-                values[(at + p, j + 1)] = block[(p, j)] as f64;
-            }
+    for (chunk, block) in points.chunks(BLOCK).zip(&blocks) {
+        let c = chunk.len();
+        for (j, col) in block.chunks_exact(streams * c).enumerate() {
+            copy(&mut values, j + 1, at, &col[..c]);
             if let Some(g) = grads.as_mut() {
                 for (d, gd) in g.iter_mut().enumerate() {
-                    for j in 0..m - 1 {
-                        gd[(at + p, j + 1)] = block[((d + 1) * c + p, j)] as f64;
-                    }
+                    copy(gd, j + 1, at, &col[(d + 1) * c..(d + 2) * c]);
                 }
             }
         }
@@ -292,6 +305,38 @@ mod tests {
         let siren = check_gradients(&field, &beta);
         eprintln!("SIREN: worst gradient error {siren:e}");
         assert!(siren < 6e-6, "SIREN tangents off by {siren:e}");
+    }
+
+    /// The Fourier features (wide's vectorized sin_cos, four frequencies at a time) against
+    /// libm's sin and cos, with a frequency count that leaves a partial group and arguments
+    /// up to ~60 rad.
+    #[test]
+    fn features_match_libm() {
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("data/shape_space");
+        let mut field = ShapeFieldWeights::load(&dir.join("box_field.json")).unwrap();
+        field.frequencies = (0..7)
+            .map(|f| [0.3 + f as f64, -2.1 * f as f64, 9.0 - 1.7 * f as f64])
+            .collect();
+        let beta_hat = field.normalize_beta(&[1.1]);
+        let mut out = vec![0.0; field.input_dim()];
+        let mut worst: f64 = 0.0;
+        for i in 0..500 {
+            let t = i as f64 / 500.0;
+            let xh = [2.0 * t - 1.0, (13.0 * t).sin(), (5.0 * t).cos()];
+            let x: [f64; 3] = std::array::from_fn(|d| field.center[d] + xh[d] / field.scale);
+            field.features(x, &beta_hat, &mut out);
+            let nf = field.frequencies.len();
+            for (f, b) in field.frequencies.iter().enumerate() {
+                let xh: [f64; 3] = std::array::from_fn(|d| (x[d] - field.center[d]) * field.scale);
+                let arg = std::f64::consts::PI * (b[0] * xh[0] + b[1] * xh[1] + b[2] * xh[2]);
+                worst = worst
+                    .max((out[3 + f] - arg.sin()).abs())
+                    .max((out[3 + nf + f] - arg.cos()).abs());
+            }
+            assert_eq!(&out[3 + 2 * nf..], &beta_hat[..]);
+        }
+        eprintln!("features: worst difference from libm {worst:e}");
+        assert!(worst < 1e-14, "features off by {worst:e}");
     }
 
     #[test]

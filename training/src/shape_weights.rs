@@ -128,12 +128,24 @@ impl ShapeFieldWeights {
         let xh = [0, 1, 2].map(|d| (x[d] - self.center[d]) * self.scale);
         out[..3].copy_from_slice(&xh);
         let nf = self.frequencies.len();
-        for (f, b) in self.frequencies.iter().enumerate() {
-            let arg = std::f64::consts::PI * (b[0] * xh[0] + b[1] * xh[1] + b[2] * xh[2]);
-            out[3 + f] = arg.sin();
-            out[3 + nf + f] = arg.cos();
+        let (sin, rest) = out[3..].split_at_mut(nf);
+        let (cos, tail) = rest.split_at_mut(nf);
+        // Four frequencies at a time through wide's vectorized sin_cos: libm's is a call per
+        // value, and the features took as long as the layers' activations.
+        for (freqs, (s, c)) in self
+            .frequencies
+            .chunks(4)
+            .zip(sin.chunks_mut(4).zip(cos.chunks_mut(4)))
+        {
+            let mut args = [0.0; 4];
+            for (a, b) in args.iter_mut().zip(freqs) {
+                *a = std::f64::consts::PI * (b[0] * xh[0] + b[1] * xh[1] + b[2] * xh[2]);
+            }
+            let (sv, cv) = wide::f64x4::new(args).sin_cos();
+            s.copy_from_slice(&sv.to_array()[..s.len()]);
+            c.copy_from_slice(&cv.to_array()[..c.len()]);
         }
-        out[3 + 2 * nf..].copy_from_slice(beta_hat);
+        tail.copy_from_slice(beta_hat);
     }
 
     /// ∂features/∂X_d for d = 0, 1, 2, written to `out[d·w..(d+1)·w]` (w = [`Self::input_dim`]):
