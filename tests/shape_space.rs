@@ -440,17 +440,18 @@ fn the_projection_carries_the_knight_field_onto_its_sliver_mesh() {
         (worst, angle)
     });
     eprintln!("knight {beta:?}: nodal worst {nodal:?}, projection {projected:?}");
-    // Measured: nodal 9.32 % (3.2°), projection 4.93 % (2.6°).
+    // Measured (the 4 × 128 field): nodal 8.52 % (3.5°), projection 1.82 % (1.1°). The
+    // issue's target, ≤ 2 % over modes 1–8 (≤ 5 % to 15), is the bound.
     assert!(
-        projected.0 < 0.06,
+        projected.0 <= 0.02,
         "projection: worst error {}",
         projected.0
     );
     assert!(
-        projected.0 < 0.65 * nodal.0,
+        projected.0 < 0.3 * nodal.0,
         "projection {} vs nodal {}: no gain",
         projected.0,
         nodal.0
     );
-    assert!(projected.1 < 6.0, "projection: angle {}°", projected.1);
+    assert!(projected.1 < 3.0, "projection: angle {}°", projected.1);
 }
