@@ -143,6 +143,18 @@ fn box_field() -> (romflex::shape_space::ShapeFieldWeights, LoadedFamily) {
 /// The functions used (the field may have a few more, trained as guards).
 const USED: usize = 16;
 
+/// The material of the shape-space comparisons (E = 1e5, ν = 0.3, ρ = 1000), as in the bench.
+fn soft_material(tets: usize) -> MaterialField {
+    MaterialField::uniform(
+        Material {
+            youngs: 1e5,
+            poisson: 0.3,
+            density: 1000.0,
+        },
+        tets,
+    )
+}
+
 /// The field's continuum Ritz values at box a × 1 × 0.5 and the analytic Neumann ones.
 fn box_spectrum(a: f64) -> (Vec<f64>, Vec<f64>, faer::Mat<f64>) {
     let (field, family) = box_field();
@@ -214,14 +226,9 @@ fn both_sides_of_the_crossing_find_both_modes() {
 #[test]
 fn box_field_against_the_fem_eigensolver() {
     let (field, family) = box_field();
-    let material = Material {
-        youngs: 1e5,
-        poisson: 0.3,
-        density: 1000.0,
-    };
     let a = 1.05;
     let mesh = family.mesh(&[a], 24).unwrap();
-    let mats = MaterialField::uniform(material, mesh.num_tets());
+    let mats = soft_material(mesh.num_tets());
     let fem = fem_spectrum(&mesh, &mats, USED).unwrap();
     for transfer in [Transfer::Nodal, Transfer::Projection] {
         let fm = field_modes(&field, &mesh, &mats, &[a], transfer).unwrap();
@@ -267,21 +274,7 @@ fn the_fast_evaluator_matches_a_plain_f64_network() {
     let mut worst: f64 = 0.0;
     let mut size: f64 = 0.0;
     for (p, &x) in points.iter().enumerate() {
-        let mut h = vec![0.0; field.input_dim()];
-        field.features(x, &beta_hat, &mut h);
-        let last = field.layers.len() - 1;
-        for (l, layer) in field.layers.iter().enumerate() {
-            let mut z: Vec<f64> = layer.bias.iter().map(|&b| b as f64).collect();
-            for (i, hi) in h.iter().enumerate() {
-                for o in 0..layer.outputs {
-                    z[o] += hi * layer.weight[i * layer.outputs + o] as f64;
-                }
-            }
-            if l < last {
-                z.iter_mut().for_each(|v| *v = field.activation.apply(*v));
-            }
-            h = z;
-        }
+        let h = field.evaluate_f64(x, &beta_hat);
         assert_eq!(fast[(p, 0)], 1.0);
         for j in 1..field.functions {
             worst = worst.max((fast[(p, j)] - h[j - 1]).abs());
@@ -296,14 +289,7 @@ fn the_fast_evaluator_matches_a_plain_f64_network() {
 fn bad_models_and_parameters_are_clear_errors() {
     let (field, _) = box_field();
     let mesh = romflex::mesh::generate::box_mesh([1.0, 1.0, 0.5], [4, 4, 2]).unwrap();
-    let mats = MaterialField::uniform(
-        Material {
-            youngs: 1e5,
-            poisson: 0.3,
-            density: 1000.0,
-        },
-        mesh.num_tets(),
-    );
+    let mats = soft_material(mesh.num_tets());
     let err = field_modes(&field, &mesh, &mats, &[2.5], Transfer::Nodal)
         .err()
         .unwrap();
@@ -406,14 +392,7 @@ fn the_projection_carries_the_knight_field_onto_its_sliver_mesh() {
     let family = LoadedFamily::of_model(&field, &path).unwrap();
     let beta = [0.89, 0.8];
     let mesh = family.mesh(&beta, 48).unwrap();
-    let mats = MaterialField::uniform(
-        Material {
-            youngs: 1e5,
-            poisson: 0.3,
-            density: 1000.0,
-        },
-        mesh.num_tets(),
-    );
+    let mats = soft_material(mesh.num_tets());
     let fem = fem_spectrum(&mesh, &mats, USED).unwrap();
     let [nodal, projected] = [Transfer::Nodal, Transfer::Projection].map(|t| {
         let c = compare(

@@ -237,25 +237,9 @@ fn model_error(e: romflex_training::Error) -> Error {
 mod tests {
     use super::*;
 
-    /// The network in f64, point by point, from its definition (features, layers,
-    /// [`romflex_training::Activation::apply`]): functions 1..m at x.
+    /// The network in f64 ([`ShapeFieldWeights::evaluate_f64`]): functions 1..m at x.
     fn plain_f64(field: &ShapeFieldWeights, x: [f64; 3], beta: &[f64]) -> Vec<f64> {
-        let mut h = vec![0.0; field.input_dim()];
-        field.features(x, &field.normalize_beta(beta), &mut h);
-        let last = field.layers.len() - 1;
-        for (l, layer) in field.layers.iter().enumerate() {
-            let mut z: Vec<f64> = layer.bias.iter().map(|&b| b as f64).collect();
-            for (i, hi) in h.iter().enumerate() {
-                for o in 0..layer.outputs {
-                    z[o] += hi * layer.weight[i * layer.outputs + o] as f64;
-                }
-            }
-            if l < last {
-                z.iter_mut().for_each(|v| *v = field.activation.apply(*v));
-            }
-            h = z;
-        }
-        h
+        field.evaluate_f64(x, &field.normalize_beta(beta))
     }
 
     /// The f32 forward-mode gradients against central differences of the f64 network (step

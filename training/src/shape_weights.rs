@@ -168,6 +168,28 @@ impl ShapeFieldWeights {
         }
     }
 
+    /// Functions 1..m at X in f64, point by point and layer by layer from the definition
+    /// (features, dense layers, [`Activation::apply`]): the slow reference that the batched f32
+    /// evaluators are checked against.
+    pub fn evaluate_f64(&self, x: [f64; 3], beta_hat: &[f64]) -> Vec<f64> {
+        let mut h = vec![0.0; self.input_dim()];
+        self.features(x, beta_hat, &mut h);
+        let last = self.layers.len() - 1;
+        for (l, layer) in self.layers.iter().enumerate() {
+            let mut z: Vec<f64> = layer.bias.iter().map(|&b| b as f64).collect();
+            for (i, hi) in h.iter().enumerate() {
+                for o in 0..layer.outputs {
+                    z[o] += hi * layer.weight[i * layer.outputs + o] as f64;
+                }
+            }
+            if l < last {
+                z.iter_mut().for_each(|v| *v = self.activation.apply(*v));
+            }
+            h = z;
+        }
+        h
+    }
+
     /// β̂ for a checked β.
     pub fn normalize_beta(&self, beta: &[f64]) -> Vec<f64> {
         beta.iter()
