@@ -10,7 +10,7 @@
 //! dynamics do not need it (the initial latent comes from a Gauss–Newton projection), so it is
 //! optional in the file.
 
-use crate::weights::{Activation, DenseLayer, read_json, validate_layers, write_json};
+use crate::weights::{Activation, DenseLayer, mlp, read_json, validate_layers, write_json};
 use crate::{Error, Result};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -219,31 +219,4 @@ impl CromWeights {
             .map_err(|e| Error::Model(format!("{}: {e}", path.display())))?;
         Ok(w)
     }
-}
-
-/// A plain MLP in f64; `activate_last` also applies σ after the last layer (the encoder's
-/// per-point features are activated before pooling).
-fn mlp(
-    layers: &[DenseLayer],
-    activation: Activation,
-    mut h: Vec<f64>,
-    activate_last: bool,
-) -> Vec<f64> {
-    let last = layers.len() - 1;
-    for (l, layer) in layers.iter().enumerate() {
-        let mut next: Vec<f64> = layer.bias.iter().map(|&b| b as f64).collect();
-        for (i, &hi) in h.iter().enumerate() {
-            let row = &layer.weight[i * layer.outputs..(i + 1) * layer.outputs];
-            for (o, &w) in row.iter().enumerate() {
-                next[o] += hi * w as f64;
-            }
-        }
-        if l < last || activate_last {
-            for v in next.iter_mut() {
-                *v = activation.apply(*v);
-            }
-        }
-        h = next;
-    }
-    h
 }

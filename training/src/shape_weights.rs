@@ -7,7 +7,7 @@
 //! span the low eigenspaces; they are not themselves orthonormal on a mesh, so users take a
 //! Rayleigh–Ritz step on the mesh they evaluate on.
 
-use crate::weights::{Activation, DenseLayer, read_json, validate_layers, write_json};
+use crate::weights::{Activation, DenseLayer, mlp, read_json, validate_layers, write_json};
 use crate::{Error, Result};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -174,20 +174,7 @@ impl ShapeFieldWeights {
     pub fn evaluate_f64(&self, x: [f64; 3], beta_hat: &[f64]) -> Vec<f64> {
         let mut h = vec![0.0; self.input_dim()];
         self.features(x, beta_hat, &mut h);
-        let last = self.layers.len() - 1;
-        for (l, layer) in self.layers.iter().enumerate() {
-            let mut z: Vec<f64> = layer.bias.iter().map(|&b| b as f64).collect();
-            for (i, hi) in h.iter().enumerate() {
-                for o in 0..layer.outputs {
-                    z[o] += hi * layer.weight[i * layer.outputs + o] as f64;
-                }
-            }
-            if l < last {
-                z.iter_mut().for_each(|v| *v = self.activation.apply(*v));
-            }
-            h = z;
-        }
-        h
+        mlp(&self.layers, self.activation, h, false)
     }
 
     /// β̂ for a checked β.

@@ -218,3 +218,31 @@ pub fn validate_layers(layers: &[DenseLayer], inputs: usize) -> Result<usize> {
     }
     Ok(width)
 }
+
+/// A plain MLP in f64, from the layers' definition: CROM's encoder and the shape-space
+/// field's reference evaluation. `activate_last` also applies σ after the last layer (the CROM
+/// encoder's per-point features are activated before pooling).
+pub(crate) fn mlp(
+    layers: &[DenseLayer],
+    activation: Activation,
+    mut h: Vec<f64>,
+    activate_last: bool,
+) -> Vec<f64> {
+    let last = layers.len() - 1;
+    for (l, layer) in layers.iter().enumerate() {
+        let mut next: Vec<f64> = layer.bias.iter().map(|&b| b as f64).collect();
+        for (i, &hi) in h.iter().enumerate() {
+            let row = &layer.weight[i * layer.outputs..(i + 1) * layer.outputs];
+            for (o, &w) in row.iter().enumerate() {
+                next[o] += hi * w as f64;
+            }
+        }
+        if l < last || activate_last {
+            for v in next.iter_mut() {
+                *v = activation.apply(*v);
+            }
+        }
+        h = next;
+    }
+    h
+}
