@@ -1,16 +1,20 @@
-//! Evaluating a trained shape-space field φ(·, β) at many points: the points' input features
-//! (f64) in row blocks, each layer one dense product (faer), blocks in parallel. The layers run
-//! in f32, the precision the field was trained in: twice the product speed of f64 and a cheaper
-//! exponential in ELU, which dominates at these widths. At 50k vertices and 16 functions this
-//! is a few tens of milliseconds, where an eigensolve of the same mesh takes seconds.
+//! Evaluating a trained shape-space field φ(·, β) at many points: row blocks of points in
+//! parallel, each block's input features built a frequency at a time over all its points (the
+//! sines and cosines as vectors, [`fast_math`]), then each layer one dense product (faer) and
+//! a fused bias + activation pass. The layers run in f32, the precision the field was trained
+//! in: twice the product speed of f64 and a cheaper exponential in ELU. At 50k vertices and 16
+//! functions this is a few tens of milliseconds (the products are ~3/4 of it, near the cores'
+//! peak), where an eigensolve of the same mesh takes seconds.
 
+use super::fast_math;
 use crate::error::{Error, Result};
 use faer::Mat;
 use rayon::prelude::*;
 use romflex_training::ShapeFieldWeights;
 
-/// Points per parallel block: large enough for the products to run at full speed.
-const BLOCK: usize = 2048;
+/// Rows per product (points times tangent streams): enough for the products to run at full
+/// speed, few enough that a layer's input and output stay in L2 (2048 had spilled to L3).
+const ROWS: usize = 512;
 
 /// The layers as matrices (inputs × outputs) and bias rows.
 struct Layers {
@@ -67,68 +71,20 @@ fn run(
     let m = field.functions;
     let width = field.input_dim();
     let streams = if tangents { 4 } else { 1 };
+    // Points per block: the rows of one product (points × streams) near ROWS, so that a
+    // layer's output (ROWS × 128 f32) and its input stay in a core's L2 cache.
+    let block = (ROWS / streams).max(1);
+    let widest = layers.weights.iter().map(|w| w.ncols()).max().unwrap_or(0);
     let blocks: Vec<Vec<f32>> = points
-        .par_chunks(BLOCK)
-        .map(|chunk| {
-            let c = chunk.len();
-            let mut row = vec![0.0; width];
-            let mut seeds = vec![0.0; 3 * width];
-            // The inputs row-major (a point's features contiguous, as they are computed); the
-            // layers' outputs column-major (a unit's values contiguous, for bias and σ).
-            let mut input = vec![0f32; streams * c * width];
-            for (p, &x) in chunk.iter().enumerate() {
-                field.features(x, &beta_hat, &mut row);
-                let at = |stream: usize| (stream * c + p) * width;
-                for (h, &v) in input[at(0)..at(0) + width].iter_mut().zip(&row) {
-                    *h = v as f32;
-                }
-                if tangents {
-                    field.feature_tangents(&row, &mut seeds);
-                    for (d, seed) in seeds.chunks_exact(width).enumerate() {
-                        let out = &mut input[at(d + 1)..at(d + 1) + width];
-                        for (h, &v) in out.iter_mut().zip(seed) {
-                            *h = v as f32;
-                        }
-                    }
-                }
-            }
-            // Two buffers for the layers' outputs (column-major, `rows` × width), reused from
-            // layer to layer: fresh matrices per layer had cost page faults and zeroing.
-            let rows = streams * c;
-            let widest = layers.weights.iter().map(|w| w.ncols()).max().unwrap_or(0);
-            let (mut current, mut next) = (vec![0f32; rows * widest], vec![0f32; rows * widest]);
-            let last = layers.weights.len() - 1;
-            for (l, (w, b)) in layers.weights.iter().zip(&layers.biases).enumerate() {
-                let lhs = if l == 0 {
-                    faer::MatRef::from_row_major_slice(&input, rows, width)
-                } else {
-                    faer::MatRef::from_column_major_slice(
-                        &current[..rows * w.nrows()],
-                        rows,
-                        w.nrows(),
-                    )
-                };
-                let out = &mut next[..rows * w.ncols()];
-                faer::linalg::matmul::matmul(
-                    faer::MatMut::from_column_major_slice_mut(out, rows, w.ncols()),
-                    faer::Accum::Replace,
-                    lhs,
-                    w.as_ref(),
-                    1.0,
-                    faer::Par::Seq,
-                );
-                for (col, &bias) in out.chunks_exact_mut(rows).zip(b) {
-                    let (value, tangent) = col.split_at_mut(c);
-                    value.iter_mut().for_each(|v| *v += bias);
-                    if l < last {
-                        activate(field.activation, value, tangent);
-                    }
-                }
-                std::mem::swap(&mut current, &mut next);
-            }
-            current.truncate(rows * (m - 1));
-            current
-        })
+        .par_chunks(block)
+        .map_init(
+            || Scratch::new(streams * block, width, widest),
+            |scratch, chunk| {
+                run_block(field, &layers, &beta_hat, chunk, streams, scratch);
+                // The last layer's outputs, column-major (`streams · c` rows × (m − 1)).
+                scratch.current[..streams * chunk.len() * (m - 1)].to_vec()
+            },
+        )
         .collect();
     let n = points.len();
     let mut values = Mat::<f64>::zeros(n, m);
@@ -145,7 +101,7 @@ fn run(
         }
     };
     let mut at = 0;
-    for (chunk, block) in points.chunks(BLOCK).zip(&blocks) {
+    for (chunk, block) in points.chunks(block).zip(&blocks) {
         let c = chunk.len();
         for (j, col) in block.chunks_exact(streams * c).enumerate() {
             copy(&mut values, j + 1, at, &col[..c]);
@@ -167,14 +123,144 @@ fn run(
     Ok((values, grads))
 }
 
-/// σ applied in place in f32 to the values, and its derivative σ'(z) to each tangent stream
-/// (`tangent` holds whole multiples of `value.len()`, possibly none; the f64 definition is
-/// [`romflex_training::Activation::apply`]).
-fn activate(a: romflex_training::Activation, value: &mut [f32], tangent: &mut [f32]) {
+/// One worker's buffers, reused from block to block: fresh ones per block had cost page
+/// faults and zeroing (megabytes per evaluation).
+struct Scratch {
+    input: Vec<f32>,
+    current: Vec<f32>,
+    next: Vec<f32>,
+    /// A block's normalized coordinates x̂_d (column d), and one frequency's arguments.
+    xh: [Vec<f64>; 3],
+    args: Vec<f64>,
+}
+
+impl Scratch {
+    fn new(rows: usize, width: usize, widest: usize) -> Self {
+        Scratch {
+            input: vec![0.0; rows * width],
+            current: vec![0.0; rows * widest],
+            next: vec![0.0; rows * widest],
+            xh: std::array::from_fn(|_| vec![0.0; rows]),
+            args: vec![0.0; rows],
+        }
+    }
+}
+
+/// The network on one block of points, leaving the last layer's outputs in
+/// `scratch.current` (column-major, `streams · chunk.len()` rows).
+fn run_block(
+    field: &ShapeFieldWeights,
+    layers: &Layers,
+    beta_hat: &[f64],
+    chunk: &[[f64; 3]],
+    streams: usize,
+    scratch: &mut Scratch,
+) {
+    let c = chunk.len();
+    let width = field.input_dim();
+    let rows = streams * c;
+    write_inputs(field, beta_hat, chunk, streams, scratch);
+    let Scratch {
+        input,
+        current,
+        next,
+        ..
+    } = scratch;
+    let last = layers.weights.len() - 1;
+    for (l, (w, b)) in layers.weights.iter().zip(&layers.biases).enumerate() {
+        let lhs = if l == 0 {
+            faer::MatRef::from_column_major_slice(&input[..rows * width], rows, width)
+        } else {
+            faer::MatRef::from_column_major_slice(&current[..rows * w.nrows()], rows, w.nrows())
+        };
+        let out = &mut next[..rows * w.ncols()];
+        faer::linalg::matmul::matmul(
+            faer::MatMut::from_column_major_slice_mut(out, rows, w.ncols()),
+            faer::Accum::Replace,
+            lhs,
+            w.as_ref(),
+            1.0,
+            faer::Par::Seq,
+        );
+        for (col, &bias) in out.chunks_exact_mut(rows).zip(b) {
+            let (value, tangent) = col.split_at_mut(c);
+            if l < last {
+                activate(field.activation, bias, value, tangent);
+            } else {
+                value.iter_mut().for_each(|v| *v += bias);
+            }
+        }
+        std::mem::swap(current, next);
+    }
+}
+
+/// The first layer's input for a block, column-major (`streams · c` rows × input width): the
+/// features of [`ShapeFieldWeights::features`] (x̂, sin and cos of π b_f·x̂, β̂) on the first c
+/// rows and, with tangents, their X-derivatives of [`ShapeFieldWeights::feature_tangents`] on
+/// the next 3c. Computed a frequency at a time over all points, so that the sines and
+/// cosines run as vectors.
+fn write_inputs(
+    field: &ShapeFieldWeights,
+    beta_hat: &[f64],
+    chunk: &[[f64; 3]],
+    streams: usize,
+    scratch: &mut Scratch,
+) {
+    let c = chunk.len();
+    let rows = streams * c;
+    let nf = field.frequencies.len();
+    let Scratch {
+        input, xh, args, ..
+    } = scratch;
+    let mut columns = input[..rows * field.input_dim()].chunks_exact_mut(rows);
+    for d in 0..3 {
+        for (h, x) in xh[d][..c].iter_mut().zip(chunk) {
+            *h = (x[d] - field.center[d]) * field.scale;
+        }
+        let col = columns.next().expect("three coordinate columns");
+        for (v, &h) in col[..c].iter_mut().zip(&xh[d][..c]) {
+            *v = h as f32;
+        }
+        for (e, t) in col[c..].chunks_exact_mut(c).enumerate() {
+            t.fill(if e == d { field.scale as f32 } else { 0.0 });
+        }
+    }
+    let pi = std::f64::consts::PI;
+    for (f, b) in field.frequencies.iter().enumerate() {
+        let args = &mut args[..c];
+        for (p, a) in args.iter_mut().enumerate() {
+            *a = pi * (b[0] * xh[0][p] + b[1] * xh[1][p] + b[2] * xh[2][p]);
+        }
+        let (head, tail) = input.split_at_mut((3 + nf + f) * rows);
+        let sin = &mut head[(3 + f) * rows..(4 + f) * rows];
+        let cos = &mut tail[..rows];
+        fast_math::sin_cos(args, &mut sin[..c], &mut cos[..c]);
+        for d in 0..streams - 1 {
+            // ∂/∂X_d of sin(π b·x̂) and cos(π b·x̂), x̂ = (X − center)·scale.
+            let da = (pi * b[d] * field.scale) as f32;
+            let at = (d + 1) * c;
+            for p in 0..c {
+                let (s, co) = (sin[p], cos[p]);
+                sin[at + p] = da * co;
+                cos[at + p] = -da * s;
+            }
+        }
+    }
+    let beta_columns = input[(3 + 2 * nf) * rows..].chunks_exact_mut(rows);
+    for (col, &b) in beta_columns.zip(beta_hat) {
+        col[..c].fill(b as f32);
+        col[c..].fill(0.0);
+    }
+}
+
+/// σ(z + bias) applied in place in f32 to the values, and its derivative σ'(z + bias) to each
+/// tangent stream (`tangent` holds whole multiples of `value.len()`, possibly none; the f64
+/// definition is [`romflex_training::Activation::apply`]).
+fn activate(a: romflex_training::Activation, bias: f32, value: &mut [f32], tangent: &mut [f32]) {
     let c = value.len();
     match a {
         romflex_training::Activation::Elu => {
-            elu(value);
+            fast_math::elu(value, bias);
             // σ'(z) from σ(z): 1 where σ(z) > 0, σ(z) + 1 = e^z where σ(z) ≤ 0 (so z ≤ 0);
             // min(σ + 1, 1) is both, without a mask.
             for t in tangent.chunks_exact_mut(c) {
@@ -184,6 +270,7 @@ fn activate(a: romflex_training::Activation, value: &mut [f32], tangent: &mut [f
             }
         }
         romflex_training::Activation::Siren { omega0 } => {
+            value.iter_mut().for_each(|v| *v += bias);
             let w = omega0 as f32;
             for t in tangent.chunks_exact_mut(c) {
                 for (t, &v) in t.iter_mut().zip(value.iter()) {
@@ -192,40 +279,6 @@ fn activate(a: romflex_training::Activation, value: &mut [f32], tangent: &mut [f
             }
             value.iter_mut().for_each(|v| *v = (w * *v).sin());
         }
-    }
-}
-
-/// ELU in place with a branch-free exponential that vectorizes (libm's `expm1f` is a call per
-/// element and took most of the evaluation time). Written here: no maintained crate offers a
-/// vectorizable f32 exp; this is the textbook range reduction e^x = 2^n e^r, |r| ≤ ln2/2, with
-/// a degree-6 Taylor polynomial for e^r (relative error < 2e-7 on r's range, near f32's
-/// 6e-8 rounding), for x ≥ −87 (below, e^x − 1 = −1 in f32). n is rounded by adding
-/// 1.5 · 2^23, which leaves it in the low mantissa bits, and 2^n is built from those bits with
-/// integer lane operations: Rust's saturating `as i32` cast had compiled to eight scalar
-/// conversions per vector and cost as much as the polynomial.
-#[multiversion::multiversion(targets(
-    "x86_64+avx512f+avx512vl+fma",
-    "x86_64+avx2+fma",
-    "aarch64+neon"
-))]
-fn elu(z: &mut [f32]) {
-    // 1.5 · 2^23: t = y + SHIFTER has ulp 1 for |y| < 2^22, so t − SHIFTER = round(y).
-    const SHIFTER: f32 = 12_582_912.0;
-    for v in z.iter_mut() {
-        // clamp keeps a NaN a NaN, which the evaluator then reports.
-        let x = v.clamp(-87.0, 0.0);
-        let t = x * std::f32::consts::LOG2_E + SHIFTER;
-        let n = t - SHIFTER;
-        let r = x - n * std::f32::consts::LN_2;
-        let p = 1.0
-            + r * (1.0
-                + r * (0.5
-                    + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (1.0 / 720.0))))));
-        // n ∈ [−126, 0] as a two's-complement integer, then the biased exponent n + 127 ≥ 1.
-        let k = t.to_bits().wrapping_sub(SHIFTER.to_bits());
-        let scale = f32::from_bits(k.wrapping_add(127) << 23);
-        let e = p * scale - 1.0;
-        *v = if *v > 0.0 { *v } else { e };
     }
 }
 
@@ -291,6 +344,45 @@ mod tests {
         assert!(siren < 6e-6, "SIREN tangents off by {siren:e}");
     }
 
+    /// The evaluator's input block (f32 sin_cos, column-major, tangent rows) against the f64
+    /// reference features and their tangents that training uses, relative to each entry's
+    /// size (f32 rounding is ~6e-8; the partial block checks the layout's row count).
+    #[test]
+    fn input_block_matches_reference_features() {
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("data/shape_space");
+        let field = ShapeFieldWeights::load(&dir.join("box_field.json")).unwrap();
+        let beta_hat = field.normalize_beta(&[1.1]);
+        let width = field.input_dim();
+        let chunk: Vec<[f64; 3]> = (0..37)
+            .map(|i| {
+                let t = i as f64 / 37.0;
+                let xh = [2.0 * t - 1.0, (13.0 * t).sin(), (5.0 * t).cos()];
+                std::array::from_fn(|d| field.center[d] + xh[d] / field.scale)
+            })
+            .collect();
+        let (c, streams) = (chunk.len(), 4);
+        let mut scratch = Scratch::new(streams * 64, width, 8);
+        write_inputs(&field, &beta_hat, &chunk, streams, &mut scratch);
+        let (mut row, mut seeds) = (vec![0.0; width], vec![0.0; 3 * width]);
+        let mut worst: f64 = 0.0;
+        for (p, &x) in chunk.iter().enumerate() {
+            field.features(x, &beta_hat, &mut row);
+            field.feature_tangents(&row, &mut seeds);
+            for j in 0..width {
+                let at = |stream: usize| scratch.input[j * streams * c + stream * c + p] as f64;
+                let mut err = |got: f64, want: f64| {
+                    worst = worst.max((got - want).abs() / want.abs().max(1.0));
+                };
+                err(at(0), row[j]);
+                for d in 0..3 {
+                    err(at(d + 1), seeds[d * width + j]);
+                }
+            }
+        }
+        eprintln!("input block: worst relative difference {worst:e}");
+        assert!(worst < 3e-7, "input block off by {worst:e}");
+    }
+
     /// The Fourier features (wide's vectorized sin_cos, four frequencies at a time) against
     /// libm's sin and cos, with a frequency count that leaves a partial group and arguments
     /// up to ~60 rad.
@@ -321,25 +413,5 @@ mod tests {
         }
         eprintln!("features: worst difference from libm {worst:e}");
         assert!(worst < 1e-14, "features off by {worst:e}");
-    }
-
-    #[test]
-    fn fast_elu_matches_expm1() {
-        let mut worst: f64 = 0.0;
-        let xs: Vec<f32> = (0..20_001).map(|i| -100.0 + i as f32 * 0.0105).collect();
-        let mut ys = xs.clone();
-        super::elu(&mut ys);
-        for (&x, &y) in xs.iter().zip(&ys) {
-            let exact = if x > 0.0 {
-                x as f64
-            } else {
-                (x as f64).exp_m1()
-            };
-            // Absolute error against f32 rounding of values in [−1, 0] (the cancellation in
-            // e^x − 1 near 0 costs relative, not absolute, accuracy).
-            worst = worst.max((y as f64 - exact).abs() / exact.abs().max(1.0));
-        }
-        eprintln!("fast ELU: worst error {worst:e}");
-        assert!(worst < 3e-7, "fast ELU off by {worst:e}");
     }
 }

@@ -5,6 +5,7 @@
 //! with the FEM eigensolver on a mesh ([`spectrum`]) build without burn.
 
 pub mod family;
+mod fast_math;
 pub mod field;
 pub mod spectrum;
 #[cfg(feature = "train")]
