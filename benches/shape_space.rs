@@ -271,18 +271,20 @@ fn main() {
             .sample(&mid, 50_000, &mut rng)
             .expect("points")
             .points;
+        // 21 evaluations: a shared machine's noise moves single runs by 10-20 %.
         let mut times = Vec::new();
-        for _ in 0..5 {
+        for _ in 0..21 {
             let t = Instant::now();
             std::hint::black_box(evaluate(&field, &points, &mid).expect("evaluate"));
             times.push(t.elapsed().as_secs_f64());
         }
         times.sort_by(f64::total_cmp);
         println!(
-            "{name}: the network's {} functions at {} points in {:.1} ms (median of 5, {} threads)",
+            "{name}: the network's {} functions at {} points in {:.1} ms (median of 21, fastest {:.1} ms, {} threads)",
             field.functions,
             points.len(),
-            1e3 * times[2],
+            1e3 * times[10],
+            1e3 * times[0],
             rayon::current_num_threads()
         );
     }

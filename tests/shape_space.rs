@@ -390,7 +390,7 @@ fn the_projection_carries_the_knight_field_onto_its_sliver_mesh() {
     let path = data("shape_space/knight_field.json");
     let field = load_field(&path).unwrap();
     let family = LoadedFamily::of_model(&field, &path).unwrap();
-    let beta = [0.89, 0.8];
+    let beta = [0.89, 0.2];
     let mesh = family.mesh(&beta, 48).unwrap();
     let mats = soft_material(mesh.num_tets());
     let fem = fem_spectrum(&mesh, &mats, USED).unwrap();
@@ -419,8 +419,8 @@ fn the_projection_carries_the_knight_field_onto_its_sliver_mesh() {
         (worst, angle)
     });
     eprintln!("knight {beta:?}: nodal worst {nodal:?}, projection {projected:?}");
-    // Measured (the 4 × 128 field): nodal 8.52 % (3.5°), projection 1.82 % (1.1°). The
-    // issue's target, ≤ 2 % over modes 1–8 (≤ 5 % to 15), is the bound.
+    // Measured (the 4 × 96 field, 16000 steps): nodal 10.80 % (3.9°), projection 1.46 %
+    // (1.6°). The target, ≤ 2 % over modes 1–8 (≤ 5 % to 15), is the bound.
     assert!(
         projected.0 <= 0.02,
         "projection: worst error {}",

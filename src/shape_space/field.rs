@@ -72,7 +72,7 @@ fn run(
     let width = field.input_dim();
     let streams = if tangents { 4 } else { 1 };
     // Points per block: the rows of one product (points × streams) near ROWS, so that a
-    // layer's output (ROWS × 128 f32) and its input stay in a core's L2 cache.
+    // layer's output (ROWS × its width, f32) and its input stay in a core's L2 cache.
     let block = (ROWS / streams).max(1);
     let widest = layers.weights.iter().map(|w| w.ncols()).max().unwrap_or(0);
     let blocks: Vec<Vec<f32>> = points
@@ -86,40 +86,44 @@ fn run(
             },
         )
         .collect();
-    let n = points.len();
-    let mut values = Mat::<f64>::zeros(n, m);
-    let mut grads = tangents.then(|| std::array::from_fn(|_| Mat::<f64>::zeros(n, m)));
-    values.col_mut(0).fill(1.0);
-    // Column by column: each output function's values (and tangents) are contiguous in both.
-    let copy = |dst: &mut Mat<f64>, j: usize, at: usize, src: &[f32]| {
-        let col = dst
-            .col_mut(j)
-            .try_as_col_major_mut()
-            .expect("an owned matrix");
-        for (d, &v) in col.as_slice_mut()[at..at + src.len()].iter_mut().zip(src) {
-            *d = v as f64;
-        }
-    };
-    let mut at = 0;
-    for (chunk, block) in points.chunks(block).zip(&blocks) {
-        let c = chunk.len();
-        for (j, col) in block.chunks_exact(streams * c).enumerate() {
-            copy(&mut values, j + 1, at, &col[..c]);
-            if let Some(g) = grads.as_mut() {
-                for (d, gd) in g.iter_mut().enumerate() {
-                    copy(gd, j + 1, at, &col[(d + 1) * c..(d + 2) * c]);
-                }
-            }
-        }
-        at += c;
-    }
-    let finite = |x: &Mat<f64>| x.col_iter().all(|c| c.iter().all(|v| v.is_finite()));
-    if !finite(&values) || grads.as_ref().is_some_and(|g| !g.iter().all(finite)) {
+    if !blocks.par_iter().all(|b| b.iter().all(|v| v.is_finite())) {
         return Err(Error::param(
             "model",
             "the shape-space field evaluates to a non-finite value",
         ));
     }
+    // One output matrix per stream (values, then ∂/∂X_d), filled column by column in
+    // parallel: each function's values are contiguous in the blocks and in the matrix.
+    let n = points.len();
+    let gather = |stream: usize| {
+        let mut out = Mat::<f64>::zeros(n, m);
+        out.as_mut()
+            .par_col_iter_mut()
+            .enumerate()
+            .for_each(|(j, col)| {
+                let col = col
+                    .try_as_col_major_mut()
+                    .expect("an owned matrix")
+                    .as_slice_mut();
+                if j == 0 {
+                    // The constant function: 1, with gradient 0.
+                    col.fill(if stream == 0 { 1.0 } else { 0.0 });
+                    return;
+                }
+                let mut at = 0;
+                for (chunk, block) in points.chunks(block).zip(&blocks) {
+                    let c = chunk.len();
+                    let src = &block[((j - 1) * streams + stream) * c..][..c];
+                    for (d, &v) in col[at..at + c].iter_mut().zip(src) {
+                        *d = v as f64;
+                    }
+                    at += c;
+                }
+            });
+        out
+    };
+    let values = gather(0);
+    let grads = tangents.then(|| std::array::from_fn(|d| gather(d + 1)));
     Ok((values, grads))
 }
 
