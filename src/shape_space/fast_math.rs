@@ -5,11 +5,10 @@
 //! portable build).
 
 /// ELU(z + bias) in place with a branch-free exponential that vectorizes (libm's `expm1f` is
-/// a call per element and took most of the evaluation time). Written here: no maintained crate
-/// offers a vectorizable f32 exp; this is the textbook range reduction e^x = 2^n e^r,
-/// |r| ≤ ln2/2, with a degree-6 Taylor polynomial for e^r (relative error < 2e-7 on r's range,
-/// near f32's 6e-8 rounding) in Estrin's form (a dependency chain of 3 multiply-adds, not 6),
-/// for x ≥ −87 (below, e^x − 1 = −1 in f32). n is rounded by adding 1.5 · 2^23, which leaves
+/// a call per element and took most of the evaluation time): the textbook range reduction
+/// e^x = 2^n e^r, |r| ≤ ln2/2, with a degree-6 Taylor polynomial for e^r (relative error
+/// < 2e-7 on r's range, near f32's 6e-8 rounding) in Estrin's form (a dependency chain of 3
+/// multiply-adds, not 6), for x ≥ −87 (below, e^x − 1 = −1 in f32). n is rounded by adding 1.5 · 2^23, which leaves
 /// it in the low mantissa bits, and 2^n is built from those bits with integer lane operations
 /// (Rust's saturating `as i32` had compiled to eight scalar conversions per vector). The
 /// result is max(z, 0) + (e^min(z, 0) − 1), with no select: `if z > 0 { z } else { e }` had
@@ -44,10 +43,10 @@ pub fn elu(z: &mut [f32], bias: f32) {
 }
 
 /// sin(a) and cos(a) in f32 for f64 arguments a (any size): the reduction a = n·π/2 + r,
-/// |r| ≤ π/4, in f64 (exact to ~1e-15 for |a| < 1e6, where f32 reduction would lose digits
+/// |r| ≤ π/4, in f64 (to ~1e-16 for |a| < 1e6, where an f32 reduction would lose digits
 /// for |a| of tens), then Cephes' minimax polynomials for sinf/cosf on r (~1 ulp) and the
-/// quadrant n mod 4 applied with bit operations (no selects, which compile to masked
-/// stores). Accuracy ~1e-7 absolute: the f32 rounding of the result itself.
+/// quadrant n mod 4 applied with bit operations on the results. Accuracy ~1e-7 absolute: the
+/// f32 rounding of the result itself.
 #[multiversion::multiversion(targets(
     "x86_64+avx512f+avx512vl+fma",
     "x86_64+avx2+fma",
@@ -86,6 +85,7 @@ pub fn sin_cos(args: &[f64], sin: &mut [f32], cos: &mut [f32]) {
 
 #[cfg(test)]
 mod tests {
+    /// Against f64 `exp_m1` over z + bias ∈ [−99.75, 110.3], through the cut-off at −87.
     #[test]
     fn fast_elu_matches_expm1() {
         let mut worst: f64 = 0.0;
