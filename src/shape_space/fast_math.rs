@@ -79,7 +79,7 @@ pub fn sin_cos(args: &[f64], sin: &mut [f32], cos: &mut [f32]) {
         let sin_bits = (cb & swap) | (sb & !swap);
         let cos_bits = (sb & swap) | (cb & !swap);
         *s = f32::from_bits(sin_bits ^ ((q & 2) << 30));
-        *c = f32::from_bits(cos_bits ^ (((q + 1) & 2) << 30));
+        *c = f32::from_bits(cos_bits ^ ((q.wrapping_add(1) & 2) << 30));
     }
 }
 
