@@ -103,33 +103,14 @@ impl FieldWeights {
     }
 
     /// g at each point, in f64: `points.len() × 3k`, row-major (row p, column c·k + i).
-    /// Plain loops; callers parallelize over chunks of points.
+    /// Plain loops (`mlp`); callers parallelize over chunks of points.
     pub fn evaluate(&self, points: &[[f64; 3]]) -> Vec<f64> {
-        let out = 3 * self.k;
-        let mut result = Vec::with_capacity(points.len() * out);
-        let mut h = Vec::new();
-        let mut next = Vec::new();
+        let mut result = Vec::with_capacity(points.len() * 3 * self.k);
         for x in points {
-            h.clear();
-            h.extend((0..3).map(|d| (x[d] - self.center[d]) * self.scale));
-            let last = self.layers.len() - 1;
-            for (l, layer) in self.layers.iter().enumerate() {
-                next.clear();
-                next.extend(layer.bias.iter().map(|&b| b as f64));
-                for (i, &hi) in h.iter().enumerate() {
-                    let row = &layer.weight[i * layer.outputs..(i + 1) * layer.outputs];
-                    for (o, &w) in row.iter().enumerate() {
-                        next[o] += hi * w as f64;
-                    }
-                }
-                if l < last {
-                    for v in next.iter_mut() {
-                        *v = self.activation.apply(*v);
-                    }
-                }
-                std::mem::swap(&mut h, &mut next);
-            }
-            result.extend_from_slice(&h);
+            let h = (0..3)
+                .map(|d| (x[d] - self.center[d]) * self.scale)
+                .collect();
+            result.extend(mlp(&self.layers, self.activation, h, false));
         }
         result
     }
@@ -219,8 +200,8 @@ pub fn validate_layers(layers: &[DenseLayer], inputs: usize) -> Result<usize> {
     Ok(width)
 }
 
-/// A plain MLP in f64, from the layers' definition: CROM's encoder and the shape-space
-/// field's reference evaluation. `activate_last` also applies σ after the last layer (the CROM
+/// A plain MLP in f64, from the layers' definition: LiCROM's field, CROM's encoder and the
+/// shape-space field's reference evaluation. `activate_last` also applies σ after the last layer (the CROM
 /// encoder's per-point features are activated before pooling).
 pub(crate) fn mlp(
     layers: &[DenseLayer],
