@@ -201,8 +201,9 @@ pub fn validate_layers(layers: &[DenseLayer], inputs: usize) -> Result<usize> {
 }
 
 /// A plain MLP in f64, from the layers' definition: LiCROM's field, CROM's encoder and the
-/// shape-space field's reference evaluation. `activate_last` also applies σ after the last layer (the CROM
-/// encoder's per-point features are activated before pooling).
+/// shape-space field's reference evaluation. `activate_last` also applies σ after the last
+/// layer (the CROM encoder's per-point features are activated before pooling). One buffer for
+/// the next layer's values, swapped with `h`: LiCROM's basis build calls this per vertex.
 pub(crate) fn mlp(
     layers: &[DenseLayer],
     activation: Activation,
@@ -210,8 +211,11 @@ pub(crate) fn mlp(
     activate_last: bool,
 ) -> Vec<f64> {
     let last = layers.len() - 1;
+    let widest = layers.iter().map(|l| l.outputs).max().unwrap_or(0);
+    let mut next = Vec::with_capacity(widest);
     for (l, layer) in layers.iter().enumerate() {
-        let mut next: Vec<f64> = layer.bias.iter().map(|&b| b as f64).collect();
+        next.clear();
+        next.extend(layer.bias.iter().map(|&b| b as f64));
         for (i, &hi) in h.iter().enumerate() {
             let row = &layer.weight[i * layer.outputs..(i + 1) * layer.outputs];
             for (o, &w) in row.iter().enumerate() {
@@ -223,7 +227,7 @@ pub(crate) fn mlp(
                 *v = activation.apply(*v);
             }
         }
-        h = next;
+        std::mem::swap(&mut h, &mut next);
     }
     h
 }
