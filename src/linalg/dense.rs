@@ -152,6 +152,32 @@ fn symmetric_eigen_seq(m: faer::MatRef<'_, f64>) -> Option<(Vec<f64>, faer::Mat<
     Some(((0..k).map(|i| s[i]).collect(), u))
 }
 
+/// L Lᵀ x = b by faer's Cholesky on one thread, for the small systems solved once per
+/// iteration (`hess`: lower triangle; None when it is not numerically positive definite).
+/// faer's `Mat::llt` runs on the global (rayon) parallelism, whose hand-offs cost ~10× the
+/// factorization itself at k ≈ 150 (measured 274 µs against 28 µs per mixed-step solve).
+fn cholesky_solve_seq(hess: &faer::Mat<f64>, b: &faer::Col<f64>) -> Option<faer::Col<f64>> {
+    use faer::dyn_stack::{MemBuffer, MemStack};
+    use faer::linalg::cholesky::llt;
+    let k = b.nrows();
+    let mut l = hess.clone();
+    let par = faer::Par::Seq;
+    let req = llt::factor::cholesky_in_place_scratch::<f64>(k, par, Default::default())
+        .or(llt::solve::solve_in_place_scratch::<f64>(k, 1, par));
+    let mut buf = MemBuffer::new(req);
+    llt::factor::cholesky_in_place(
+        l.as_mut(),
+        Default::default(),
+        par,
+        MemStack::new(&mut buf),
+        Default::default(),
+    )
+    .ok()?;
+    let mut x = b.clone();
+    llt::solve::solve_in_place(l.as_ref(), x.as_mat_mut(), par, MemStack::new(&mut buf));
+    Some(x)
+}
+
 /// x = H⁻¹b for a dense SPD system (lower triangle given; the mixed step's and the latent
 /// Gauss–Newton's). H is scaled symmetrically to a unit diagonal first: with a stiffness
 /// contrast of 1e12 its diagonal spans as many orders of magnitude, and Cholesky on the
@@ -176,10 +202,9 @@ pub fn solve_spd(mut hess: faer::Mat<f64>, b: &[f64]) -> crate::error::Result<Ve
         }
     }
     let rhs = faer::Col::<f64>::from_fn(k, |i| b[i] * scale[i]);
-    use faer::linalg::solvers::Solve;
-    let y = match hess.llt(faer::Side::Lower) {
-        Ok(llt) => llt.solve(rhs),
-        Err(_) => {
+    let y = match cholesky_solve_seq(&hess, &rhs) {
+        Some(y) => y,
+        None => {
             for j in 0..k {
                 for i in 0..j {
                     hess[(i, j)] = hess[(j, i)];

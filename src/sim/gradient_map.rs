@@ -13,7 +13,7 @@ use crate::error::Result;
 use crate::fem::ElementGeometry;
 use crate::linalg::dense::{gemv_seq, mul_seq};
 use crate::mesh::TetMesh;
-use crate::subspace::Subspace;
+use crate::subspace::{ScalarBasis, Subspace};
 use faer::{Accum, Mat, MatMut, MatRef, Par};
 use multiversion::multiversion;
 use rayon::prelude::*;
@@ -243,6 +243,38 @@ impl GradientMap {
             }
         }
     }
+}
+
+/// For a componentwise basis B̂ ⊗ I₃ ([`Subspace::as_componentwise`]), the clusters' scalar
+/// gradient maps X̂ (k/3 × 3r, column-major): column 3c + s holds ĝ_c[·][s] = Σ_a b̂_a g_ca[s],
+/// so that F̄_c[i][s] = δ_is + Σ_j z[3j + i] ĝ_c[j][s]. A third of the dense map's columns per
+/// component, and no zeros.
+pub fn scalar_gradients(
+    mesh: &TetMesh,
+    geom: &ElementGeometry,
+    scalar: &dyn ScalarBasis,
+    avg: &ClusterAverage,
+) -> Mat<f64> {
+    let (n, kh, r) = (mesh.num_vertices(), scalar.scalar_dim(), avg.num_clusters());
+    let columns: Vec<Vec<f64>> = (0..r)
+        .into_par_iter()
+        .map_init(
+            || (VertexCoefficients::new(n), vec![0.0; kh]),
+            |(vc, row), c| {
+                let mut cols = vec![0.0; 3 * kh];
+                vc.gather(mesh, geom, avg, c, |v, g| {
+                    scalar.scalar_row(v, row);
+                    for s in 0..3 {
+                        for (x, &b) in cols[s * kh..(s + 1) * kh].iter_mut().zip(row.iter()) {
+                            *x += g[s] * b;
+                        }
+                    }
+                });
+                cols
+            },
+        )
+        .collect();
+    Mat::from_fn(kh, 3 * r, |a, j| columns[j / 3][(j % 3) * kh + a])
 }
 
 /// The 4m × 3 row-major z of a skinning basis, column by column (out[r·4m + j] = z[3j + r]): the

@@ -27,7 +27,7 @@
 use super::SimConfig;
 use super::drive::{Drive, ReducedDrive};
 use super::full::dot;
-use super::gradient_map::GradientMap;
+use super::gradient_map::{GradientMap, scalar_gradients};
 use super::input::check_vector;
 use super::stretch::{
     Mat6, Vec6, energy_on_stretch, from_six, psi_on_stretch, stretch_and_jacobian_near,
@@ -73,10 +73,19 @@ pub enum CubatureKind {
 /// (volumes) and materials.
 pub struct Cubature {
     pub g: Mat<f64>,
-    /// Gᵀ (k × 9P) column-major, for the step's rank updates (a point's columns contiguous).
-    gt: Vec<f64>,
+    /// The step's form of G: dense, or for a componentwise basis its scalar maps.
+    map: PointMap,
     pub volume: Vec<f64>,
     pub lame: Vec<Lame>,
+}
+
+/// How the step reads the points' gradient maps.
+enum PointMap {
+    /// Gᵀ (k × 9P) column-major, for the step's rank updates (a point's columns contiguous).
+    Dense { gt: Vec<f64> },
+    /// For a basis B̂ ⊗ I₃: X̂ (k/3 × 3P, column-major), column 3c + s holding ĝ_c[·][s], with
+    /// F_c[i][s] = δ_is + Σ_j z[3j + i] ĝ_c[j][s] ([`scalar_gradients`]).
+    Scalar { x: Mat<f64> },
 }
 
 impl Cubature {
@@ -93,12 +102,34 @@ impl Cubature {
         if lame.len() != mesh.num_tets() {
             return Err(Error::param("materials", "one material per tet"));
         }
-        // The same per-point maps the reduced integrator uses, in their dense form, stacked.
-        let map = GradientMap::dense(mesh, geom, basis, avg);
-        let mut g = Mat::<f64>::zeros(9 * p, k);
-        for (block, &(lo, hi)) in map.dense_blocks().iter().zip(&map.ranges) {
-            g.subrows_mut(9 * lo, 9 * (hi - lo)).copy_from(block);
-        }
+        let (g, map) = match basis.as_componentwise() {
+            Some(scalar) => {
+                let x = scalar_gradients(mesh, geom, scalar, avg);
+                // G[9c + 3s + i, 3j + i] = ĝ_c[j][s].
+                let mut g = Mat::<f64>::zeros(9 * p, k);
+                for col in 0..3 * p {
+                    let (c, s) = (col / 3, col % 3);
+                    for j in 0..x.nrows() {
+                        for i in 0..3 {
+                            g[(9 * c + 3 * s + i, 3 * j + i)] = x[(j, col)];
+                        }
+                    }
+                }
+                (g, PointMap::Scalar { x })
+            }
+            None => {
+                // The same per-point maps the reduced integrator uses, in their dense form.
+                let map = GradientMap::dense(mesh, geom, basis, avg);
+                let mut g = Mat::<f64>::zeros(9 * p, k);
+                for (block, &(lo, hi)) in map.dense_blocks().iter().zip(&map.ranges) {
+                    g.subrows_mut(9 * lo, 9 * (hi - lo)).copy_from(block);
+                }
+                let gt = (0..9 * p)
+                    .flat_map(|j| g.row(j).iter().copied().collect::<Vec<_>>())
+                    .collect();
+                (g, PointMap::Dense { gt })
+            }
+        };
         let lame = (0..p)
             .map(|c| {
                 let (mut mu, mut lambda) = (0.0, 0.0);
@@ -111,13 +142,45 @@ impl Cubature {
             })
             .collect();
         Ok(Cubature {
-            gt: (0..9 * p)
-                .flat_map(|j| g.row(j).iter().copied().collect::<Vec<_>>())
-                .collect(),
             g,
+            map,
             volume: avg.totals.clone(),
             lame,
         })
+    }
+
+    /// G z (9 per point).
+    fn apply(&self, z: &[f64]) -> Vec<f64> {
+        match &self.map {
+            PointMap::Dense { .. } => mul(self.g.as_ref(), z),
+            PointMap::Scalar { x } => {
+                // Row 3c + s of X̂ᵀ Ẑ (Ẑ = z as k/3 × 3 row-major) is F_c's row s of Fᵀ: the
+                // 9 values of column-major F_c, in order.
+                let mut out = vec![0.0; 3 * x.ncols()];
+                scalar_product(
+                    faer::MatMut::from_row_major_slice_mut(&mut out, x.ncols(), 3),
+                    x.transpose(),
+                    faer::MatRef::from_row_major_slice(z, x.nrows(), 3),
+                );
+                out
+            }
+        }
+    }
+
+    /// Gᵀ y (y: 9 per point).
+    fn apply_transpose(&self, y: &[f64]) -> Vec<f64> {
+        match &self.map {
+            PointMap::Dense { .. } => mul(self.g.transpose(), y),
+            PointMap::Scalar { x } => {
+                let mut out = vec![0.0; 3 * x.nrows()];
+                scalar_product(
+                    faer::MatMut::from_row_major_slice_mut(&mut out, x.nrows(), 3),
+                    x.as_ref(),
+                    faer::MatRef::from_row_major_slice(y, x.ncols(), 3),
+                );
+                out
+            }
+        }
     }
 
     pub fn num_points(&self) -> usize {
@@ -260,7 +323,7 @@ impl MixedSim {
 
     /// Every point's F = I + G z (column-major, 9 per point).
     fn gradients(&self, z: &[f64]) -> Vec<f64> {
-        let mut out = mul(self.cubature.g.as_ref(), z);
+        let mut out = self.cubature.apply(z);
         for f in out.chunks_exact_mut(9) {
             f[0] += 1.0;
             f[4] += 1.0;
@@ -401,36 +464,47 @@ impl MixedSim {
         let mut grads = self.gradients(&z);
         for _ in 0..self.config.max_newton_iters {
             stats.iterations += 1;
-            // Q_c = L_c L_cᵀ (rank r: 6 for the mixed step's Dᵀ H₆ D, 9 for Newton), so
-            // Σ V_c G_cᵀ Q_c G_c = A Aᵀ with A's columns A_c = √V_c G_cᵀ L_c (k each): one
-            // rank-rP update of the lower triangle, which is all the Cholesky factorization reads.
-            // Each point's terms and its block of A (column-major, k rows) in one parallel pass.
+            // Q_c = L_c L_cᵀ (rank r: 6 for the mixed step's Dᵀ H₆ D, 9 for Newton). With a
+            // dense G, Σ V_c G_cᵀ Q_c G_c = A Aᵀ with A's columns A_c = √V_c G_cᵀ L_c (k each):
+            // one rank-rP update of the lower triangle, which is all the Cholesky factorization
+            // reads. With a componentwise basis, from 3 × 3 blocks of Q_c instead
+            // ([`c1_mass_plus_blocks`]). Each point's terms and its share of the product's
+            // factor in one parallel pass.
             let r = match self.formulation {
                 Formulation::Mixed => 6,
                 Formulation::Standard => 9,
             };
             let mut a_cols = std::mem::take(&mut self.a_buffer);
-            a_cols.resize(k * r * p, 0.0);
+            let per_point = match &self.cubature.map {
+                PointMap::Dense { .. } => k * r,
+                PointMap::Scalar { x } => 18 * x.nrows(),
+            };
+            a_cols.resize(per_point * p, 0.0);
             let terms: Vec<PointTerms> = a_cols
-                .par_chunks_mut(k * r)
+                .par_chunks_mut(per_point)
                 .enumerate()
                 .map(|(c, block)| {
                     let t = self.point_terms(c, &grads[9 * c..9 * c + 9], &s[c])?;
-                    let gt_c = faer::MatRef::from_column_major_slice(
-                        &self.cubature.gt[9 * k * c..9 * k * (c + 1)],
-                        k,
-                        9,
-                    );
-                    let l =
-                        faer::MatRef::from_column_major_slice(&t.factor.as_slice()[..9 * r], 9, r);
-                    faer::linalg::matmul::matmul(
-                        faer::MatMut::from_column_major_slice_mut(block, k, r),
-                        Accum::Replace,
-                        gt_c,
-                        l,
-                        self.cubature.volume[c].sqrt(),
-                        Par::Seq,
-                    );
+                    let l = &t.factor.as_slice()[..9 * r];
+                    let volume = self.cubature.volume[c];
+                    match &self.cubature.map {
+                        PointMap::Dense { gt } => {
+                            let gt_c = faer::MatRef::from_column_major_slice(
+                                &gt[9 * k * c..9 * k * (c + 1)],
+                                k,
+                                9,
+                            );
+                            faer::linalg::matmul::matmul(
+                                faer::MatMut::from_column_major_slice_mut(block, k, r),
+                                Accum::Replace,
+                                gt_c,
+                                faer::MatRef::from_column_major_slice(l, 9, r),
+                                volume.sqrt(),
+                                Par::Seq,
+                            );
+                        }
+                        PointMap::Scalar { x } => scalar_point_block(x, c, l, volume, block),
+                    }
                     Ok(t)
                 })
                 .collect::<Result<_>>()?;
@@ -439,14 +513,24 @@ impl MixedSim {
                     *rot = t.rotation;
                 }
             }
-            let g = &self.cubature.g;
             let qv: Vec<f64> = terms
                 .iter()
                 .zip(&self.cubature.volume)
                 .flat_map(|(t, &vol)| t.q_vec.iter().map(move |q| vol * q))
                 .collect();
-            let a = faer::MatRef::from_column_major_slice(&a_cols, k, r * p);
-            let mut hess = c1_mass_plus_aat(&self.mass_r, c1, a);
+            let mut hess = match &self.cubature.map {
+                PointMap::Dense { .. } => c1_mass_plus_aat(
+                    &self.mass_r,
+                    c1,
+                    faer::MatRef::from_column_major_slice(&a_cols, k, r * p),
+                ),
+                PointMap::Scalar { x } => c1_mass_plus_blocks(
+                    &self.mass_r,
+                    c1,
+                    x.as_ref(),
+                    faer::MatRef::from_column_major_slice(&a_cols, 6 * x.nrows(), 3 * p),
+                ),
+            };
             self.a_buffer = a_cols;
             if let Some((q, _)) = &drive {
                 hess += q;
@@ -460,7 +544,7 @@ impl MixedSim {
                 let md = mul(self.mass_r.as_ref(), &d);
                 (0..k).map(|i| self.f_r[i] - md[i]).collect()
             };
-            let gq = mul(g.transpose(), &qv);
+            let gq = self.cubature.apply_transpose(&qv);
             for (r, x) in rhs.iter_mut().zip(&gq) {
                 *r -= x;
             }
@@ -474,7 +558,7 @@ impl MixedSim {
             // ds_c = S_c − s_c + J_c dz, and the multipliers λ_c = ∇Ψ(s_c) + H_c ds_c.
             let mut ds = vec![Vec6::zeros(); p];
             let mut rho = 0.0f64;
-            let gdz = mul(g.as_ref(), &dz);
+            let gdz = self.cubature.apply(&dz);
             if self.formulation == Formulation::Mixed {
                 for (c, t) in terms.iter().enumerate() {
                     let gd = SVector::<f64, 9>::from_column_slice(&gdz[9 * c..9 * c + 9]);
@@ -675,6 +759,108 @@ fn c1_mass_plus_aat(mass_r: &Mat<f64>, c1: f64, a: faer::MatRef<'_, f64>) -> Mat
     hess
 }
 
+/// The pairs (i, i') of components whose blocks K^{ii'} the componentwise assembly forms:
+/// the diagonal ones, then those below it.
+const PAIRS: [(usize, usize); 6] = [(0, 0), (1, 1), (2, 2), (1, 0), (2, 0), (2, 1)];
+
+/// Point c's columns of Y (6k̂ × 3P, k̂ = k/3) for [`c1_mass_plus_blocks`]: for each pair
+/// p = (i, i') of [`PAIRS`] and s, Y[p k̂ + b, 3c + s] = V_c Σ_s' Q[3s + i, 3s' + i'] ĝ_c[b][s'],
+/// with Q = L Lᵀ (`l`: 9 × r column-major). `block` is the point's 3 columns, 18k̂ values.
+fn scalar_point_block(x: &Mat<f64>, c: usize, l: &[f64], volume: f64, block: &mut [f64]) {
+    let (kh, r) = (x.nrows(), l.len() / 9);
+    let mut q = [[0.0f64; 9]; 9];
+    for (a, row) in q.iter_mut().enumerate() {
+        for (b, v) in row.iter_mut().enumerate() {
+            *v = volume * (0..r).map(|t| l[9 * t + a] * l[9 * t + b]).sum::<f64>();
+        }
+    }
+    let cols: [&[f64]; 3] =
+        std::array::from_fn(|s| x.col(3 * c + s).try_as_col_major().unwrap().as_slice());
+    for (s, column) in block.chunks_exact_mut(6 * kh).enumerate() {
+        for (&(i, ip), out) in PAIRS.iter().zip(column.chunks_exact_mut(kh)) {
+            let w = [q[3 * s + i][ip], q[3 * s + i][3 + ip], q[3 * s + i][6 + ip]];
+            for (o, ((a, b), c)) in out.iter_mut().zip(cols[0].iter().zip(cols[1]).zip(cols[2])) {
+                *o = w[0] * a + w[1] * b + w[2] * c;
+            }
+        }
+    }
+}
+
+/// c₁M_r + Σ_c V_c G_cᵀ Q_c G_c (lower triangle) for a componentwise basis, where G_c's rows
+/// for component i of F carry ĝ_c on the coordinates 3j + i alone: the entry at (3a + i,
+/// 3b + i') is K^{ii'}[a][b] = Σ_c,s X̂[a, 3c + s] Y_p[b, 3c + s] (p = (i, i'), Y from
+/// [`scalar_point_block`]), so K^{ii'} = X̂ Y_pᵀ. The three diagonal blocks (lower halves) and
+/// the three below them fill the lower triangle: 9 k̂² · 3P/2 ≈ ½ of the dense form's
+/// k² · 6P/2 flops for the mixed step's rank 6. Split over two threads by points.
+fn c1_mass_plus_blocks(
+    mass_r: &Mat<f64>,
+    c1: f64,
+    x: faer::MatRef<'_, f64>,
+    y: faer::MatRef<'_, f64>,
+) -> Mat<f64> {
+    use faer::linalg::matmul::triangular::{BlockStructure, matmul};
+    let kh = x.nrows();
+    // Per half: [K^00 K^11 K^22 | K^10 K^20 K^21], k̂ × 6k̂, the diagonal blocks' lower halves.
+    let blocks = |x: faer::MatRef<'_, f64>, y: faer::MatRef<'_, f64>| {
+        let mut out = Mat::<f64>::zeros(kh, 6 * kh);
+        for i in 0..3 {
+            matmul(
+                out.as_mut().subcols_mut(i * kh, kh),
+                BlockStructure::TriangularLower,
+                Accum::Replace,
+                x,
+                BlockStructure::Rectangular,
+                y.subrows(i * kh, kh).transpose(),
+                BlockStructure::Rectangular,
+                1.0,
+                Par::Seq,
+            );
+        }
+        faer::linalg::matmul::matmul(
+            out.as_mut().subcols_mut(3 * kh, 3 * kh),
+            Accum::Replace,
+            x,
+            y.subrows(3 * kh, 3 * kh).transpose(),
+            1.0,
+            Par::Seq,
+        );
+        out
+    };
+    let half = 3 * (x.ncols() / 6);
+    let (left, right) = rayon::join(
+        || blocks(x.subcols(0, half), y.subcols(0, half)),
+        || {
+            let n = x.ncols() - half;
+            blocks(x.subcols(half, n), y.subcols(half, n))
+        },
+    );
+    let mut hess = mass_r * c1;
+    for (p, &(i, ip)) in PAIRS.iter().enumerate() {
+        for b in 0..kh {
+            for a in 0..kh {
+                let v = left[(a, p * kh + b)] + right[(a, p * kh + b)];
+                // K^{ii'}[a][b] sits at (3a + i, 3b + i'); its mirror at (3b + i', 3a + i).
+                let (row, col) = (3 * a + i, 3 * b + ip);
+                if row >= col {
+                    hess[(row, col)] += v;
+                } else if i != ip {
+                    hess[(col, row)] += v;
+                }
+            }
+        }
+    }
+    hess
+}
+
+/// dst = lhs · rhs for the componentwise maps' three-column products (one thread).
+fn scalar_product(
+    dst: faer::MatMut<'_, f64>,
+    lhs: faer::MatRef<'_, f64>,
+    rhs: faer::MatRef<'_, f64>,
+) {
+    faer::linalg::matmul::matmul(dst, Accum::Replace, lhs, rhs, 1.0, Par::Seq);
+}
+
 /// A point's share of the merit function at stretch gap S(F) − s: (V Ψ, V ‖gap‖₁, ‖gap‖_F).
 fn merit_parts(v: f64, psi: f64, gap: &Vec6) -> (f64, f64, f64) {
     (v * psi, v * gap.abs().sum(), from_six(gap).norm())
@@ -708,6 +894,12 @@ mod tests {
     /// A bar clamped at x = 0 in an LBS subspace of three weights that vanish there, every tet
     /// a cubature point, E contrast 1e3 along the bar.
     fn reduced_bar(cells: [usize; 3]) -> MixedSim {
+        reduced_bar_as(cells, false, Formulation::Mixed)
+    }
+
+    /// [`reduced_bar`]; `dense`: the same basis as an explicit matrix, which hides its
+    /// componentwise structure from the step.
+    fn reduced_bar_as(cells: [usize; 3], dense: bool, formulation: Formulation) -> MixedSim {
         let mesh = crate::mesh::generate::box_mesh([1.0, 0.2, 0.14], cells).unwrap();
         // Weights that vanish at x = 0 and whose products with [X; 1] are independent (powers
         // of x would repeat: x·x = x²·1, a singular mass matrix).
@@ -715,8 +907,14 @@ mod tests {
             let x = mesh.vertices[v][0];
             [x, (3.0 * x).sin() / 3.0, 1.0 - (2.0 * x).cos()][j]
         });
-        let basis: Arc<dyn Subspace> =
-            Arc::new(SkinningBasis::new(mesh.vertices.clone(), &weights));
+        let skinning = SkinningBasis::new(mesh.vertices.clone(), &weights);
+        let basis: Arc<dyn Subspace> = if dense {
+            Arc::new(crate::subspace::DenseBasis {
+                columns: skinning.to_dense(),
+            })
+        } else {
+            Arc::new(skinning)
+        };
         let geom = ElementGeometry::new(&mesh).unwrap();
         let lame: Vec<Lame> = (0..mesh.num_tets())
             .map(|t| {
@@ -752,10 +950,98 @@ mod tests {
             cubature,
             None,
             None,
-            Formulation::Mixed,
+            formulation,
             config,
         )
         .unwrap()
+    }
+
+    /// The componentwise assembly (3 × 3 blocks of Q_c on the scalar maps) and the dense one
+    /// (A Aᵀ on the full G) build the same step: 30 steps of both formulations, two SQP or
+    /// Newton iterations each (unconverged, so each iteration's system counts), agree to
+    /// roundoff of the motion.
+    #[test]
+    fn the_componentwise_assembly_equals_the_dense_one() {
+        for formulation in [Formulation::Mixed, Formulation::Standard] {
+            let mut sims = [false, true].map(|dense| {
+                let mut sim = reduced_bar_as([6, 2, 2], dense, formulation);
+                sim.config.max_newton_iters = 2;
+                sim.config.dt = 0.05;
+                sim
+            });
+            assert!(matches!(sims[0].cubature.map, PointMap::Scalar { .. }));
+            assert!(matches!(sims[1].cubature.map, PointMap::Dense { .. }));
+            let mut worst = 0.0f64;
+            let mut scale = 0.0f64;
+            for _ in 0..30 {
+                for sim in &mut sims {
+                    sim.step().unwrap();
+                }
+                let [a, b] = &sims;
+                scale = scale.max(quad(&a.mass_r, &a.z).sqrt());
+                let d: Vec<f64> = a.z.iter().zip(&b.z).map(|(x, y)| x - y).collect();
+                worst = worst.max(quad(&a.mass_r, &d).sqrt());
+            }
+            // Measured 8.0e-10 (mixed) and 3.1e-10 (standard) of the largest ‖z‖, at the
+            // first steps: the systems agree to roundoff (the next test), and their condition
+            // number reaches 1e10 here (see the KKT test).
+            assert!(
+                worst <= 3e-9 * scale,
+                "{formulation:?}: {worst:e} of {scale:e}"
+            );
+        }
+    }
+
+    /// c₁M + Σ V_c G_cᵀ Q_c G_c from the scalar maps' 3 × 3 blocks equals the dense rank
+    /// update A Aᵀ, entry by entry, for rank-6 and rank-9 factors of random points.
+    #[test]
+    fn the_componentwise_system_equals_the_dense_rank_update() {
+        let sim = reduced_bar_as([6, 2, 2], false, Formulation::Mixed);
+        let PointMap::Scalar { x } = &sim.cubature.map else {
+            panic!("a skinning basis is componentwise");
+        };
+        let (k, p, kh) = (sim.dim(), sim.num_points(), x.nrows());
+        let mut rng = crate::rng::SplitMix64(7);
+        for r in [6, 9] {
+            let mut a = vec![0.0; k * r * p];
+            let mut y = vec![0.0; 18 * kh * p];
+            for c in 0..p {
+                let l: Vec<f64> = (0..9 * r).map(|_| rng.next_f64() - 0.5).collect();
+                let v = sim.cubature.volume[c];
+                // A_c = √V G_cᵀ L, from the dense G.
+                for t in 0..r {
+                    for i in 0..k {
+                        a[k * r * c + k * t + i] = v.sqrt()
+                            * (0..9)
+                                .map(|e| sim.cubature.g[(9 * c + e, i)] * l[9 * t + e])
+                                .sum::<f64>();
+                    }
+                }
+                scalar_point_block(x, c, &l, v, &mut y[18 * kh * c..18 * kh * (c + 1)]);
+            }
+            let dense = c1_mass_plus_aat(
+                &sim.mass_r,
+                3.0,
+                faer::MatRef::from_column_major_slice(&a, k, r * p),
+            );
+            let blocks = c1_mass_plus_blocks(
+                &sim.mass_r,
+                3.0,
+                x.as_ref(),
+                faer::MatRef::from_column_major_slice(&y, 6 * kh, 3 * p),
+            );
+            let top = (0..k)
+                .flat_map(|j| (j..k).map(move |i| (i, j)))
+                .map(|(i, j)| dense[(i, j)].abs())
+                .fold(0.0, f64::max);
+            for j in 0..k {
+                for i in j..k {
+                    let d = (dense[(i, j)] - blocks[(i, j)]).abs();
+                    // Measured 1.7e-16 of the largest entry for both ranks.
+                    assert!(d <= 1e-14 * top, "rank {r}, ({i}, {j}): {d:e} of {top:e}");
+                }
+            }
+        }
     }
 
     /// After a converged step the KKT conditions of min E_I(z) + Σ V_c Ψ(s_c) s.t.

@@ -6,7 +6,7 @@
 //! since its weights are nearly constant and so nearly zero. Suited to a few pinned vertices:
 //! each removes three directions.
 
-use super::Subspace;
+use super::{ScalarBasis, Subspace};
 use crate::error::{Error, Result};
 use faer::Mat;
 use std::sync::Arc;
@@ -19,6 +19,9 @@ pub struct ConstrainedBasis {
     inner: Arc<dyn Subspace>,
     /// k × (k − rank B_P), orthonormal.
     null: Mat<f64>,
+    /// For a componentwise inner basis B̂ ⊗ I₃ (skinning): N̂ = null(B̂_P), with
+    /// `null` = N̂ ⊗ I₃, so that the constrained basis is componentwise too, (B̂ N̂) ⊗ I₃.
+    scalar_null: Option<Mat<f64>>,
 }
 
 impl ConstrainedBasis {
@@ -28,6 +31,46 @@ impl ConstrainedBasis {
             return Err(Error::param("pin", "one flag per vertex"));
         }
         let pins: Vec<usize> = (0..n).filter(|&v| pinned[v]).collect();
+        let no_direction_left = || {
+            Error::param(
+                "subspace.pins",
+                format!(
+                    "{} pinned vertices leave no direction of the {k}-dimensional subspace free; \
+                     build the pins into the modes (pins = \"basis\")",
+                    pins.len()
+                ),
+            )
+        };
+        // A componentwise basis moves each component by the same scalar rows, so its pin
+        // constraints are I₃ ⊗ B̂_P and their null space is null(B̂_P) ⊗ I₃: the same subspace
+        // as the general SVD gives, in coordinates that keep the structure.
+        if let Some(scalar) = inner.as_componentwise() {
+            let kh = scalar.scalar_dim();
+            let mut c = Mat::<f64>::zeros(pins.len(), kh);
+            let mut row = vec![0.0; kh];
+            for (p, &v) in pins.iter().enumerate() {
+                scalar.scalar_row(v, &mut row);
+                for (a, &x) in row.iter().enumerate() {
+                    c[(p, a)] = x;
+                }
+            }
+            let nh = null_space(&c)?;
+            if nh.ncols() == 0 {
+                return Err(no_direction_left());
+            }
+            let null = Mat::from_fn(k, 3 * nh.ncols(), |i, j| {
+                if i % 3 == j % 3 {
+                    nh[(i / 3, j / 3)]
+                } else {
+                    0.0
+                }
+            });
+            return Ok(ConstrainedBasis {
+                inner,
+                null,
+                scalar_null: Some(nh),
+            });
+        }
         let mut c = Mat::<f64>::zeros(3 * pins.len(), k);
         let mut rows = vec![0.0; 3 * k];
         for (p, &v) in pins.iter().enumerate() {
@@ -38,30 +81,33 @@ impl ConstrainedBasis {
                 }
             }
         }
-        // null(C): the right singular vectors of C beyond its rank (an SVD of C itself, not
-        // an eigendecomposition of CᵀC, which would square the roundoff of the null directions).
-        let svd = c
-            .svd()
-            .map_err(|_| Error::Solver("pin constraints: SVD failed".into()))?;
-        let sigma: Vec<f64> = (0..c.nrows().min(k)).map(|i| svd.S()[i]).collect();
-        let top = sigma.iter().copied().fold(0.0f64, f64::max);
-        let free: Vec<usize> = (0..k)
-            .filter(|&j| sigma.get(j).is_none_or(|&s| s <= RANK_TOL * top))
-            .collect();
-        if free.is_empty() {
-            return Err(Error::param(
-                "subspace.pins",
-                format!(
-                    "{} pinned vertices leave no direction of the {k}-dimensional subspace free; \
-                     build the pins into the modes (pins = \"basis\")",
-                    pins.len()
-                ),
-            ));
+        let null = null_space(&c)?;
+        if null.ncols() == 0 {
+            return Err(no_direction_left());
         }
-        let v = svd.V();
-        let null = Mat::from_fn(k, free.len(), |i, j| v[(i, free[j])]);
-        Ok(ConstrainedBasis { inner, null })
+        Ok(ConstrainedBasis {
+            inner,
+            null,
+            scalar_null: None,
+        })
     }
+}
+
+/// An orthonormal basis of null(C) (columns; none when C has full column rank): the right
+/// singular vectors of C beyond its rank, from an SVD of C itself, not an eigendecomposition
+/// of CᵀC, which would square the roundoff of the null directions.
+fn null_space(c: &Mat<f64>) -> Result<Mat<f64>> {
+    let k = c.ncols();
+    let svd = c
+        .svd()
+        .map_err(|_| Error::Solver("pin constraints: SVD failed".into()))?;
+    let sigma: Vec<f64> = (0..c.nrows().min(k)).map(|i| svd.S()[i]).collect();
+    let top = sigma.iter().copied().fold(0.0f64, f64::max);
+    let free: Vec<usize> = (0..k)
+        .filter(|&j| sigma.get(j).is_none_or(|&s| s <= RANK_TOL * top))
+        .collect();
+    let v = svd.V();
+    Ok(Mat::from_fn(k, free.len(), |i, j| v[(i, free[j])]))
 }
 
 impl ConstrainedBasis {
@@ -73,9 +119,30 @@ impl ConstrainedBasis {
     }
 }
 
+/// B̂ N̂, for a componentwise inner basis ([`Subspace::as_componentwise`] says when).
+impl ScalarBasis for ConstrainedBasis {
+    fn scalar_dim(&self) -> usize {
+        self.null.ncols() / 3
+    }
+    fn scalar_row(&self, i: usize, out: &mut [f64]) {
+        let (Some(scalar), Some(nh)) = (self.inner.as_componentwise(), &self.scalar_null) else {
+            unreachable!("only a constrained componentwise basis is offered as one");
+        };
+        let mut row = vec![0.0; nh.nrows()];
+        scalar.scalar_row(i, &mut row);
+        for (j, o) in out.iter_mut().enumerate().take(nh.ncols()) {
+            *o = (0..nh.nrows()).map(|a| row[a] * nh[(a, j)]).sum();
+        }
+    }
+}
+
 impl Subspace for ConstrainedBasis {
     fn dim(&self) -> usize {
         self.null.ncols()
+    }
+
+    fn as_componentwise(&self) -> Option<&dyn ScalarBasis> {
+        self.scalar_null.as_ref().map(|_| self as &dyn ScalarBasis)
     }
 
     fn num_vertices(&self) -> usize {
@@ -109,6 +176,83 @@ impl Subspace for ConstrainedBasis {
         for d in 0..3 {
             for j in 0..q {
                 out[d * q + j] = (0..k).map(|l| rows[d * k + l] * self.null[(l, j)]).sum();
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::subspace::SkinningBasis;
+
+    /// A basis that offers only its rows: the general constraint path.
+    struct RowsOnly(Arc<dyn Subspace>);
+    impl Subspace for RowsOnly {
+        fn dim(&self) -> usize {
+            self.0.dim()
+        }
+        fn num_vertices(&self) -> usize {
+            self.0.num_vertices()
+        }
+        fn vertex_rows(&self, i: usize, out: &mut [f64]) {
+            self.0.vertex_rows(i, out)
+        }
+    }
+
+    /// A skinning basis held at two vertices: the componentwise null space N̂ ⊗ I₃ spans the
+    /// same subspace as the general SVD's, holds the pins, and its scalar rows lifted by I₃
+    /// are the basis's rows.
+    #[test]
+    fn the_componentwise_constraint_spans_the_general_one() {
+        let mesh = crate::mesh::generate::box_mesh([1.0, 0.3, 0.2], [5, 2, 2]).unwrap();
+        let weights = Mat::<f64>::from_fn(mesh.num_vertices(), 3, |v, j| {
+            let x = mesh.vertices[v];
+            [1.0, x[0], (2.0 * x[1]).sin() + x[2] * x[0]][j]
+        });
+        let inner: Arc<dyn Subspace> =
+            Arc::new(SkinningBasis::normalized(mesh.vertices.clone(), &weights));
+        let mut pinned = vec![false; mesh.num_vertices()];
+        pinned[0] = true;
+        pinned[7] = true;
+        let structured = ConstrainedBasis::new(inner.clone(), &pinned).unwrap();
+        let general = ConstrainedBasis::new(Arc::new(RowsOnly(inner)), &pinned).unwrap();
+        assert!(structured.as_componentwise().is_some());
+        assert!(general.as_componentwise().is_none());
+        // 36 coordinates, 6 constraints of rank 6.
+        assert_eq!((structured.dim(), general.dim()), (30, 30));
+        let projector = |n: &Mat<f64>| n * n.transpose();
+        let (ps, pg) = (projector(&structured.null), projector(&general.null));
+        let gram = structured.null.transpose() * &structured.null;
+        for i in 0..36 {
+            for j in 0..36 {
+                assert!(
+                    (ps[(i, j)] - pg[(i, j)]).abs() < 1e-12,
+                    "projector ({i}, {j})"
+                );
+            }
+        }
+        for i in 0..30 {
+            for j in 0..30 {
+                let id = if i == j { 1.0 } else { 0.0 };
+                assert!((gram[(i, j)] - id).abs() < 1e-12, "NᵀN ({i}, {j})");
+            }
+        }
+        let (k, kh) = (structured.dim(), 10);
+        let (mut rows, mut scalar) = (vec![0.0; 3 * k], vec![0.0; kh]);
+        let lifted = structured.as_componentwise().unwrap();
+        assert_eq!(lifted.scalar_dim(), kh);
+        for v in 0..mesh.num_vertices() {
+            structured.vertex_rows(v, &mut rows);
+            lifted.scalar_row(v, &mut scalar);
+            for d in 0..3 {
+                for j in 0..k {
+                    let expect = if j % 3 == d { scalar[j / 3] } else { 0.0 };
+                    assert!((rows[d * k + j] - expect).abs() < 1e-14, "vertex {v}");
+                    if pinned[v] {
+                        assert!(rows[d * k + j].abs() < 1e-12, "pin {v} moves");
+                    }
+                }
             }
         }
     }

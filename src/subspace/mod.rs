@@ -90,6 +90,14 @@ pub trait Subspace: Send + Sync {
         None
     }
 
+    /// The scalar basis B̂ when this one moves the three components alike, B = B̂ ⊗ I₃
+    /// (u_i[r] = Σ_a b̂_i[a] z[3a + r]): skinning bases and their pin-constrained forms. The
+    /// deformation-gradient map then has 3× fewer columns per component, and the mixed step
+    /// assembles its k × k system from 3 × 3 blocks at half the flops.
+    fn as_componentwise(&self) -> Option<&dyn ScalarBasis> {
+        None
+    }
+
     /// The dense 3n × dim matrix (materialized on request only: tests and small problems).
     fn to_dense(&self) -> Mat<f64> {
         let (n, k) = (self.num_vertices(), self.dim());
@@ -105,6 +113,14 @@ pub trait Subspace: Send + Sync {
         }
         b
     }
+}
+
+/// The scalar rows b̂_i of a basis B = B̂ ⊗ I₃ ([`Subspace::as_componentwise`]).
+pub trait ScalarBasis: Sync {
+    /// The width of b̂_i: the subspace's dimension over 3.
+    fn scalar_dim(&self) -> usize;
+    /// b̂_i (`out.len() == scalar_dim()`).
+    fn scalar_row(&self, i: usize, out: &mut [f64]);
 }
 
 #[inline]
@@ -357,11 +373,29 @@ impl SkinningBasis {
     }
 }
 
+/// z[12j + 3c + r] = T_j[r][c] is z[3a + r] with a = 4j + c, and b̂_i[4j + c] = w_ij X̄_i[c].
+impl ScalarBasis for SkinningBasis {
+    fn scalar_dim(&self) -> usize {
+        4 * self.modes
+    }
+    fn scalar_row(&self, i: usize, out: &mut [f64]) {
+        let xh = self.homogeneous(i);
+        for (j, &w) in self.vertex_weights(i).iter().enumerate() {
+            for c in 0..4 {
+                out[4 * j + c] = w * xh[c];
+            }
+        }
+    }
+}
+
 impl Subspace for SkinningBasis {
     fn dim(&self) -> usize {
         12 * self.modes
     }
     fn as_skinning(&self) -> Option<&SkinningBasis> {
+        Some(self)
+    }
+    fn as_componentwise(&self) -> Option<&dyn ScalarBasis> {
         Some(self)
     }
     fn num_vertices(&self) -> usize {
