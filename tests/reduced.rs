@@ -520,3 +520,102 @@ fn steps_stopped_at_the_iteration_cap_never_gain_energy() {
         assert!(capped > 100, "cap {cap}: only {capped} steps reached it");
     }
 }
+
+/// A stiff block (E = 5e6 against h = 0.01 s) on which local-global converges at a rate near
+/// 1: every step stops at a 30-iteration cap unconverged.
+fn stiff_block(extra: &str) -> String {
+    format!(
+        r#"
+[mesh]
+box = {{ size = [1.0, 0.22, 0.3], cells = [18, 4, 6] }}
+[material]
+model = "arap"
+youngs = 5e6
+poisson = 0.0
+density = 1000.0
+[[pin]]
+axis = "x"
+below = 0.0
+[solve]
+integrator = "reduced"
+dt = 0.01
+steps = 20
+max_iters = 30
+tol = 1e-8
+{extra}
+[subspace]
+kind = "skinning"
+modes = 16
+clusters = 100
+"#
+    )
+}
+
+/// Runs `steps` reduced steps (16 skinning modes, 100 clusters): the positions, the steps that
+/// converged and the Newton iterations taken.
+fn run_reduced(text: &str, steps: usize) -> (Vec<f64>, usize, usize) {
+    let (scene, prep) = load(text);
+    let sub = build_subspace(
+        &prep,
+        &scene.spec,
+        SubspaceKind::Skinning,
+        16,
+        None,
+        None,
+        0,
+    )
+    .unwrap();
+    let clusters = build_clusters(&prep, &sub, 100, 0).unwrap();
+    let mut sim = prep
+        .reduced_sim(sub.basis.clone(), &clusters, scene.spec.sim_config())
+        .unwrap();
+    let (mut converged, mut newton) = (0, 0);
+    for _ in 0..steps {
+        let stats = sim.step().unwrap();
+        converged += usize::from(stats.converged);
+        newton += stats.newton_iterations;
+    }
+    (sim.positions(), converged, newton)
+}
+
+/// The Newton finish (`newton_finish`, on by default) makes every step of the stiff block
+/// converge within the 30-iteration cap, to the solution plain local-global reaches with 3,000
+/// iterations a step (to 2.6e-7 of the sag after 20 steps); without it every step ends at the
+/// cap, 4.3e-5 away. On the soft beam, where local-global converges by itself, it never starts and the
+/// run is bit for bit the same.
+#[test]
+fn the_newton_finish_converges_stiff_steps_to_the_local_global_solution() {
+    let steps = 20;
+    let (finished, conv_f, newton) = run_reduced(&stiff_block(""), steps);
+    let (capped, conv_c, _) = run_reduced(&stiff_block("newton_finish = false"), steps);
+    let (exact, conv_e, _) = run_reduced(
+        &stiff_block("newton_finish = false").replace("max_iters = 30", "max_iters = 3000"),
+        steps,
+    );
+    assert_eq!((conv_f, conv_c, conv_e), (steps, 0, steps));
+    assert!(newton >= steps, "{newton} Newton iterations");
+    let rest = load(&stiff_block("")).1.mesh.vertices.concat();
+    let sag = max_abs_diff(&exact, &rest);
+    let (err_f, err_c) = (
+        max_abs_diff(&finished, &exact) / sag,
+        max_abs_diff(&capped, &exact) / sag,
+    );
+    // Measured 2.6e-7 (finished; both runs stop at the same relative tolerance, 1e-8 of each
+    // step's change) and 4.3e-5 (capped).
+    assert!(err_f < 1e-6, "finished: {err_f:e}");
+    assert!(err_c > 1e-5, "capped: {err_c:e}");
+
+    let soft = |flag: &str| {
+        beam(
+            [8, 2, 2],
+            &format!(
+                "[solve]\nintegrator = \"reduced\"\ndt = 0.01\nsteps = 30\nmax_iters = 30\n\
+                 {flag}\n[subspace]\nkind = \"skinning\"\nmodes = 16\nclusters = 100"
+            ),
+        )
+    };
+    let (on, conv_on, newton_on) = run_reduced(&soft(""), 30);
+    let (off, _, _) = run_reduced(&soft("newton_finish = false"), 30);
+    assert_eq!((conv_on, newton_on), (30, 0));
+    assert_eq!(on, off);
+}

@@ -152,18 +152,16 @@ fn symmetric_eigen_seq(m: faer::MatRef<'_, f64>) -> Option<(Vec<f64>, faer::Mat<
     Some(((0..k).map(|i| s[i]).collect(), u))
 }
 
-/// L Lᵀ x = b by faer's Cholesky on one thread, for the small systems solved once per
-/// iteration (`hess`: lower triangle; None when it is not numerically positive definite).
-/// faer's `Mat::llt` runs on the global (rayon) parallelism, whose hand-offs cost ~10× the
-/// factorization itself at k ≈ 150 (measured 274 µs against 28 µs per mixed-step solve).
-fn cholesky_solve_seq(hess: &faer::Mat<f64>, b: &faer::Col<f64>) -> Option<faer::Col<f64>> {
+/// The Cholesky factor of `hess` (lower triangle) by faer on one thread, for the small systems
+/// factored once per iteration; None when it is not numerically positive definite. faer's
+/// `Mat::llt` runs on the global (rayon) parallelism, whose hand-offs cost several times the
+/// factorization itself at k ≈ 150 (measured 274 µs against ~90 µs per mixed-step solve).
+fn cholesky_seq(hess: &faer::Mat<f64>) -> Option<faer::Mat<f64>> {
     use faer::dyn_stack::{MemBuffer, MemStack};
     use faer::linalg::cholesky::llt;
-    let k = b.nrows();
-    let mut l = hess.clone();
     let par = faer::Par::Seq;
-    let req = llt::factor::cholesky_in_place_scratch::<f64>(k, par, Default::default())
-        .or(llt::solve::solve_in_place_scratch::<f64>(k, 1, par));
+    let mut l = hess.clone();
+    let req = llt::factor::cholesky_in_place_scratch::<f64>(l.nrows(), par, Default::default());
     let mut buf = MemBuffer::new(req);
     llt::factor::cholesky_in_place(
         l.as_mut(),
@@ -173,9 +171,95 @@ fn cholesky_solve_seq(hess: &faer::Mat<f64>, b: &faer::Col<f64>) -> Option<faer:
         Default::default(),
     )
     .ok()?;
-    let mut x = b.clone();
-    llt::solve::solve_in_place(l.as_ref(), x.as_mat_mut(), par, MemStack::new(&mut buf));
-    Some(x)
+    Some(l)
+}
+
+/// A factored dense SPD system, for solving it with several right-hand sides (see
+/// [`solve_spd`] for the scaling and the fallback).
+pub struct SpdSolver {
+    scale: Vec<f64>,
+    factor: SpdFactor,
+}
+
+enum SpdFactor {
+    /// L of the scaled matrix.
+    Cholesky(faer::Mat<f64>),
+    /// Eigenvectors and the clamped eigenvalues' inverses.
+    Eigen { u: faer::Mat<f64>, inv_s: Vec<f64> },
+}
+
+impl SpdSolver {
+    /// Factors `hess` (lower triangle given).
+    pub fn new(mut hess: faer::Mat<f64>) -> crate::error::Result<Self> {
+        let k = hess.nrows();
+        let scale: Vec<f64> = (0..k)
+            .map(|i| {
+                let d = hess[(i, i)];
+                if d > 0.0 && d.is_finite() {
+                    1.0 / d.sqrt()
+                } else {
+                    1.0
+                }
+            })
+            .collect();
+        for j in 0..k {
+            for i in j..k {
+                hess[(i, j)] *= scale[i] * scale[j];
+            }
+        }
+        if let Some(l) = cholesky_seq(&hess) {
+            return Ok(SpdSolver {
+                scale,
+                factor: SpdFactor::Cholesky(l),
+            });
+        }
+        for j in 0..k {
+            for i in 0..j {
+                hess[(i, j)] = hess[(j, i)];
+            }
+        }
+        let eig = hess.self_adjoint_eigen(faer::Side::Lower).map_err(|_| {
+            crate::error::Error::Solver("a dense SPD system has no eigendecomposition".into())
+        })?;
+        let (u, s) = (eig.U(), eig.S());
+        let top = (0..k).map(|i| s[i]).fold(0.0f64, f64::max);
+        if !(top > 0.0 && top.is_finite()) {
+            return Err(crate::error::Error::Solver(
+                "a dense SPD system is not positive definite".into(),
+            ));
+        }
+        let floor = 1e-14 * top;
+        Ok(SpdSolver {
+            scale,
+            factor: SpdFactor::Eigen {
+                u: u.to_owned(),
+                inv_s: (0..k).map(|i| 1.0 / s[i].max(floor)).collect(),
+            },
+        })
+    }
+
+    /// H⁻¹ b.
+    pub fn solve(&self, b: &[f64]) -> Vec<f64> {
+        let k = b.len();
+        let mut rhs = faer::Col::<f64>::from_fn(k, |i| b[i] * self.scale[i]);
+        let y = match &self.factor {
+            SpdFactor::Cholesky(l) => {
+                faer::linalg::cholesky::llt::solve::solve_in_place(
+                    l.as_ref(),
+                    rhs.as_mat_mut(),
+                    faer::Par::Seq,
+                    faer::dyn_stack::MemStack::new(&mut []),
+                );
+                rhs
+            }
+            SpdFactor::Eigen { u, inv_s } => {
+                let ut_b = u.transpose() * &rhs;
+                let w = faer::Col::<f64>::from_fn(k, |i| ut_b[i] * inv_s[i]);
+                u * w
+            }
+        };
+        (0..k).map(|i| y[i] * self.scale[i]).collect()
+    }
 }
 
 /// x = H⁻¹b for a dense SPD system (lower triangle given; the mixed step's and the latent
@@ -184,47 +268,6 @@ fn cholesky_solve_seq(hess: &faer::Mat<f64>, b: &faer::Col<f64>) -> Option<faer:
 /// unscaled matrix loses the soft directions to roundoff and can meet a non-positive pivot; on
 /// the scaled one its error is relative to each entry's own scale (van der Sluis). A matrix still not numerically positive definite is solved through
 /// its symmetric eigendecomposition with the eigenvalues clamped at 1e-14 of the largest.
-pub fn solve_spd(mut hess: faer::Mat<f64>, b: &[f64]) -> crate::error::Result<Vec<f64>> {
-    let k = b.len();
-    let scale: Vec<f64> = (0..k)
-        .map(|i| {
-            let d = hess[(i, i)];
-            if d > 0.0 && d.is_finite() {
-                1.0 / d.sqrt()
-            } else {
-                1.0
-            }
-        })
-        .collect();
-    for j in 0..k {
-        for i in j..k {
-            hess[(i, j)] *= scale[i] * scale[j];
-        }
-    }
-    let rhs = faer::Col::<f64>::from_fn(k, |i| b[i] * scale[i]);
-    let y = match cholesky_solve_seq(&hess, &rhs) {
-        Some(y) => y,
-        None => {
-            for j in 0..k {
-                for i in 0..j {
-                    hess[(i, j)] = hess[(j, i)];
-                }
-            }
-            let eig = hess.self_adjoint_eigen(faer::Side::Lower).map_err(|_| {
-                crate::error::Error::Solver("a dense SPD system has no eigendecomposition".into())
-            })?;
-            let (u, s) = (eig.U(), eig.S());
-            let top = (0..k).map(|i| s[i]).fold(0.0f64, f64::max);
-            if !(top > 0.0 && top.is_finite()) {
-                return Err(crate::error::Error::Solver(
-                    "a dense SPD system is not positive definite".into(),
-                ));
-            }
-            let floor = 1e-14 * top;
-            let ut_b = u.transpose() * &rhs;
-            let w = faer::Col::<f64>::from_fn(k, |i| ut_b[i] / s[i].max(floor));
-            u * w
-        }
-    };
-    Ok((0..k).map(|i| y[i] * scale[i]).collect())
+pub fn solve_spd(hess: faer::Mat<f64>, b: &[f64]) -> crate::error::Result<Vec<f64>> {
+    Ok(SpdSolver::new(hess)?.solve(b))
 }

@@ -141,10 +141,6 @@ pub struct RigSpec {
     pub secondary: bool,
 }
 
-fn yes() -> bool {
-    true
-}
-
 fn default_leak_length() -> f64 {
     0.05
 }
@@ -599,6 +595,13 @@ pub struct SolveSpec {
     /// Anderson acceleration depth of the reduced local-global iteration (0 = plain).
     #[serde(default = "default_anderson")]
     pub anderson: usize,
+    /// Reduced: finish a step by Newton when local-global would not converge within the cap.
+    #[serde(default = "yes")]
+    pub newton_finish: bool,
+}
+
+fn yes() -> bool {
+    true
 }
 
 fn default_anderson() -> usize {
@@ -1164,6 +1167,7 @@ impl SceneSpec {
             newton_tol: s.tol,
             max_newton_iters: s.max_iters,
             anderson_depth: s.anderson,
+            newton_finish: s.newton_finish,
         }
     }
 }

@@ -43,6 +43,10 @@ pub struct SimConfig {
     /// Reduced integrator only: Anderson acceleration depth of the local-global iteration
     /// (0 = plain local-global).
     pub anderson_depth: usize,
+    /// Reduced integrator only: switch a step from local-global to Newton on the same
+    /// clusters when local-global's rate says it would not converge within the cap
+    /// ([`crate::sim::newton_finish`]).
+    pub newton_finish: bool,
 }
 
 impl Default for SimConfig {
@@ -56,6 +60,7 @@ impl Default for SimConfig {
             newton_tol: 1e-8,
             max_newton_iters: 50,
             anderson_depth: 5,
+            newton_finish: true,
         }
     }
 }

@@ -214,6 +214,34 @@ impl GradientMap {
         }
     }
 
+    /// out = S_cᵀ y for one cluster c (y its 9 values, column-major 3×3), in x's layout (by
+    /// columns for a skinning map): one cluster's rank-one terms, as the Newton finish's
+    /// Hessian factor needs them.
+    pub fn transpose_cluster(&self, c: usize, y: &[f64; 9], out: &mut [f64]) {
+        let b = self.ranges.partition_point(|&(_, hi)| hi <= c);
+        let lo = self.ranges[b].0;
+        match &self.blocks {
+            Blocks::Dense { blocks } => {
+                let rows = blocks[b].subrows(9 * (c - lo), 9);
+                gemv_seq(rows.transpose(), y, out);
+            }
+            Blocks::Skinning { width, blocks } => {
+                let w = *width;
+                let rows = &blocks[b][3 * (c - lo) * w..3 * (c - lo + 1) * w];
+                for r in 0..3 {
+                    let o = &mut out[r * w..(r + 1) * w];
+                    o.fill(0.0);
+                    for s in 0..3 {
+                        let ys = y[3 * s + r];
+                        o.iter_mut()
+                            .zip(&rows[s * w..(s + 1) * w])
+                            .for_each(|(o, c)| *o += c * ys);
+                    }
+                }
+            }
+        }
+    }
+
     /// The local step of block b: for each cluster c its gradient g_c = S_c x, then
     /// y_c = `visit`(c, g_c) (the weighted rotation residual), and `out` = S_bᵀ y_b. `scratch`
     /// holds 9 values per cluster of the block. A skinning map runs it fused, cluster by

@@ -9,6 +9,7 @@ pub mod full;
 pub mod gradient_map;
 pub mod input;
 pub mod mixed;
+pub mod newton_finish;
 pub mod reduced;
 pub mod stretch;
 

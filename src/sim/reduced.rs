@@ -68,6 +68,14 @@ use std::time::Instant;
 /// stopped (so that its own change is ~0) converges there instead of never.
 const ROUNDOFF_FLOOR: f64 = 1e3 * f64::EPSILON;
 
+/// The Newton finish refactors its Hessian when an iteration with the old one reduced the
+/// residual by less than this factor.
+const CHORD_RATE: f64 = 0.1;
+
+/// The first local-global iteration at which a step may switch to Newton: Anderson's first
+/// iterations are erratic, and most steps of most scenes converge by then.
+const NEWTON_CHECK_FROM: usize = 8;
+
 /// ‖w_{n+1} − w_n‖ in modal coordinates (the mass norm of the step's displacement change): the
 /// scale the stopping test is relative to. Relative to ‖w‖ instead, a large steady sag stopped
 /// early (its change is a small part of it) and motion near rest never converged.
@@ -89,6 +97,8 @@ pub struct ReducedStepStats {
     pub relative_change: f64,
     /// Contact points below the ground at the last iteration (before their projection).
     pub contacts: usize,
+    /// Of `iterations`, those taken by the Newton finish.
+    pub newton_iterations: usize,
 }
 
 /// Seconds spent building each precomputed piece.
@@ -633,6 +643,12 @@ impl ReducedSim {
         let mut g = vec![0.0; kw];
         let mut last_plain: Option<(Vec<f64>, f64)> = None;
         let mut extrapolated = false;
+        // The Newton finish reads the clusters' passive energy alone: not with actuation or
+        // contact, whose terms it does not model.
+        let newton_allowed =
+            self.config.newton_finish && self.active.is_none() && self.contact.is_none();
+        let mut history = Vec::new();
+        let mut switch_to_newton = false;
         for it in 2..=self.config.max_newton_iters {
             self.local_step(&x)?;
             stats.contacts = self.global_step(&w_b, &mut g)?;
@@ -650,6 +666,18 @@ impl ReducedSim {
             w.copy_from_slice(&g);
             if res <= self.config.newton_tol * size || res <= roundoff {
                 stats.converged = true;
+                break;
+            }
+            history.push(res);
+            if newton_allowed
+                && it >= NEWTON_CHECK_FROM
+                && super::newton_finish::predicts_cap(
+                    &history,
+                    self.config.newton_tol * size,
+                    self.config.max_newton_iters - it,
+                )
+            {
+                switch_to_newton = true;
                 break;
             }
             if let Some((plain, prev_res)) = &last_plain
@@ -671,6 +699,9 @@ impl ReducedSim {
             // One global step with the previous rotations: nothing measured its residual.
             stats.converged = false;
         }
+        if switch_to_newton && stats.iterations < self.config.max_newton_iters {
+            self.newton_finish(&mut w, &w_b, &mut stats)?;
+        }
         for i in 0..kw {
             self.w_dot[i] = (w[i] - self.w[i]) / h;
         }
@@ -685,6 +716,68 @@ impl ReducedSim {
         }
         self.time += h;
         Ok(stats)
+    }
+
+    /// The rest of the step's iterations as Newton on Φ from w, the last local-global iterate
+    /// ([`super::newton_finish`]), with local-global's stopping test; the clusters' rotations
+    /// end as those of the final w.
+    fn newton_finish(
+        &mut self,
+        w: &mut [f64],
+        w_b: &[f64],
+        stats: &mut ReducedStepStats,
+    ) -> Result<()> {
+        let per = self.modal.inv_d.len();
+        let d: Vec<f64> = (0..w.len())
+            .map(|i| 1.0 / self.modal.inv_d[i % per])
+            .collect();
+        let objective = super::newton_finish::ClusterObjective {
+            map: &self.map,
+            weights: &self.cluster_weight,
+            offsets: self.rig.as_ref().map(|r| r.offsets.as_slice()),
+            d: &d,
+            w_b,
+        };
+        // The Hessian is factored at the switch and kept while it gives fast progress (a chord
+        // iteration: each further iteration costs a gradient and two triangular solves);
+        // refactored where the residual falls by less than CHORD_RATE or the line search finds
+        // no decrease with the old one.
+        let mut lin = objective.linearize(w, &self.rotations, true)?;
+        let mut system = objective.system(&lin)?;
+        let mut fresh = true;
+        while stats.iterations < self.config.max_newton_iters {
+            let (it, next) = objective.iterate(w, &lin, &system)?;
+            stats.iterations += 1;
+            stats.newton_iterations += 1;
+            let Some(next) = next else {
+                if fresh {
+                    // No decrease left to find: the step ends unconverged where it is.
+                    break;
+                }
+                lin = objective.linearize(w, &lin.rotations, true)?;
+                system = objective.system(&lin)?;
+                fresh = true;
+                continue;
+            };
+            let previous = objective.residual(&lin.gradient);
+            lin = next;
+            fresh = false;
+            if it.residual > CHORD_RATE * previous {
+                lin = objective.linearize(w, &lin.rotations, true)?;
+                system = objective.system(&lin)?;
+                fresh = true;
+            }
+            let size = step_change(w, &self.w);
+            stats.relative_change = if size > 0.0 { it.residual / size } else { 0.0 };
+            if it.residual <= self.config.newton_tol * size
+                || it.residual <= ROUNDOFF_FLOOR * norm(w)
+            {
+                stats.converged = true;
+                break;
+            }
+        }
+        self.rotations.copy_from_slice(&lin.rotations);
+        Ok(())
     }
 
     /// The state the next step starts from (see [`ReducedState`]).
