@@ -153,17 +153,9 @@ impl Cubature {
     fn apply(&self, z: &[f64]) -> Vec<f64> {
         match &self.map {
             PointMap::Dense { .. } => mul(self.g.as_ref(), z),
-            PointMap::Scalar { x } => {
-                // Row 3c + s of X̂ᵀ Ẑ (Ẑ = z as k/3 × 3 row-major) is F_c's row s of Fᵀ: the
-                // 9 values of column-major F_c, in order.
-                let mut out = vec![0.0; 3 * x.ncols()];
-                scalar_product(
-                    faer::MatMut::from_row_major_slice_mut(&mut out, x.ncols(), 3),
-                    x.transpose(),
-                    faer::MatRef::from_row_major_slice(z, x.nrows(), 3),
-                );
-                out
-            }
+            // Row 3c + s of X̂ᵀ Ẑ (Ẑ = z as k/3 × 3 row-major) is row s of F_cᵀ: the 9 values
+            // of column-major F_c, in order.
+            PointMap::Scalar { x } => three_column_product(x.transpose(), z),
         }
     }
 
@@ -171,15 +163,7 @@ impl Cubature {
     fn apply_transpose(&self, y: &[f64]) -> Vec<f64> {
         match &self.map {
             PointMap::Dense { .. } => mul(self.g.transpose(), y),
-            PointMap::Scalar { x } => {
-                let mut out = vec![0.0; 3 * x.nrows()];
-                scalar_product(
-                    faer::MatMut::from_row_major_slice_mut(&mut out, x.nrows(), 3),
-                    x.as_ref(),
-                    faer::MatRef::from_row_major_slice(y, x.ncols(), 3),
-                );
-                out
-            }
+            PointMap::Scalar { x } => three_column_product(x.as_ref(), y),
         }
     }
 
@@ -852,13 +836,19 @@ fn c1_mass_plus_blocks(
     hess
 }
 
-/// dst = lhs · rhs for the componentwise maps' three-column products (one thread).
-fn scalar_product(
-    dst: faer::MatMut<'_, f64>,
-    lhs: faer::MatRef<'_, f64>,
-    rhs: faer::MatRef<'_, f64>,
-) {
-    faer::linalg::matmul::matmul(dst, Accum::Replace, lhs, rhs, 1.0, Par::Seq);
+/// A · V with V = `v` read as a row-major (A's columns) × 3 matrix, the product row-major:
+/// the componentwise maps' products (one thread).
+fn three_column_product(a: faer::MatRef<'_, f64>, v: &[f64]) -> Vec<f64> {
+    let mut out = vec![0.0; 3 * a.nrows()];
+    faer::linalg::matmul::matmul(
+        faer::MatMut::from_row_major_slice_mut(&mut out, a.nrows(), 3),
+        Accum::Replace,
+        a,
+        faer::MatRef::from_row_major_slice(v, a.ncols(), 3),
+        1.0,
+        Par::Seq,
+    );
+    out
 }
 
 /// A point's share of the merit function at stretch gap S(F) − s: (V Ψ, V ‖gap‖₁, ‖gap‖_F).
