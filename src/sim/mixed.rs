@@ -1028,7 +1028,7 @@ mod tests {
                 for i in j..k {
                     let d = (dense[(i, j)] - blocks[(i, j)]).abs();
                     // Measured 1.7e-16 of the largest entry for both ranks.
-                    assert!(d <= 1e-14 * top, "rank {r}, ({i}, {j}): {d:e} of {top:e}");
+                    assert!(d <= 1e-15 * top, "rank {r}, ({i}, {j}): {d:e} of {top:e}");
                 }
             }
         }
