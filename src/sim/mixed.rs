@@ -85,7 +85,10 @@ enum PointMap {
     Dense { gt: Vec<f64> },
     /// For a basis B̂ ⊗ I₃: X̂ (k/3 × 3P, column-major), column 3c + s holding ĝ_c[·][s], with
     /// F_c[i][s] = δ_is + Σ_j z[3j + i] ĝ_c[j][s] ([`scalar_gradients`]).
-    Scalar { x: Mat<f64> },
+    /// `xt` = X̂ᵀ stored column-major too, so that G z is a product with a tall column-major
+    /// matrix (its columns the points' values for one coordinate), which vectorizes, rather
+    /// than k̂-long dot products per point.
+    Scalar { x: Mat<f64>, xt: Mat<f64> },
 }
 
 impl Cubature {
@@ -115,7 +118,8 @@ impl Cubature {
                         }
                     }
                 }
-                (g, PointMap::Scalar { x })
+                let xt = x.transpose().to_owned();
+                (g, PointMap::Scalar { x, xt })
             }
             None => {
                 // The same per-point maps the reduced integrator uses, in their dense form.
@@ -155,7 +159,7 @@ impl Cubature {
             PointMap::Dense { .. } => mul(self.g.as_ref(), z),
             // Row 3c + s of X̂ᵀ Ẑ (Ẑ = z as k/3 × 3 row-major) is row s of F_cᵀ: the 9 values
             // of column-major F_c, in order.
-            PointMap::Scalar { x } => three_column_product(x.transpose(), z),
+            PointMap::Scalar { xt, .. } => three_column_product(xt.as_ref(), z),
         }
     }
 
@@ -163,7 +167,7 @@ impl Cubature {
     fn apply_transpose(&self, y: &[f64]) -> Vec<f64> {
         match &self.map {
             PointMap::Dense { .. } => mul(self.g.transpose(), y),
-            PointMap::Scalar { x } => three_column_product(x.as_ref(), y),
+            PointMap::Scalar { x, .. } => three_column_product(x.as_ref(), y),
         }
     }
 
@@ -204,6 +208,9 @@ pub struct MixedSim {
     /// Driven vertex sets, as quadratics in z.
     drives: Vec<ReducedDrive>,
     pub time: f64,
+    /// Each point's factor of ∂²Ψ/∂s² for the energies quadratic in s (ARAP, corotational),
+    /// whose Hessian depends on the material alone: factored once, not every iteration.
+    constant_stretch_factors: Option<Vec<Mat6>>,
 }
 
 /// What a point adds to the step's system: its 9 × 9 block Q and 9-vector q (G_cᵀ Q G_c and
@@ -273,6 +280,18 @@ impl MixedSim {
         let f_ext = mass::external_forces(&vertex_mass, config.gravity, loads)?;
         let f_r = basis.apply_transpose(&f_ext);
         let points = cubature.num_points();
+        let constant_stretch_factors = match energy {
+            EnergyModel::Arap | EnergyModel::Corotational => Some(
+                (0..points)
+                    .map(|c| {
+                        energy_on_stretch(energy, cubature.lame[c], &to_identity())
+                            .and_then(|(_, _, h6)| psd_factor(&h6))
+                            .ok_or_else(|| bad_point(c))
+                    })
+                    .collect::<Result<Vec<Mat6>>>()?,
+            ),
+            _ => None,
+        };
         Ok(MixedSim {
             config,
             formulation,
@@ -290,6 +309,7 @@ impl MixedSim {
             a_buffer: Vec::new(),
             drives: Vec::new(),
             time: 0.0,
+            constant_stretch_factors,
         })
     }
 
@@ -361,7 +381,10 @@ impl MixedSim {
                     energy_on_stretch(self.energy, l, s).ok_or_else(|| bad_point(c))?;
                 let (v, gap) = (self.cubature.volume[c], s_f - s);
                 let q_vec = jac.transpose() * (g6 + h6 * (s_f - s));
-                let l6 = psd_factor(&h6).ok_or_else(|| bad_point(c))?;
+                let l6 = match &self.constant_stretch_factors {
+                    Some(factors) => factors[c],
+                    None => psd_factor(&h6).ok_or_else(|| bad_point(c))?,
+                };
                 let mut factor = SMatrix::<f64, 9, 9>::zeros();
                 factor
                     .fixed_view_mut::<9, 6>(0, 0)
@@ -469,7 +492,7 @@ impl MixedSim {
             let mut a_cols = std::mem::take(&mut self.a_buffer);
             let per_point = match &self.cubature.map {
                 PointMap::Dense { .. } => k * r,
-                PointMap::Scalar { x } => 18 * x.nrows(),
+                PointMap::Scalar { x, .. } => 18 * x.nrows(),
             };
             a_cols.resize(per_point * p, 0.0);
             let terms: Vec<PointTerms> = a_cols
@@ -495,7 +518,7 @@ impl MixedSim {
                                 Par::Seq,
                             );
                         }
-                        PointMap::Scalar { x } => scalar_point_block(x, c, l, volume, block),
+                        PointMap::Scalar { x, .. } => scalar_point_block(x, c, l, volume, block),
                     }
                     Ok(t)
                 })
@@ -516,7 +539,7 @@ impl MixedSim {
                     c1,
                     faer::MatRef::from_column_major_slice(&a_cols, k, r * p),
                 ),
-                PointMap::Scalar { x } => c1_mass_plus_blocks(
+                PointMap::Scalar { x, .. } => c1_mass_plus_blocks(
                     &self.mass_r,
                     c1,
                     x.as_ref(),
@@ -761,9 +784,11 @@ const PAIRS: [(usize, usize); 6] = [(0, 0), (1, 1), (2, 2), (1, 0), (2, 0), (2, 
 fn scalar_point_block(x: &Mat<f64>, c: usize, l: &[f64], volume: f64, block: &mut [f64]) {
     let (kh, r) = (x.nrows(), l.len() / 9);
     let mut q = [[0.0f64; 9]; 9];
-    for (a, row) in q.iter_mut().enumerate() {
-        for (b, v) in row.iter_mut().enumerate() {
-            *v = volume * (0..r).map(|t| l[9 * t + a] * l[9 * t + b]).sum::<f64>();
+    for a in 0..9 {
+        for b in 0..=a {
+            let v = volume * (0..r).map(|t| l[9 * t + a] * l[9 * t + b]).sum::<f64>();
+            q[a][b] = v;
+            q[b][a] = v;
         }
     }
     let cols: [&[f64]; 3] =
@@ -845,17 +870,25 @@ fn c1_mass_plus_blocks(
 }
 
 /// A · V with V = `v` read as a row-major (A's columns) × 3 matrix, the product row-major:
-/// the componentwise maps' products (one thread).
+/// the componentwise maps' products (one thread). The product is formed column-major and
+/// interleaved after: faer meets a row-major destination by transposing the problem, which
+/// leaves a 3-row product that fills a quarter of its kernel (measured 18 against 9 µs for
+/// G z on pegasus).
 fn three_column_product(a: faer::MatRef<'_, f64>, v: &[f64]) -> Vec<f64> {
-    let mut out = vec![0.0; 3 * a.nrows()];
+    let m = a.nrows();
+    let mut cols = Mat::<f64>::zeros(m, 3);
     faer::linalg::matmul::matmul(
-        faer::MatMut::from_row_major_slice_mut(&mut out, a.nrows(), 3),
+        cols.as_mut(),
         Accum::Replace,
         a,
         faer::MatRef::from_row_major_slice(v, a.ncols(), 3),
         1.0,
         Par::Seq,
     );
+    let mut out = vec![0.0; 3 * m];
+    for (i, row) in out.chunks_exact_mut(3).enumerate() {
+        row.copy_from_slice(&[cols[(i, 0)], cols[(i, 1)], cols[(i, 2)]]);
+    }
     out
 }
 
@@ -1008,7 +1041,7 @@ mod tests {
     #[test]
     fn the_componentwise_system_equals_the_dense_rank_update() {
         let sim = reduced_bar_as([6, 2, 2], false, Formulation::Mixed);
-        let PointMap::Scalar { x } = &sim.cubature.map else {
+        let PointMap::Scalar { x, .. } = &sim.cubature.map else {
             panic!("a skinning basis is componentwise");
         };
         let (k, p, kh) = (sim.dim(), sim.num_points(), x.nrows());

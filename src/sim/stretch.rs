@@ -69,21 +69,35 @@ pub fn stretch_and_jacobian_near(
     else {
         return svd_stretch_and_jacobian(f);
     };
+    // Column i + 3j (dF = eᵢeⱼᵀ): A = Rᵀ eᵢ eⱼᵀ = a eⱼᵀ with a = R's row i, axial(A − Aᵀ) =
+    // eⱼ × a, and dS = sym(A) − sym([ω]× S). Written out on arrays: nalgebra's 3 × 3 products
+    // per column were 3/4 of a mixed point's work.
+    let sm: [[f64; 3]; 3] = std::array::from_fn(|k| std::array::from_fn(|l| s[(k, l)]));
     let mut jac = Jacobian69::zeros();
-    for col in 0..9 {
-        let (i, j) = (col % 3, col / 3);
-        // A = Rᵀ eᵢ eⱼᵀ: column j is row i of R.
-        let mut a = Matrix3::zeros();
-        for k in 0..3 {
-            a[(k, j)] = r[(i, k)];
+    for j in 0..3 {
+        for i in 0..3 {
+            let a = [r[(i, 0)], r[(i, 1)], r[(i, 2)]];
+            let w = match j {
+                0 => [0.0, -a[2], a[1]],
+                1 => [a[2], 0.0, -a[0]],
+                _ => [-a[1], a[0], 0.0],
+            };
+            let omega: [f64; 3] = std::array::from_fn(|k| {
+                inv[(k, 0)] * w[0] + inv[(k, 1)] * w[1] + inv[(k, 2)] * w[2]
+            });
+            // T = [ω]× S, T_kl = ω_{k+1} S_{k+2,l} − ω_{k+2} S_{k+1,l}.
+            let t = |k: usize, l: usize| {
+                let (k1, k2) = ((k + 1) % 3, (k + 2) % 3);
+                omega[k1] * sm[k2][l] - omega[k2] * sm[k1][l]
+            };
+            let sym_a = |k: usize, l: usize| {
+                0.5 * (if l == j { a[k] } else { 0.0 } + if k == j { a[l] } else { 0.0 })
+            };
+            let col = i + 3 * j;
+            for (e, &(k, l)) in ENTRIES.iter().enumerate() {
+                jac[(e, col)] = sym_a(k, l) - 0.5 * (t(k, l) + t(l, k));
+            }
         }
-        let skew = nalgebra::Vector3::new(
-            a[(2, 1)] - a[(1, 2)],
-            a[(0, 2)] - a[(2, 0)],
-            a[(1, 0)] - a[(0, 1)],
-        );
-        let omega = (inv * skew).cross_matrix();
-        jac.set_column(col, &to_six(&symmetric_part(&(a - omega * s))));
     }
     Some((to_six(&s), jac))
 }
