@@ -403,6 +403,50 @@ impl MixedSim {
         }
     }
 
+    /// For a componentwise basis: every point's terms and c₁M_r + Σ V_c G_cᵀ Q_c G_c (lower
+    /// triangle), fused per thread. Each half of the points goes through in chunks of
+    /// [`CHUNK`]: a chunk's columns of Y, then their product into the thread's pair blocks,
+    /// rather than all of Y (2 MB on pegasus, twice the cores' L2) written out in one pass and
+    /// read back by the product in another.
+    fn scalar_terms_and_system(
+        &self,
+        x: &Mat<f64>,
+        grads: &[f64],
+        s: &[Vec6],
+        c1: f64,
+        r: usize,
+    ) -> Result<(Vec<PointTerms>, Mat<f64>)> {
+        let (p, kh) = (self.num_points(), x.nrows());
+        let run = |lo: usize, hi: usize| -> Result<(Vec<PointTerms>, Mat<f64>)> {
+            let mut terms = Vec::with_capacity(hi - lo);
+            let mut blocks = Mat::<f64>::zeros(kh, 6 * kh);
+            let mut y = vec![0.0; 18 * kh * CHUNK];
+            for start in (lo..hi).step_by(CHUNK) {
+                let n = CHUNK.min(hi - start);
+                for (c, block) in (start..start + n).zip(y.chunks_exact_mut(18 * kh)) {
+                    let t = self.point_terms(c, &grads[9 * c..9 * c + 9], &s[c])?;
+                    let l = &t.factor.as_slice()[..9 * r];
+                    scalar_point_block(x, c, l, self.cubature.volume[c], block);
+                    terms.push(t);
+                }
+                accumulate_pair_blocks(
+                    blocks.as_mut(),
+                    x.subcols(3 * start, 3 * n),
+                    faer::MatRef::from_column_major_slice(&y[..18 * kh * n], 6 * kh, 3 * n),
+                );
+            }
+            Ok((terms, blocks))
+        };
+        let half = p / 2;
+        let (first, second) = rayon::join(|| run(0, half), || run(half, p));
+        let ((mut terms, mut blocks), (rest, more)) = (first?, second?);
+        terms.extend(rest);
+        blocks += &more;
+        let mut hess = &self.mass_r * c1;
+        add_pair_blocks(&mut hess, &blocks);
+        Ok((terms, hess))
+    }
+
     /// At coordinates z and stretches s, per point in parallel: Σ V_c Ψ (of F_c, standard; of
     /// s_c, mixed), Σ V_c ‖S(F_c) − s_c‖₁ and max_c ‖S(F_c) − s_c‖_F (both 0 for standard).
     fn evaluate(&self, z: &[f64], s: &[Vec6]) -> Result<(f64, f64, f64)> {
@@ -483,27 +527,22 @@ impl MixedSim {
             // dense G, Σ V_c G_cᵀ Q_c G_c = A Aᵀ with A's columns A_c = √V_c G_cᵀ L_c (k each):
             // one rank-rP update of the lower triangle, which is all the Cholesky factorization
             // reads. With a componentwise basis, from 3 × 3 blocks of Q_c instead
-            // ([`c1_mass_plus_blocks`]). Each point's terms and its share of the product's
+            // ([`MixedSim::scalar_terms_and_system`]). Each point's terms and its share of the product's
             // factor in one parallel pass.
             let r = match self.formulation {
                 Formulation::Mixed => 6,
                 Formulation::Standard => 9,
             };
-            let mut a_cols = std::mem::take(&mut self.a_buffer);
-            let per_point = match &self.cubature.map {
-                PointMap::Dense { .. } => k * r,
-                PointMap::Scalar { x, .. } => 18 * x.nrows(),
-            };
-            a_cols.resize(per_point * p, 0.0);
-            let terms: Vec<PointTerms> = a_cols
-                .par_chunks_mut(per_point)
-                .enumerate()
-                .map(|(c, block)| {
-                    let t = self.point_terms(c, &grads[9 * c..9 * c + 9], &s[c])?;
-                    let l = &t.factor.as_slice()[..9 * r];
-                    let volume = self.cubature.volume[c];
-                    match &self.cubature.map {
-                        PointMap::Dense { gt } => {
+            let (terms, mut hess) = match &self.cubature.map {
+                PointMap::Scalar { x, .. } => self.scalar_terms_and_system(x, &grads, &s, c1, r)?,
+                PointMap::Dense { gt } => {
+                    let mut a_cols = std::mem::take(&mut self.a_buffer);
+                    a_cols.resize(k * r * p, 0.0);
+                    let terms: Vec<PointTerms> = a_cols
+                        .par_chunks_mut(k * r)
+                        .enumerate()
+                        .map(|(c, block)| {
+                            let t = self.point_terms(c, &grads[9 * c..9 * c + 9], &s[c])?;
                             let gt_c = faer::MatRef::from_column_major_slice(
                                 &gt[9 * k * c..9 * k * (c + 1)],
                                 k,
@@ -513,16 +552,26 @@ impl MixedSim {
                                 faer::MatMut::from_column_major_slice_mut(block, k, r),
                                 Accum::Replace,
                                 gt_c,
-                                faer::MatRef::from_column_major_slice(l, 9, r),
-                                volume.sqrt(),
+                                faer::MatRef::from_column_major_slice(
+                                    &t.factor.as_slice()[..9 * r],
+                                    9,
+                                    r,
+                                ),
+                                self.cubature.volume[c].sqrt(),
                                 Par::Seq,
                             );
-                        }
-                        PointMap::Scalar { x, .. } => scalar_point_block(x, c, l, volume, block),
-                    }
-                    Ok(t)
-                })
-                .collect::<Result<_>>()?;
+                            Ok(t)
+                        })
+                        .collect::<Result<_>>()?;
+                    let hess = c1_mass_plus_aat(
+                        &self.mass_r,
+                        c1,
+                        faer::MatRef::from_column_major_slice(&a_cols, k, r * p),
+                    );
+                    self.a_buffer = a_cols;
+                    (terms, hess)
+                }
+            };
             if self.formulation == Formulation::Mixed {
                 for (rot, t) in self.rotation.iter_mut().zip(&terms) {
                     *rot = t.rotation;
@@ -533,20 +582,6 @@ impl MixedSim {
                 .zip(&self.cubature.volume)
                 .flat_map(|(t, &vol)| t.q_vec.iter().map(move |q| vol * q))
                 .collect();
-            let mut hess = match &self.cubature.map {
-                PointMap::Dense { .. } => c1_mass_plus_aat(
-                    &self.mass_r,
-                    c1,
-                    faer::MatRef::from_column_major_slice(&a_cols, k, r * p),
-                ),
-                PointMap::Scalar { x, .. } => c1_mass_plus_blocks(
-                    &self.mass_r,
-                    c1,
-                    x.as_ref(),
-                    faer::MatRef::from_column_major_slice(&a_cols, 6 * x.nrows(), 3 * p),
-                ),
-            };
-            self.a_buffer = a_cols;
             if let Some((q, _)) = &drive {
                 hess += q;
             }
@@ -778,7 +813,7 @@ fn c1_mass_plus_aat(mass_r: &Mat<f64>, c1: f64, a: faer::MatRef<'_, f64>) -> Mat
 /// the diagonal ones, then those below it.
 const PAIRS: [(usize, usize); 6] = [(0, 0), (1, 1), (2, 2), (1, 0), (2, 0), (2, 1)];
 
-/// Point c's columns of Y (6k̂ × 3P, k̂ = k/3) for [`c1_mass_plus_blocks`]: for each pair
+/// Point c's columns of Y (6k̂ × 3P, k̂ = k/3) for [`accumulate_pair_blocks`]: for each pair
 /// p = (i, i') of [`PAIRS`] and s, Y[p k̂ + b, 3c + s] = V_c Σ_s' Q[3s + i, 3s' + i'] ĝ_c[b][s'],
 /// with Q = L Lᵀ (`l`: 9 × r column-major). `block` is the point's 3 columns, 18k̂ values.
 fn scalar_point_block(x: &Mat<f64>, c: usize, l: &[f64], volume: f64, block: &mut [f64]) {
@@ -808,54 +843,62 @@ fn scalar_point_block(x: &Mat<f64>, c: usize, l: &[f64], volume: f64, block: &mu
 /// 3b + i') is K^{ii'}[a][b] = Σ_c,s X̂[a, 3c + s] Y_p[b, 3c + s] (p = (i, i'), Y from
 /// [`scalar_point_block`]), so K^{ii'} = X̂ Y_pᵀ. The three diagonal blocks (lower halves) and
 /// the three below them fill the lower triangle: 9 k̂² · 3P/2 ≈ ½ of the dense form's
-/// k² · 6P/2 flops for the mixed step's rank 6. Split over two threads by points.
+/// k² · 6P/2 flops for the mixed step's rank 6. The step forms it chunk by chunk
+/// ([`MixedSim::scalar_terms_and_system`]); this is the same pieces in one call, for tests.
+#[cfg(test)]
 fn c1_mass_plus_blocks(
     mass_r: &Mat<f64>,
     c1: f64,
     x: faer::MatRef<'_, f64>,
     y: faer::MatRef<'_, f64>,
 ) -> Mat<f64> {
+    let kh = x.nrows();
+    let mut blocks = Mat::<f64>::zeros(kh, 6 * kh);
+    accumulate_pair_blocks(blocks.as_mut(), x, y);
+    let mut hess = mass_r * c1;
+    add_pair_blocks(&mut hess, &blocks);
+    hess
+}
+
+/// [K^00 K^11 K^22 | K^10 K^20 K^21] += X̂ Y_pᵀ over the points of `x` and `y` (k̂ × 6k̂; of
+/// the diagonal blocks the lower halves only), on the calling thread.
+fn accumulate_pair_blocks(
+    mut out: faer::MatMut<'_, f64>,
+    x: faer::MatRef<'_, f64>,
+    y: faer::MatRef<'_, f64>,
+) {
     use faer::linalg::matmul::triangular::{BlockStructure, matmul};
     let kh = x.nrows();
-    // Per half: [K^00 K^11 K^22 | K^10 K^20 K^21], k̂ × 6k̂, the diagonal blocks' lower halves.
-    let blocks = |x: faer::MatRef<'_, f64>, y: faer::MatRef<'_, f64>| {
-        let mut out = Mat::<f64>::zeros(kh, 6 * kh);
-        for i in 0..3 {
-            matmul(
-                out.as_mut().subcols_mut(i * kh, kh),
-                BlockStructure::TriangularLower,
-                Accum::Replace,
-                x,
-                BlockStructure::Rectangular,
-                y.subrows(i * kh, kh).transpose(),
-                BlockStructure::Rectangular,
-                1.0,
-                Par::Seq,
-            );
-        }
-        faer::linalg::matmul::matmul(
-            out.as_mut().subcols_mut(3 * kh, 3 * kh),
-            Accum::Replace,
+    for i in 0..3 {
+        matmul(
+            out.as_mut().subcols_mut(i * kh, kh),
+            BlockStructure::TriangularLower,
+            Accum::Add,
             x,
-            y.subrows(3 * kh, 3 * kh).transpose(),
+            BlockStructure::Rectangular,
+            y.subrows(i * kh, kh).transpose(),
+            BlockStructure::Rectangular,
             1.0,
             Par::Seq,
         );
-        out
-    };
-    let half = 3 * (x.ncols() / 6);
-    let (left, right) = rayon::join(
-        || blocks(x.subcols(0, half), y.subcols(0, half)),
-        || {
-            let n = x.ncols() - half;
-            blocks(x.subcols(half, n), y.subcols(half, n))
-        },
+    }
+    faer::linalg::matmul::matmul(
+        out.subcols_mut(3 * kh, 3 * kh),
+        Accum::Add,
+        x,
+        y.subrows(3 * kh, 3 * kh).transpose(),
+        1.0,
+        Par::Seq,
     );
-    let mut hess = mass_r * c1;
+}
+
+/// Adds the pair blocks' K^{ii'} ([`accumulate_pair_blocks`]) to the lower triangle of `hess`.
+fn add_pair_blocks(hess: &mut Mat<f64>, blocks: &Mat<f64>) {
+    let kh = blocks.nrows();
     for (p, &(i, ip)) in PAIRS.iter().enumerate() {
         for b in 0..kh {
             for a in 0..kh {
-                let v = left[(a, p * kh + b)] + right[(a, p * kh + b)];
+                let v = blocks[(a, p * kh + b)];
                 // K^{ii'}[a][b] sits at (3a + i, 3b + i'); its mirror at (3b + i', 3a + i).
                 let (row, col) = (3 * a + i, 3 * b + ip);
                 if row >= col {
@@ -866,8 +909,11 @@ fn c1_mass_plus_blocks(
             }
         }
     }
-    hess
 }
+
+/// Points per chunk of [`MixedSim::scalar_terms_and_system`]: a chunk's Y columns (18 k̂ each,
+/// 216 KB at k̂ = 47) stay in a core's L2 cache between being written and multiplied.
+const CHUNK: usize = 32;
 
 /// A · V with V = `v` read as a row-major (A's columns) × 3 matrix, the product row-major:
 /// the componentwise maps' products (one thread). The product is formed column-major and
