@@ -526,9 +526,10 @@ impl MixedSim {
             // Q_c = L_c L_cᵀ (rank r: 6 for the mixed step's Dᵀ H₆ D, 9 for Newton). With a
             // dense G, Σ V_c G_cᵀ Q_c G_c = A Aᵀ with A's columns A_c = √V_c G_cᵀ L_c (k each):
             // one rank-rP update of the lower triangle, which is all the Cholesky factorization
-            // reads. With a componentwise basis, from 3 × 3 blocks of Q_c instead
-            // ([`MixedSim::scalar_terms_and_system`]). Each point's terms and its share of the product's
-            // factor in one parallel pass.
+            // reads; each point's terms and its columns of A in one parallel pass. With a
+            // componentwise basis, from 3 × 3 blocks of Q_c instead, the point terms and the
+            // block products fused chunk by chunk on each thread
+            // ([`MixedSim::scalar_terms_and_system`]).
             let r = match self.formulation {
                 Formulation::Mixed => 6,
                 Formulation::Standard => 9,
