@@ -4,7 +4,7 @@
 mod common;
 use common::Rng;
 use nalgebra::Matrix3;
-use romflex::cubature::{Clusters, KMeansOptions, cluster_tets};
+use romflex::cubature::{Clusters, KMeansOptions, STIFFNESS_BAND, cluster_tets, stiffness_bands};
 use romflex::fem::ElementGeometry;
 use romflex::fem::operators::arap_laplacian;
 use romflex::linalg::dense::{modal_coordinates, range_inverse};
@@ -121,12 +121,13 @@ fn clusters_are_connected_cover_every_tet_and_average_to_one() {
         seed: 1,
         max_iters: 100,
     };
+    let uniform = vec![1.0; mesh.num_tets()];
     let run = |threads: usize| {
         rayon::ThreadPoolBuilder::new()
             .num_threads(threads)
             .build()
             .unwrap()
-            .install(|| cluster_tets(&mesh, &volumes, &feats, 2, &opts).unwrap())
+            .install(|| cluster_tets(&mesh, &volumes, &uniform, &feats, 2, &opts).unwrap())
     };
     let c = run(2);
     assert_eq!(c, run(1), "k-means must not depend on the thread count");
@@ -149,12 +150,104 @@ fn clusters_are_connected_cover_every_tet_and_average_to_one() {
     // Bad input.
     let mut bad = feats.clone();
     bad[5] = f64::NAN;
-    assert!(cluster_tets(&mesh, &volumes, &bad, 2, &opts).is_err());
+    assert!(cluster_tets(&mesh, &volumes, &uniform, &bad, 2, &opts).is_err());
     let too_many = KMeansOptions {
         count: mesh.num_tets() + 1,
         ..opts
     };
-    assert!(cluster_tets(&mesh, &volumes, &feats, 2, &too_many).is_err());
+    assert!(cluster_tets(&mesh, &volumes, &uniform, &feats, 2, &too_many).is_err());
+    let mut zero = uniform.clone();
+    zero[3] = 0.0;
+    let e = cluster_tets(&mesh, &volumes, &zero, &feats, 2, &opts).unwrap_err();
+    assert!(e.to_string().contains("tet 3"), "{e}");
+}
+
+#[test]
+fn stiffness_bands_cut_where_a_value_exceeds_ten_times_its_band_floor() {
+    let (band, count) = stiffness_bands(&[1.0, 2.0, 10.0, 10.5, 1e3, 5e3, 1e9, 3.0]).unwrap();
+    assert_eq!(band, vec![0, 0, 0, 1, 2, 2, 3, 0]);
+    assert_eq!(count, 4);
+    // A graded material (a factor 1.01 between neighbours, 1 to 9.9e3) is four bands.
+    let graded: Vec<f64> = (0..926).map(|i| 1.01f64.powi(i)).collect();
+    assert_eq!(stiffness_bands(&graded).unwrap().1, 4);
+    assert!(stiffness_bands(&[1.0, f64::NAN]).is_err());
+    assert!(stiffness_bands(&[1.0, -1.0]).is_err());
+    assert_eq!(STIFFNESS_BAND, 10.0);
+}
+
+/// A bar with a small part 1000× stiffer (2 % of the volume, at one end): with the features
+/// blind to it (a smooth field of the position that runs straight through the joint), k-means
+/// alone mixes it into its soft neighbours, and every cluster it touches would sample one
+/// material. Clustered by stiffness band, no cluster mixes the two, the stiff part has clusters
+/// of its own, and the clusters are split by volume.
+#[test]
+fn clusters_never_mix_parts_of_very_different_stiffness() {
+    let mesh = generate::box_mesh([1.0, 0.2, 0.2], [50, 4, 4]).unwrap();
+    let nt = mesh.num_tets();
+    let centroid_x = |t: usize| {
+        mesh.tets[t]
+            .iter()
+            .map(|&v| mesh.vertices[v as usize][0])
+            .sum::<f64>()
+            / 4.0
+    };
+    let stiffness: Vec<f64> = (0..nt)
+        .map(|t| if centroid_x(t) < 0.02 { 1e9 } else { 1e6 })
+        .collect();
+    let feats: Vec<f64> = mesh
+        .vertices
+        .iter()
+        .flat_map(|p| [p[0], 0.1 * p[1]])
+        .collect();
+    let volumes: Vec<f64> = (0..nt).map(|t| mesh.signed_volume(t)).collect();
+    let opts = KMeansOptions {
+        count: 20,
+        seed: 4,
+        max_iters: 100,
+    };
+    let mixes = |c: &Clusters| {
+        let (ptr, tets) = c.members();
+        (0..c.count)
+            .filter(|&k| {
+                let s = &tets[ptr[k]..ptr[k + 1]];
+                s.iter()
+                    .any(|&t| stiffness[t as usize] != stiffness[s[0] as usize])
+            })
+            .count()
+    };
+    let blind = cluster_tets(&mesh, &volumes, &vec![1.0; nt], &feats, 2, &opts).unwrap();
+    assert!(
+        mixes(&blind) >= 1,
+        "the test needs features blind to the stiff part"
+    );
+    let aware = cluster_tets(&mesh, &volumes, &stiffness, &feats, 2, &opts).unwrap();
+    assert_eq!(mixes(&aware), 0);
+    let (ptr, tets) = aware.members();
+    let stiff_clusters = (0..aware.count)
+        .filter(|&k| stiffness[tets[ptr[k]] as usize] > 1e8)
+        .count();
+    // 2 % of 20 clusters rounds down to none: the stiff band still gets one.
+    assert_eq!(stiff_clusters, 1);
+    assert_eq!(aware.count, 20);
+    // Equal stiffness everywhere gives k-means on the features alone, as before.
+    assert_eq!(
+        cluster_tets(&mesh, &volumes, &vec![1e6; nt], &feats, 2, &opts).unwrap(),
+        blind
+    );
+    // Two bands need two clusters; one is an error naming the key.
+    let one = KMeansOptions { count: 1, ..opts };
+    let e = cluster_tets(&mesh, &volumes, &stiffness, &feats, 2, &one).unwrap_err();
+    assert!(e.to_string().contains("subspace.clusters"), "{e}");
+    // A band larger by volume gets its share: stiff half and soft half, 10 clusters each.
+    let halves: Vec<f64> = (0..nt)
+        .map(|t| if centroid_x(t) < 0.5 { 1e9 } else { 1e6 })
+        .collect();
+    let split = cluster_tets(&mesh, &volumes, &halves, &feats, 2, &opts).unwrap();
+    let (ptr, tets) = split.members();
+    let stiff_half = (0..split.count)
+        .filter(|&k| halves[tets[ptr[k]] as usize] > 1e8)
+        .count();
+    assert_eq!((stiff_half, split.count), (10, 20));
 }
 
 /// A random `rows × cols` matrix.

@@ -417,7 +417,7 @@ tol = 1e-8
 [subspace]
 kind = "skinning"
 modes = 6
-clusters = 20
+clusters = 40
 pins = "{pins}"
 {extra}
 "#
@@ -429,9 +429,11 @@ pins = "{pins}"
 /// free body's modes the whole bar swings about the pin, as in full space. The section is not
 /// square, so no eigenvalue is double and the 6 modes are one well-defined subspace (a square
 /// one made the result depend on roundoff, debug against release). Measured (120 steps, 6
-/// modes, 20 cubature tets): the second amplitude 39.96° in both mixed and standard reduced FEM
-/// against 40.45° in full space; the stiff part's largest rotation 78.2° against 82.8°;
-/// trajectory error 0.036; with built-in pins the stiff part turns 0.00°.
+/// modes, 40 clusters: 32 soft, 8 stiff, as the volumes split them): the second amplitude
+/// 40.3° in both mixed and standard reduced FEM against 40.4° in full space; the stiff part's
+/// largest rotation 80.5° against 82.8°; trajectory error 0.022; with built-in pins the stiff
+/// part turns 0.0°. At 20 clusters the error depends on the k-means seed (0.04 to 0.28 over
+/// seven seeds, with and without clusters kept within a stiffness band): too few to test with.
 #[test]
 fn a_stiff_part_at_a_single_pin_turns_with_constrained_pins() {
     let load =
@@ -564,7 +566,7 @@ fn stiff_pendulum(stiff: &str) -> romflex::scene::Scene {
 /// Stress: the pendulum bar with stiffness contrasts of 1e8 and 1e12 (E = 1e5 against 1e13
 /// and 1e17) at h = 1/24 s, 2,000 steps of 2 iterations: every state stays finite and the
 /// energy (KE + gravitational PE; implicit Euler dissipates it) never rises above its start
-/// (measured: at most −0.011 of m g ℓ after the first step; −0.25 to −0.34 at the end). Before
+/// (measured: at most −0.011 of m g ℓ after the first step; −0.24 to −0.33 at the end). Before
 /// the steps started from z_n instead of the inertial predictor, both integrators diverged at
 /// 1e12 after ~100 steps.
 #[test]
@@ -590,9 +592,9 @@ fn contrasts_of_1e8_and_1e12_at_large_steps_stay_finite_and_energy_bounded() {
 
 /// At a contrast of 1e12 (E = 1e5 / 1e17, h = 1/24 s, 2 iterations, 200 steps) the mixed step
 /// follows full space and lets the stiff part turn, where standard reduced FEM in the same
-/// subspace and cubature locks it (the paper's claim). Measured: trajectory error 0.077
-/// (mfem) against 0.517 (reduced-fem); the stiff part's largest rotation 71.6° (mfem), 1.3°
-/// (reduced-fem), 73.9° (full space); second amplitude 30.7° against full space's 31.5°.
+/// subspace and cubature locks it (the paper's claim). Measured: trajectory error 0.038
+/// (mfem) against 0.525 (reduced-fem); the stiff part's largest rotation 71.0° (mfem), 1.3°
+/// (reduced-fem), 73.9° (full space); second amplitude 30.8° against full space's 31.5°.
 #[test]
 fn at_a_contrast_of_1e12_the_mixed_step_follows_full_space_and_standard_fem_locks() {
     use romflex::scene::Integrator::{Full, Mfem, ReducedFem};
@@ -622,9 +624,9 @@ fn at_a_contrast_of_1e12_the_mixed_step_follows_full_space_and_standard_fem_lock
 /// One SQP iteration a step, the low-iteration regime the paper argues for (the pendulum bar,
 /// contrast 1e4, h = 0.01 s, 400 steps): the mixed step keeps the swing and angular momentum
 /// that standard reduced FEM in the same subspace loses, and is nearer full space. Measured:
-/// amplitudes 43.6 → 43.0° (mfem) and 28.4 → 15.5° (reduced-fem) from the 2nd to the 5th
-/// half-swing, full space 40.5 → 31.1°; peak |L| 14.27 against 12.16; trajectory errors 0.163
-/// against 0.224; no run's energy rises above its start.
+/// amplitudes 44.1 → 43.1° (mfem) and 28.3 → 15.4° (reduced-fem) from the 2nd to the 5th
+/// half-swing, full space 40.4 → 31.1°; peak |L| 14.28 against 11.97; trajectory errors 0.146
+/// against 0.226; no run's energy rises above its start.
 #[test]
 fn with_one_iteration_a_step_the_mixed_step_keeps_the_swing_standard_fem_loses() {
     use romflex::scene::Integrator::{Full, Mfem, ReducedFem};
@@ -727,4 +729,48 @@ drive_response = {response}
     let (without, dim_without) = error(false);
     assert_eq!(dim_with, dim_without + 3, "three response directions");
     assert!(with < 0.85 * without, "with {with}, without {without}");
+}
+
+/// The pegasus drop's cubature samples its stiff horn (label 1, E = 1e9 against 1e6; 1,177 of
+/// 58,401 tets, 0.24 % of the volume). Before clusters were kept within a stiffness band, k-means
+/// on the 12 skinning modes mixed the horn into soft clusters and none of the 306 representative
+/// tets was a horn tet, so the horn's stiffness reached the run only through the subspace.
+#[test]
+fn the_pegasus_drop_samples_its_stiff_horn() {
+    if common::shared_data("pegasus/pegasus.mesh").is_none() {
+        return;
+    }
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("data/pegasus_drop.toml");
+    let scene = romflex::scene::Scene::load(&path).unwrap();
+    let body = romflex::scene::prepare(&scene).unwrap();
+    let sub = body
+        .eigenmodes_with(
+            romflex::subspace::ModeKind::Skinning,
+            12,
+            romflex::fem::MassKind::Lumped,
+            None,
+            romflex::body::PinHandling::Constraint,
+        )
+        .unwrap();
+    let clusters = body.clusters(&sub, 300, 0).unwrap();
+    let geom = ElementGeometry::new(&body.mesh).unwrap();
+    let features = romflex::cubature::tet_features(&body.mesh, &sub.features, sub.feature_dim);
+    let points = clusters
+        .representatives(&features, sub.feature_dim, &geom.volume)
+        .unwrap();
+    let youngs = body.materials.youngs();
+    let horn: Vec<usize> = (0..points.num_clusters())
+        .filter(|&c| youngs[points.tets[c] as usize] == 1e9)
+        .collect();
+    assert!(!horn.is_empty(), "no cubature tet in the horn");
+    // The horn's points carry the horn's volume, no more and no less.
+    let horn_volume: f64 = (0..body.mesh.num_tets())
+        .filter(|&t| youngs[t] == 1e9)
+        .map(|t| geom.volume[t])
+        .sum();
+    let carried: f64 = horn.iter().map(|&c| points.totals[c]).sum();
+    assert!(
+        (carried / horn_volume - 1.0).abs() < 1e-12,
+        "{carried} vs {horn_volume}"
+    );
 }

@@ -95,6 +95,7 @@ pub fn latent_sim(
         let clusters = cluster_tets(
             mesh,
             &geometry.volume,
+            &body.materials.tet_stiffness(),
             &features,
             f,
             &KMeansOptions {

@@ -253,21 +253,105 @@ pub fn basis_features(basis: &dyn Subspace) -> (Vec<f64>, usize) {
     (out, f)
 }
 
-/// Clusters for the reduced integrator: k-means on the tets' features (weighted by volume),
-/// split into connected pieces.
+/// Stiffness ratio that one cluster may span. A cluster shares one rotation (reduced
+/// integrator) or one cubature tet (mixed FEM) across its members, so a cluster that straddles
+/// a soft body and a part 1000× stiffer samples only one of them: on the pegasus drop, k-means on
+/// the modes alone put none of 306 cubature tets in the horn, whose stiffness then reached the
+/// run only through the subspace. Within a factor of 10 the modes' features decide as before.
+pub const STIFFNESS_BAND: f64 = 10.0;
+
+/// Stiffness band of every tet (numbered from the softest) and the number of bands: the sorted
+/// distinct stiffnesses are cut wherever a value exceeds [`STIFFNESS_BAND`] × its band's
+/// softest. A graded material stays a few bands, not one per tet.
+pub fn stiffness_bands(stiffness: &[f64]) -> Result<(Vec<u32>, usize)> {
+    if let Some(t) = stiffness.iter().position(|s| !(s.is_finite() && *s > 0.0)) {
+        return Err(Error::param(
+            "cluster stiffness",
+            format!(
+                "tet {t} has stiffness {} (must be finite and > 0)",
+                stiffness[t]
+            ),
+        ));
+    }
+    let mut sorted = stiffness.to_vec();
+    sorted.sort_by(f64::total_cmp);
+    sorted.dedup();
+    let mut band_floor = Vec::new();
+    for &s in &sorted {
+        if band_floor.last().is_none_or(|&lo| s > STIFFNESS_BAND * lo) {
+            band_floor.push(s);
+        }
+    }
+    let band_of = |s: f64| band_floor.partition_point(|&lo| lo <= s) as u32 - 1;
+    Ok((
+        stiffness.iter().map(|&s| band_of(s)).collect(),
+        band_floor.len(),
+    ))
+}
+
+/// Splits `count` clusters over regions in proportion to their volume (what volume-weighted
+/// k-means does within one region), at least one per region and at most one per tet, by largest
+/// remainder so the split is deterministic.
+fn clusters_per_region(count: usize, volume: &[f64], tets: &[usize]) -> Result<Vec<usize>> {
+    let regions = volume.len();
+    if count < regions {
+        return Err(Error::param(
+            "subspace.clusters",
+            format!(
+                "{count} clusters for {regions} stiffness bands (materials more than \
+                 {STIFFNESS_BAND}× apart): each band needs a cluster of its own"
+            ),
+        ));
+    }
+    let total: f64 = volume.iter().sum();
+    let ideal: Vec<f64> = volume.iter().map(|v| count as f64 * v / total).collect();
+    let mut n: Vec<usize> = ideal
+        .iter()
+        .zip(tets)
+        .map(|(&x, &cap)| (x.floor() as usize).clamp(1, cap))
+        .collect();
+    let mut assigned: usize = n.iter().sum();
+    // Remove from the most over-served (possible only through the minimum of one) ...
+    while assigned > count {
+        let r = (0..regions)
+            .filter(|&r| n[r] > 1)
+            .min_by(|&a, &b| (ideal[a] - n[a] as f64).total_cmp(&(ideal[b] - n[b] as f64)))
+            .expect("count >= regions leaves a region above one");
+        n[r] -= 1;
+        assigned -= 1;
+    }
+    // ... and add to the most under-served that still has tets to spare.
+    while assigned < count {
+        let Some(r) = (0..regions)
+            .filter(|&r| n[r] < tets[r])
+            .max_by(|&a, &b| (ideal[a] - n[a] as f64).total_cmp(&(ideal[b] - n[b] as f64)))
+        else {
+            break;
+        };
+        n[r] += 1;
+        assigned += 1;
+    }
+    Ok(n)
+}
+
+/// Clusters for the reduced integrators: volume-weighted k-means on the tets' features, run
+/// separately in each stiffness band of `tet_stiffness` ([`stiffness_bands`], clusters split
+/// over bands by volume), then split into connected pieces. No cluster mixes parts whose
+/// stiffness differs by more than [`STIFFNESS_BAND`].
 pub fn cluster_tets(
     mesh: &TetMesh,
     volumes: &[f64],
+    tet_stiffness: &[f64],
     vertex_features: &[f64],
     f: usize,
     opts: &KMeansOptions,
 ) -> Result<Clusters> {
-    if opts.count == 0 || opts.count > mesh.num_tets() {
+    let nt = mesh.num_tets();
+    if opts.count == 0 || opts.count > nt {
         return Err(Error::param(
             "subspace.clusters",
             format!(
-                "must lie in 1..={} (the number of tets), got {}",
-                mesh.num_tets(),
+                "must lie in 1..={nt} (the number of tets), got {}",
                 opts.count
             ),
         ));
@@ -284,16 +368,56 @@ pub fn cluster_tets(
             "contain a non-finite value",
         ));
     }
+    if volumes.len() != nt || tet_stiffness.len() != nt {
+        return Err(Error::param(
+            "clusters",
+            format!(
+                "{} volumes and {} stiffnesses for {nt} tets",
+                volumes.len(),
+                tet_stiffness.len()
+            ),
+        ));
+    }
+    let (band, bands) = stiffness_bands(tet_stiffness)?;
+    let mut band_volume = vec![0.0; bands];
+    let mut band_tets = vec![0usize; bands];
+    for (t, &b) in band.iter().enumerate() {
+        band_volume[b as usize] += volumes[t];
+        band_tets[b as usize] += 1;
+    }
+    let per_band = clusters_per_region(opts.count, &band_volume, &band_tets)?;
     let feats = tet_features(mesh, vertex_features, f);
-    let assignment = kmeans(&feats, f, volumes, opts);
-    let count = assignment
-        .iter()
-        .map(|&c| c as usize + 1)
-        .max()
-        .unwrap_or(0);
+    let mut of_tet = vec![0u32; nt];
+    let mut first_label = 0u32;
+    for (b, &count) in per_band.iter().enumerate() {
+        let members: Vec<usize> = (0..nt).filter(|&t| band[t] == b as u32).collect();
+        let (points, weights) = if bands == 1 {
+            (feats.clone(), volumes.to_vec())
+        } else {
+            (
+                members
+                    .iter()
+                    .flat_map(|&t| feats[f * t..f * t + f].iter().copied())
+                    .collect(),
+                members.iter().map(|&t| volumes[t]).collect(),
+            )
+        };
+        // Each band its own seed stream, so adding a band leaves the others' clusters alone.
+        let band_opts = KMeansOptions {
+            count,
+            seed: opts.seed.wrapping_add(b as u64),
+            ..*opts
+        };
+        let labels = kmeans(&points, f, &weights, &band_opts);
+        for (&t, &l) in members.iter().zip(&labels) {
+            of_tet[t] = first_label + l;
+        }
+        first_label += count as u32;
+    }
+    // Labels left unused by k-means vanish here: pieces are renumbered by their first tet.
     Ok(Clusters {
-        of_tet: assignment,
-        count,
+        of_tet,
+        count: first_label as usize,
     }
     .split_connected(mesh))
 }

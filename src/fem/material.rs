@@ -81,6 +81,14 @@ impl MaterialField {
     pub fn density(&self) -> Vec<f64> {
         self.materials.iter().map(|m| m.density).collect()
     }
+    /// 4μ + λ per tet ([`Lame::block_trace_weight`]): the stiffness that clusters must not mix
+    /// across bands ([`crate::cubature::cluster_tets`]).
+    pub fn tet_stiffness(&self) -> Vec<f64> {
+        self.materials
+            .iter()
+            .map(|m| m.lame().block_trace_weight())
+            .collect()
+    }
     pub fn youngs(&self) -> Vec<f64> {
         self.materials.iter().map(|m| m.youngs).collect()
     }

@@ -535,6 +535,7 @@ fn actuation(
         crate::cubature::cluster_tets(
             mesh,
             &volumes,
+            &materials.tet_stiffness(),
             &features,
             3 * m,
             &crate::cubature::KMeansOptions {
