@@ -77,9 +77,17 @@ def displacement_modes(
     """Displacement modes K U = M U Λ: (U 3n×m interleaved xyz, eigenvalues m)."""
 
 def skinning_clusters(
-    V: FloatArray, T: IntArray, W: FloatArray, E: FloatArray, k: int, *, seed: int = 0
+    V: FloatArray,
+    T: IntArray,
+    W: FloatArray,
+    E: FloatArray,
+    k: int,
+    *,
+    seed: int = 0,
+    stiffness: Optional[FloatArray] = None,
 ) -> npt.NDArray[np.int64]:
-    """k-means clusters of the tets on W / E² (fast_cody's features): one label per tet."""
+    """k-means clusters of the tets on W / E² (fast_cody's features): one label per tet.
+    With ``stiffness`` (one value per tet), no cluster spans materials more than 10× apart."""
 
 def lbs_jacobian(V: FloatArray, W: FloatArray) -> FloatArray:
     """The LBS Jacobian (3n × 12b) in fast_cody's layout (x rows, then y, then z)."""

@@ -224,9 +224,11 @@ fn displacement_modes<'py>(
 
 /// Skinning clusters: k-means of the tets on the skinning weights W divided by their
 /// eigenvalues squared (fast_cody's `skinning_clusters` features, l = 2), in romflex's
-/// connected, volume-weighted k-means. Returns one label per tet (int64).
+/// connected, volume-weighted k-means. `stiffness` (one value per tet, e.g. 4μ + λ) keeps
+/// every cluster within one stiffness band (materials within 10× of each other); None: one
+/// material. Returns one label per tet (int64).
 #[pyfunction]
-#[pyo3(signature = (V, T, W, E, k, *, seed=0))]
+#[pyo3(signature = (V, T, W, E, k, *, seed=0, stiffness=None))]
 #[allow(non_snake_case)]
 fn skinning_clusters<'py>(
     py: Python<'py>,
@@ -236,6 +238,7 @@ fn skinning_clusters<'py>(
     E: &Bound<'py, PyAny>,
     k: usize,
     seed: u64,
+    stiffness: Option<&Bound<'py, PyAny>>,
 ) -> PyResult<Bound<'py, PyArray1<i64>>> {
     let v = vertices(V, "V")?;
     let n = v.len();
@@ -248,6 +251,10 @@ fn skinning_clusters<'py>(
     }
     let e = convert::floats1(E, "E", Some(m))?;
     let mesh = romflex::mesh::TetMesh::new(v, t).map_err(err)?;
+    let stiffness = match stiffness {
+        Some(s) => convert::floats1(s, "stiffness", Some(mesh.num_tets()))?,
+        None => vec![1.0; mesh.num_tets()],
+    };
     let labels = py
         .detach(|| {
             let vectors = faer::Mat::from_fn(n, m, |i, j| w[i * m + j]);
@@ -261,6 +268,7 @@ fn skinning_clusters<'py>(
             romflex::cubature::cluster_tets(
                 &mesh,
                 &volumes,
+                &stiffness,
                 &features,
                 dim,
                 &romflex::cubature::KMeansOptions {

@@ -174,3 +174,22 @@ def test_per_step_forces_move_the_body_for_that_step_only():
     b.step()
     assert a.positions()[-1, 2] < b.positions()[-1, 2] - 1e-6
     assert np.array_equal(a.positions()[pins], V[pins])
+
+
+def test_skinning_clusters_keep_within_a_stiffness_band():
+    V, T = bar(cells=(10, 2, 2))
+    W, E = romflex.skinning_eigenmodes(V, T, 4)
+    centroid_x = V[T].mean(axis=1)[:, 0]
+    stiffness = np.where(centroid_x < 0.1, 1e9, 1e6)
+    blind = romflex.skinning_clusters(V, T, W, E, 8)
+    aware = romflex.skinning_clusters(V, T, W, E, 8, stiffness=stiffness)
+    mixed = lambda labels: sum(len(set(stiffness[labels == c])) > 1 for c in set(labels))
+    assert mixed(aware) == 0
+    stiff_clusters = set(aware[stiffness > 1e8])
+    assert len(stiff_clusters) >= 1 and stiff_clusters.isdisjoint(aware[stiffness < 1e8])
+    # Equal stiffness is the same as none.
+    np.testing.assert_array_equal(
+        romflex.skinning_clusters(V, T, W, E, 8, stiffness=np.full(len(T), 3.0)), blind
+    )
+    with pytest.raises(ValueError, match="stiffness"):
+        romflex.skinning_clusters(V, T, W, E, 8, stiffness=np.ones(3))
