@@ -229,7 +229,7 @@ fn displacement_modes<'py>(
 /// material. Returns one label per tet (int64).
 #[pyfunction]
 #[pyo3(signature = (V, T, W, E, k, *, seed=0, stiffness=None))]
-#[allow(non_snake_case)]
+#[allow(non_snake_case, clippy::too_many_arguments)]
 fn skinning_clusters<'py>(
     py: Python<'py>,
     V: &Bound<'py, PyAny>,
