@@ -72,17 +72,20 @@ pub enum CubatureKind {
 /// The cubature points: their gradient maps G (9P × k, column-major F per point), weights
 /// (volumes) and materials.
 pub struct Cubature {
-    pub g: Mat<f64>,
-    /// The step's form of G: dense, or for a componentwise basis its scalar maps.
+    /// The step's form of G: dense, or for a componentwise basis only its scalar maps (a dense
+    /// G would be 9 × more values that no step reads: 3 MB on pegasus).
     map: PointMap,
+    /// k, the basis dimension G maps from.
+    dim: usize,
     pub volume: Vec<f64>,
     pub lame: Vec<Lame>,
 }
 
 /// How the step reads the points' gradient maps.
 enum PointMap {
-    /// Gᵀ (k × 9P) column-major, for the step's rank updates (a point's columns contiguous).
-    Dense { gt: Vec<f64> },
+    /// G, and Gᵀ (k × 9P) column-major for the step's rank updates (a point's columns
+    /// contiguous).
+    Dense { g: Mat<f64>, gt: Vec<f64> },
     /// For a basis B̂ ⊗ I₃: X̂ (k/3 × 3P, column-major), column 3c + s holding ĝ_c[·][s], with
     /// F_c[i][s] = δ_is + Σ_j z[3j + i] ĝ_c[j][s] ([`scalar_gradients`]).
     /// `xt` = X̂ᵀ stored column-major too, so that G z is a product with a tall column-major
@@ -105,21 +108,11 @@ impl Cubature {
         if lame.len() != mesh.num_tets() {
             return Err(Error::param("materials", "one material per tet"));
         }
-        let (g, map) = match basis.as_componentwise() {
+        let map = match basis.as_componentwise() {
             Some(scalar) => {
                 let x = scalar_gradients(mesh, geom, scalar, avg);
-                // G[9c + 3s + i, 3j + i] = ĝ_c[j][s].
-                let mut g = Mat::<f64>::zeros(9 * p, k);
-                for col in 0..3 * p {
-                    let (c, s) = (col / 3, col % 3);
-                    for j in 0..x.nrows() {
-                        for i in 0..3 {
-                            g[(9 * c + 3 * s + i, 3 * j + i)] = x[(j, col)];
-                        }
-                    }
-                }
                 let xt = x.transpose().to_owned();
-                (g, PointMap::Scalar { x, xt })
+                PointMap::Scalar { x, xt }
             }
             None => {
                 // The same per-point maps the reduced integrator uses, in their dense form.
@@ -131,7 +124,7 @@ impl Cubature {
                 let gt = (0..9 * p)
                     .flat_map(|j| g.row(j).iter().copied().collect::<Vec<_>>())
                     .collect();
-                (g, PointMap::Dense { gt })
+                PointMap::Dense { g, gt }
             }
         };
         let lame = (0..p)
@@ -146,8 +139,8 @@ impl Cubature {
             })
             .collect();
         Ok(Cubature {
-            g,
             map,
+            dim: k,
             volume: avg.totals.clone(),
             lame,
         })
@@ -156,7 +149,7 @@ impl Cubature {
     /// G z (9 per point).
     fn apply(&self, z: &[f64]) -> Vec<f64> {
         match &self.map {
-            PointMap::Dense { .. } => mul(self.g.as_ref(), z),
+            PointMap::Dense { g, .. } => mul(g.as_ref(), z),
             // Row 3c + s of X̂ᵀ Ẑ (Ẑ = z as k/3 × 3 row-major) is row s of F_cᵀ: the 9 values
             // of column-major F_c, in order.
             PointMap::Scalar { xt, .. } => three_column_product(xt.as_ref(), z),
@@ -166,9 +159,34 @@ impl Cubature {
     /// Gᵀ y (y: 9 per point).
     fn apply_transpose(&self, y: &[f64]) -> Vec<f64> {
         match &self.map {
-            PointMap::Dense { .. } => mul(self.g.transpose(), y),
+            PointMap::Dense { g, .. } => mul(g.transpose(), y),
             PointMap::Scalar { x, .. } => three_column_product(x.as_ref(), y),
         }
+    }
+
+    /// G as a dense 9P × k matrix, for checks against the maps the step uses: for a
+    /// componentwise basis, G[9c + 3s + i, 3j + i] = ĝ_c[j][s].
+    pub fn dense_map(&self) -> Mat<f64> {
+        match &self.map {
+            PointMap::Dense { g, .. } => g.clone(),
+            PointMap::Scalar { x, .. } => {
+                let mut g = Mat::<f64>::zeros(9 * self.num_points(), self.dim);
+                for col in 0..x.ncols() {
+                    let (c, s) = (col / 3, col % 3);
+                    for j in 0..x.nrows() {
+                        for i in 0..3 {
+                            g[(9 * c + 3 * s + i, 3 * j + i)] = x[(j, col)];
+                        }
+                    }
+                }
+                g
+            }
+        }
+    }
+
+    /// k, the dimension of the basis the points' maps read.
+    pub fn dim(&self) -> usize {
+        self.dim
     }
 
     pub fn num_points(&self) -> usize {
@@ -264,7 +282,7 @@ impl MixedSim {
         if basis.num_vertices() != n || k == 0 {
             return Err(Error::param("subspace", "the basis does not fit the mesh"));
         }
-        if cubature.g.ncols() != k || cubature.g.nrows() != 9 * cubature.num_points() {
+        if cubature.dim() != k {
             return Err(Error::param(
                 "cubature",
                 "its gradient maps do not fit the basis",
@@ -536,7 +554,7 @@ impl MixedSim {
             };
             let (terms, mut hess) = match &self.cubature.map {
                 PointMap::Scalar { x, .. } => self.scalar_terms_and_system(x, &grads, &s, c1, r)?,
-                PointMap::Dense { gt } => {
+                PointMap::Dense { gt, .. } => {
                     let mut a_cols = std::mem::take(&mut self.a_buffer);
                     a_cols.resize(k * r * p, 0.0);
                     let terms: Vec<PointTerms> = a_cols
@@ -1049,6 +1067,10 @@ mod tests {
             });
             assert!(matches!(sims[0].cubature.map, PointMap::Scalar { .. }));
             assert!(matches!(sims[1].cubature.map, PointMap::Dense { .. }));
+            // The scalar maps, written out, are the dense form's G.
+            let (gs, gd) = (sims[0].cubature.dense_map(), sims[1].cubature.dense_map());
+            let diff = (&gs - &gd).norm_max();
+            assert!(diff <= 1e-12 * gd.norm_max(), "{diff}");
             let mut worst = 0.0f64;
             let mut scale = 0.0f64;
             for _ in 0..30 {
@@ -1092,6 +1114,7 @@ mod tests {
             panic!("a skinning basis is componentwise");
         };
         let (k, p, kh) = (sim.dim(), sim.num_points(), x.nrows());
+        let g = sim.cubature.dense_map();
         let mut rng = crate::rng::SplitMix64(7);
         for r in [6, 9] {
             let mut a = vec![0.0; k * r * p];
@@ -1104,7 +1127,7 @@ mod tests {
                     for i in 0..k {
                         a[k * r * c + k * t + i] = v.sqrt()
                             * (0..9)
-                                .map(|e| sim.cubature.g[(9 * c + e, i)] * l[9 * t + e])
+                                .map(|e| g[(9 * c + e, i)] * l[9 * t + e])
                                 .sum::<f64>();
                     }
                 }
@@ -1142,6 +1165,7 @@ mod tests {
     #[test]
     fn a_converged_step_meets_the_kkt_conditions_in_the_subspace() {
         let mut sim = reduced_bar([6, 2, 2]);
+        let g = sim.cubature.dense_map();
         for step in 0..12 {
             let (z_n, v_n) = (sim.z.clone(), sim.zdot.clone());
             let stats = sim.step().unwrap();
@@ -1165,7 +1189,7 @@ mod tests {
                     energy_on_stretch(sim.energy, sim.cubature.lame[c], &sim.stretch[c]).unwrap();
                 let pf = jac.transpose() * g6 * sim.cubature.volume[c];
                 for i in 0..k {
-                    let term: f64 = (0..9).map(|l| sim.cubature.g[(9 * c + l, i)] * pf[l]).sum();
+                    let term: f64 = (0..9).map(|l| g[(9 * c + l, i)] * pf[l]).sum();
                     r[i] += term;
                     scale = scale.max(term.abs());
                 }
@@ -1190,6 +1214,7 @@ mod tests {
             sim.step().unwrap();
         }
         let (k, p, h) = (sim.dim(), sim.num_points(), sim.config.dt);
+        let g = sim.cubature.dense_map();
         let (z_n, s_n, r_n) = (sim.z.clone(), sim.stretch.clone(), sim.rotation.clone());
         let y: Vec<f64> = (0..k).map(|i| z_n[i] + h * sim.zdot[i]).collect();
         // The QP at (z_n, s_n), where the step starts: unknowns dz (k), ds (6p), λ (6p); the
@@ -1214,7 +1239,7 @@ mod tests {
             let (s_f, jac) = stretch_and_jacobian_near(&f, &mut rot).unwrap();
             let (_, g6, h6) = energy_on_stretch(sim.energy, sim.cubature.lame[c], &s_n[c]).unwrap();
             let v = sim.cubature.volume[c];
-            let jg = jac * Mat9k::from_fn(|l, i| sim.cubature.g[(9 * c + l, i)], k);
+            let jg = jac * Mat9k::from_fn(|l, i| g[(9 * c + l, i)], k);
             let (ds0, l0) = (k + 6 * c, k + 6 * p + 6 * c);
             for e in 0..6 {
                 for i in 0..k {
