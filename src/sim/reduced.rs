@@ -761,14 +761,15 @@ impl ReducedSim {
             let previous = objective.residual(&lin.gradient);
             lin = next;
             fresh = false;
+            if self.step_converged(it.residual, step_change(w, &self.w), w, stats) {
+                stats.converged = true;
+                break;
+            }
+            // Only a step that goes on needs the new factor.
             if it.residual > CHORD_RATE * previous {
                 lin = objective.linearize(w, &lin.rotations, true)?;
                 system = objective.system(&lin)?;
                 fresh = true;
-            }
-            if self.step_converged(it.residual, step_change(w, &self.w), w, stats) {
-                stats.converged = true;
-                break;
             }
         }
         self.rotations.copy_from_slice(&lin.rotations);
