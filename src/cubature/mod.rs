@@ -13,6 +13,7 @@ pub use kmeans::{KMeansOptions, kmeans};
 use crate::error::{Error, Result};
 use crate::mesh::TetMesh;
 use crate::subspace::Subspace;
+use std::borrow::Cow;
 
 /// Cluster index of every tet; clusters are numbered 0..count in order of their first tet.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -391,8 +392,9 @@ pub fn cluster_tets(
     let mut first_label = 0u32;
     for (b, &count) in per_band.iter().enumerate() {
         let members: Vec<usize> = (0..nt).filter(|&t| band[t] == b as u32).collect();
-        let (points, weights) = if bands == 1 {
-            (feats.clone(), volumes.to_vec())
+        // One band (one material) reads the arrays as they are: no copy of every feature.
+        let (points, weights): (Cow<[f64]>, Cow<[f64]>) = if bands == 1 {
+            (Cow::Borrowed(&feats), Cow::Borrowed(volumes))
         } else {
             (
                 members
