@@ -581,7 +581,7 @@ impl Body {
         cluster_tets(
             &self.mesh,
             &volumes,
-            &self.tet_stiffness(),
+            &self.materials.tet_stiffness(),
             &sub.features,
             sub.feature_dim,
             &KMeansOptions {
@@ -590,12 +590,6 @@ impl Body {
                 max_iters: 100,
             },
         )
-    }
-
-    /// Stiffness per tet as clustering sees it: 4μ + λ, the weight of the stiffness-weighted
-    /// skinning operator ([`crate::fem::Lame::block_trace_weight`]).
-    pub fn tet_stiffness(&self) -> Vec<f64> {
-        self.materials.tet_stiffness()
     }
 
     /// Lumped mass per DOF (3 per vertex): the inner product of POD and neural bases.

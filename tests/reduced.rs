@@ -246,7 +246,7 @@ fn simulation_is_rotation_equivariant() {
     let rot_clusters = romflex::cubature::cluster_tets(
         &rot.mesh,
         &volumes,
-        &rot.tet_stiffness(),
+        &rot.materials.tet_stiffness(),
         &features,
         f,
         &romflex::cubature::KMeansOptions {

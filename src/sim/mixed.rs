@@ -75,8 +75,6 @@ pub struct Cubature {
     /// The step's form of G: dense, or for a componentwise basis only its scalar maps (a dense
     /// G would be 9 × more values that no step reads: 3 MB on pegasus).
     map: PointMap,
-    /// k, the basis dimension G maps from.
-    dim: usize,
     pub volume: Vec<f64>,
     pub lame: Vec<Lame>,
 }
@@ -140,7 +138,6 @@ impl Cubature {
             .collect();
         Ok(Cubature {
             map,
-            dim: k,
             volume: avg.totals.clone(),
             lame,
         })
@@ -166,11 +163,12 @@ impl Cubature {
 
     /// G as a dense 9P × k matrix, for checks against the maps the step uses: for a
     /// componentwise basis, G[9c + 3s + i, 3j + i] = ĝ_c[j][s].
-    pub fn dense_map(&self) -> Mat<f64> {
+    #[cfg(test)]
+    fn dense_map(&self) -> Mat<f64> {
         match &self.map {
             PointMap::Dense { g, .. } => g.clone(),
             PointMap::Scalar { x, .. } => {
-                let mut g = Mat::<f64>::zeros(9 * self.num_points(), self.dim);
+                let mut g = Mat::<f64>::zeros(9 * self.num_points(), self.dim());
                 for col in 0..x.ncols() {
                     let (c, s) = (col / 3, col % 3);
                     for j in 0..x.nrows() {
@@ -184,9 +182,13 @@ impl Cubature {
         }
     }
 
-    /// k, the dimension of the basis the points' maps read.
+    /// k, the dimension of the basis the points' maps read (a componentwise basis has k/3
+    /// scalar coordinates).
     pub fn dim(&self) -> usize {
-        self.dim
+        match &self.map {
+            PointMap::Dense { g, .. } => g.ncols(),
+            PointMap::Scalar { x, .. } => 3 * x.nrows(),
+        }
     }
 
     pub fn num_points(&self) -> usize {
