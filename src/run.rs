@@ -274,13 +274,14 @@ pub fn build_simulator(scene: &Scene, prep: &Body) -> Result<(Simulator, Option<
                 .integrator
                 .mixed_formulation()
                 .expect("mfem and reduced-fem have one");
-            let sim = prep.mixed_sim(
+            let mut sim = prep.mixed_sim(
                 &built,
                 &clusters,
                 sub.cubature.unwrap_or_default(),
                 formulation,
                 spec.sim_config(),
             )?;
+            sim.set_hessian(spec.solve.mfem_hessian)?;
             let report = SubspaceReport {
                 kind: sub.kind,
                 dim: sim.dim(),

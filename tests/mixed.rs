@@ -592,41 +592,50 @@ fn contrasts_of_1e8_and_1e12_at_large_steps_stay_finite_and_energy_bounded() {
 
 /// At a contrast of 1e12 (E = 1e5 / 1e17, h = 1/24 s, 2 iterations, 200 steps) the mixed step
 /// follows full space and lets the stiff part turn, where standard reduced FEM in the same
-/// subspace and cubature locks it (the paper's claim). Measured: trajectory error 0.038
-/// (mfem) against 0.525 (reduced-fem); the stiff part's largest rotation 71.0° (mfem), 1.3°
-/// (reduced-fem), 73.9° (full space); second amplitude 30.8° against full space's 31.5°.
+/// subspace and cubature locks it (the paper's claim), with either system matrix. Measured:
+/// trajectory error 0.040 (mfem, its default incremental system; 0.038 with the exact one)
+/// against 0.525 (reduced-fem); the stiff part's largest rotation 71.1° (71.0° exact), 1.3°
+/// (reduced-fem), 73.9° (full space); second amplitude 30.8° (both systems) against full
+/// space's 31.5°. With the incremental system on the stiff points too (not the default) the
+/// error was 0.54: the swing froze after two half-swings.
 #[test]
 fn at_a_contrast_of_1e12_the_mixed_step_follows_full_space_and_standard_fem_locks() {
     use romflex::scene::Integrator::{Full, Mfem, ReducedFem};
-    let report =
-        romflex::swing::swing(&stiff_pendulum("1e17"), &[Full, Mfem, ReducedFem], 200).unwrap();
+    let scene = stiff_pendulum("1e17");
+    let report = romflex::swing::swing(&scene, &[Full, Mfem, ReducedFem], 200).unwrap();
     let [full, mfem, standard] = &report.runs[..] else {
         panic!("three runs")
     };
+    let mut exact_scene = scene.clone();
+    exact_scene.spec.solve.mfem_hessian = romflex::sim::mixed::MixedHessian::Exact;
+    let exact = romflex::swing::swing(&exact_scene, &[Full, Mfem], 200).unwrap();
     assert_eq!(full.unconverged_steps, 0);
     let error = |r: &romflex::swing::SwingRun| r.trajectory_error.unwrap();
-    assert!(error(mfem) < 0.15, "mfem: {}", error(mfem));
+    for (name, run) in [("mfem", mfem), ("mfem, exact system", &exact.runs[1])] {
+        assert!(error(run) < 0.15, "{name}: {}", error(run));
+        assert!(
+            (run.stiff_rotation_deg / full.stiff_rotation_deg - 1.0).abs() < 0.1,
+            "{name}: {} vs {}",
+            run.stiff_rotation_deg,
+            full.stiff_rotation_deg
+        );
+        assert!((run.amplitudes_deg[1] / full.amplitudes_deg[1] - 1.0).abs() < 0.05);
+    }
     assert!(error(standard) > 0.35, "reduced-fem: {}", error(standard));
-    assert!(
-        (mfem.stiff_rotation_deg / full.stiff_rotation_deg - 1.0).abs() < 0.1,
-        "{} vs {}",
-        mfem.stiff_rotation_deg,
-        full.stiff_rotation_deg
-    );
     assert!(
         standard.stiff_rotation_deg < 5.0,
         "{}",
         standard.stiff_rotation_deg
     );
-    assert!((mfem.amplitudes_deg[1] / full.amplitudes_deg[1] - 1.0).abs() < 0.05);
 }
 
 /// One SQP iteration a step, the low-iteration regime the paper argues for (the pendulum bar,
 /// contrast 1e4, h = 0.01 s, 400 steps): the mixed step keeps the swing and angular momentum
 /// that standard reduced FEM in the same subspace loses, and is nearer full space. Measured:
-/// amplitudes 44.1 → 43.1° (mfem) and 28.3 → 15.4° (reduced-fem) from the 2nd to the 5th
-/// half-swing, full space 40.4 → 31.1°; peak |L| 14.28 against 11.97; trajectory errors 0.146
-/// against 0.226; no run's energy rises above its start.
+/// amplitudes 44.1 → 43.2° (mfem; 43.1° with the exact system) and 28.3 → 15.4° (reduced-fem)
+/// from the 2nd to the 5th half-swing, full space 40.4 → 31.1°; peak |L| 14.30 (14.28 exact)
+/// against 11.97; trajectory errors 0.147 (0.146 exact) against 0.226; no run's energy rises
+/// above its start.
 #[test]
 fn with_one_iteration_a_step_the_mixed_step_keeps_the_swing_standard_fem_loses() {
     use romflex::scene::Integrator::{Full, Mfem, ReducedFem};

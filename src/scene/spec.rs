@@ -598,6 +598,10 @@ pub struct SolveSpec {
     /// Reduced: finish a step by Newton when local-global would not converge within the cap.
     #[serde(default = "yes")]
     pub newton_finish: bool,
+    /// mfem: the step's system matrix, "auto" (the default), "exact" or "incremental"
+    /// ([`crate::sim::mixed::MixedHessian`]).
+    #[serde(default)]
+    pub mfem_hessian: crate::sim::mixed::MixedHessian,
 }
 
 fn yes() -> bool {

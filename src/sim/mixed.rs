@@ -23,6 +23,12 @@
 //! function E_I + Σ V_c Ψ(s_c) + ρ Σ V_c ‖S(F_c) − s_c‖₁ with ρ twice the largest multiplier.
 //! At convergence s_c = S(F_c) and the step is the implicit Euler step of Σ V_c Ψ(F_c): an
 //! isotropic Ψ depends on F only through S.
+//!
+//! The system matrix need not be exact for that fixed point: the right-hand side, the stretch
+//! update and the merit function are. On a componentwise basis the default
+//! ([`MixedHessian::Incremental`]) measures the stretch change in the frame of the current F,
+//! D = sym(Rᵀ dF S⁻¹), which still charges nothing for rotations and costs less than half the
+//! exact form's flops; points much stiffer than the softest keep the exact form.
 
 use super::SimConfig;
 use super::drive::{Drive, ReducedDrive};
@@ -231,13 +237,66 @@ pub struct MixedSim {
     /// Each point's factor of ∂²Ψ/∂s² for the energies quadratic in s (ARAP, corotational),
     /// whose Hessian depends on the material alone: factored once, not every iteration.
     constant_stretch_factors: Option<Vec<Mat6>>,
+    /// Set where the step solves with the incremental-stretch system
+    /// ([`MixedHessian::Incremental`]): which points take it.
+    incremental: Option<IncrementalSystem>,
 }
 
-/// What a point adds to the step's system: its 9 × 9 block Q and 9-vector q (G_cᵀ Q G_c and
-/// G_cᵀ q enter, weighted by the volume), the constraint value S_c and ∂s/∂F for the update.
+/// Which matrix the mixed step solves with. The right-hand side, the stretch update and the
+/// merit function are exact either way, so every choice converges to the same (z, s); they
+/// differ in the iterates on the way, which matters at the 1–3 iterations a real-time step
+/// takes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum MixedHessian {
+    /// The incremental form where it applies (ARAP or corotational on a componentwise basis),
+    /// the exact one elsewhere.
+    #[default]
+    Auto,
+    /// Σ V_c G_cᵀ ∂S/∂Fᵀ H_c ∂S/∂F G_c with the exact derivative of the stretch (simkit's).
+    Exact,
+    /// The stretch change measured in the frame of the current F = R S: writing dF =
+    /// R (Ω + D) S with Ω skew and D symmetric, the system charges D = sym(Rᵀ dF S⁻¹) as the
+    /// change of stretch, 2μ‖D‖² + λ(tr D)². Rotations (Ω, dF = [ω]× F) cost nothing, as in
+    /// the exact form, so stiff parts still turn freely; D differs from the exact dS by
+    /// O(‖S − I‖) and equals it at unstretched points. With Ĝ_c = ĝ_c S⁻¹ it is μ‖Zᵀ Ĝ_c‖² +
+    /// μ tr(BB) + λ tr(B)² (B = Rᵀ Zᵀ Ĝ_c): one rank-3 Laplacian shared by the three diagonal
+    /// component blocks plus one outer product per component pair, 6 k̂² flops a point where
+    /// the exact form takes 13.5 k̂² (corotational's λ adds 4.5 k̂²). Needs ARAP or
+    /// corotational and a componentwise basis.
+    Incremental,
+}
+
+/// Which points the incremental system covers ([`MixedHessian::Incremental`]). Its error in a
+/// point's block is O(‖S_c − I‖) of that point's own stiffness. The iterates of a step stretch
+/// a stiff part far beyond its physical strain (1e-5 where the converged strain is 1e-13 on a
+/// 1e12-contrast bar), and that error times a stiffness 1e12 × the soft material's swamps the
+/// soft terms: the direction no longer lowers the merit function, and on that bar from 0.9 s
+/// on every step halved its line search 8 times and the swing froze. So points stiffer than
+/// [`EXACT_ABOVE`] × the softest keep the exact form (pegasus: its one horn point).
+struct IncrementalSystem {
+    /// Points in the exact form, ascending.
+    exact: Vec<usize>,
+    /// Points in the incremental form, ascending.
+    incremental: Vec<usize>,
+    /// Whether any incremental point has λ > 0 (corotational), whose (tr D)² term adds a
+    /// second outer product per pair.
+    has_lambda: bool,
+}
+
+/// One thread's part of the componentwise system: its points' terms and its pair blocks.
+type ThreadShare = (Vec<PointTerms>, Mat<f64>);
+
+/// Stiffness (4μ + λ) ratio to the softest point above which a point keeps the exact system
+/// under [`MixedHessian::Incremental`]: the cubature's stiffness bands' width.
+const EXACT_ABOVE: f64 = crate::cubature::STIFFNESS_BAND;
+
+/// What a point adds to the step's system besides its block Q (whose factor
+/// [`MixedSim::point_terms`] returns beside it, for the assembly alone): the 9-vector q (G_cᵀ q
+/// enters, weighted by the volume), the constraint value S_c and ∂s/∂F for the update.
 struct PointTerms {
-    /// Q = L Lᵀ: L's first 6 (mixed) or 9 (standard) columns.
-    factor: SMatrix<f64, 9, 9>,
+    /// The point's index: the componentwise assembly hands the terms back in its own order.
+    point: usize,
     q_vec: SVector<f64, 9>,
     stretch: Vec6,
     jacobian: SMatrix<f64, 6, 9>,
@@ -330,7 +389,65 @@ impl MixedSim {
             drives: Vec::new(),
             time: 0.0,
             constant_stretch_factors,
+            incremental: None,
         })
+        .and_then(|mut sim: MixedSim| {
+            sim.set_hessian(MixedHessian::Auto)?;
+            Ok(sim)
+        })
+    }
+
+    /// Chooses the mixed step's system matrix ([`MixedHessian`]). The standard formulation has
+    /// no stretch and ignores it (a scene's setting then still serves its `mfem` runs). Asked
+    /// for explicitly, the incremental form where it does not apply (an energy not
+    /// quadratic in the stretch, a basis without componentwise structure) is an error naming
+    /// `solve.mfem_hessian`; `Auto` then keeps the exact form.
+    pub fn set_hessian(&mut self, hessian: MixedHessian) -> Result<()> {
+        self.incremental = None;
+        if hessian == MixedHessian::Exact || self.formulation != Formulation::Mixed {
+            return Ok(());
+        }
+        let quadratic = matches!(self.energy, EnergyModel::Arap | EnergyModel::Corotational);
+        if !matches!(
+            (&self.cubature.map, quadratic),
+            (PointMap::Scalar { .. }, true)
+        ) {
+            if hessian == MixedHessian::Auto {
+                return Ok(());
+            }
+            let why = if quadratic {
+                "\"incremental\" needs a componentwise basis (skinning or displacement modes)"
+            } else {
+                "\"incremental\" needs an energy quadratic in the stretch (arap or corotational)"
+            };
+            return Err(Error::param("solve.mfem_hessian", why));
+        }
+        let lame = &self.cubature.lame;
+        let stiffness = |c: usize| 4.0 * lame[c].mu + lame[c].lambda;
+        let softest = (0..lame.len()).map(stiffness).fold(f64::INFINITY, f64::min);
+        // A negative λ (ν < 0, corotational) would need a negative outer product; such points
+        // keep the exact form too.
+        let negative_lambda =
+            |c: usize| self.energy == EnergyModel::Corotational && lame[c].lambda < 0.0;
+        let (exact, incremental): (Vec<usize>, Vec<usize>) = (0..lame.len())
+            .partition(|&c| stiffness(c) > EXACT_ABOVE * softest || negative_lambda(c));
+        let has_lambda = self.energy == EnergyModel::Corotational
+            && incremental.iter().any(|&c| lame[c].lambda > 0.0);
+        self.incremental = Some(IncrementalSystem {
+            exact,
+            incremental,
+            has_lambda,
+        });
+        Ok(())
+    }
+
+    /// The system matrix the mixed step uses.
+    pub fn hessian(&self) -> MixedHessian {
+        if self.incremental.is_some() {
+            MixedHessian::Incremental
+        } else {
+            MixedHessian::Exact
+        }
     }
 
     pub fn dim(&self) -> usize {
@@ -369,7 +486,15 @@ impl MixedSim {
             - dot(&self.f_r, z)
     }
 
-    fn point_terms(&self, c: usize, f: &[f64], s: &Vec6) -> Result<PointTerms> {
+    /// Point c's terms, and L with Q = L Lᵀ (its first 6 columns, mixed; 9, standard) when
+    /// `with_factor` (the incremental system does without; zeros then).
+    fn point_terms(
+        &self,
+        c: usize,
+        f: &[f64],
+        s: &Vec6,
+        with_factor: bool,
+    ) -> Result<(PointTerms, SMatrix<f64, 9, 9>)> {
         let fm = Matrix3::from_column_slice(f);
         let l = self.cubature.lame[c];
         match self.formulation {
@@ -382,8 +507,8 @@ impl MixedSim {
                     .energy
                     .hessian(&fm, l, true)
                     .ok_or_else(|| bad_point(c))?;
-                Ok(PointTerms {
-                    factor: psd_factor(&h).ok_or_else(|| bad_point(c))?,
+                let terms = PointTerms {
+                    point: c,
                     q_vec: SVector::<f64, 9>::from_column_slice(p.as_slice()),
                     stretch: Vec6::zeros(),
                     jacobian: SMatrix::zeros(),
@@ -391,7 +516,8 @@ impl MixedSim {
                     gradient6: Vec6::zeros(),
                     rotation: Matrix3::identity(),
                     parts: (self.cubature.volume[c] * psi, 0.0, 0.0),
-                })
+                };
+                Ok((terms, psd_factor(&h).ok_or_else(|| bad_point(c))?))
             }
             Formulation::Mixed => {
                 let mut rotation = self.rotation[c];
@@ -401,16 +527,18 @@ impl MixedSim {
                     energy_on_stretch(self.energy, l, s).ok_or_else(|| bad_point(c))?;
                 let (v, gap) = (self.cubature.volume[c], s_f - s);
                 let q_vec = jac.transpose() * (g6 + h6 * (s_f - s));
-                let l6 = match &self.constant_stretch_factors {
-                    Some(factors) => factors[c],
-                    None => psd_factor(&h6).ok_or_else(|| bad_point(c))?,
-                };
                 let mut factor = SMatrix::<f64, 9, 9>::zeros();
-                factor
-                    .fixed_view_mut::<9, 6>(0, 0)
-                    .copy_from(&(jac.transpose() * l6));
-                Ok(PointTerms {
-                    factor,
+                if with_factor {
+                    let l6 = match &self.constant_stretch_factors {
+                        Some(factors) => factors[c],
+                        None => psd_factor(&h6).ok_or_else(|| bad_point(c))?,
+                    };
+                    factor
+                        .fixed_view_mut::<9, 6>(0, 0)
+                        .copy_from(&(jac.transpose() * l6));
+                }
+                let terms = PointTerms {
+                    point: c,
                     q_vec,
                     stretch: s_f,
                     jacobian: jac,
@@ -418,7 +546,8 @@ impl MixedSim {
                     gradient6: g6,
                     rotation,
                     parts: merit_parts(v, psi, &gap),
-                })
+                };
+                Ok((terms, factor))
             }
         }
     }
@@ -437,31 +566,82 @@ impl MixedSim {
         r: usize,
     ) -> Result<(Vec<PointTerms>, Mat<f64>)> {
         let (p, kh) = (self.num_points(), x.nrows());
-        let run = |lo: usize, hi: usize| -> Result<(Vec<PointTerms>, Mat<f64>)> {
-            let mut terms = Vec::with_capacity(hi - lo);
-            let mut blocks = Mat::<f64>::zeros(kh, 6 * kh);
-            let mut y = vec![0.0; 18 * kh * CHUNK];
-            for start in (lo..hi).step_by(CHUNK) {
-                let n = CHUNK.min(hi - start);
-                for (c, block) in (start..start + n).zip(y.chunks_exact_mut(18 * kh)) {
-                    let t = self.point_terms(c, &grads[9 * c..9 * c + 9], &s[c])?;
-                    let l = &t.factor.as_slice()[..9 * r];
+        let all: Vec<usize>;
+        let (exact, incremental, has_lambda) = match &self.incremental {
+            Some(inc) => (&inc.exact[..], &inc.incremental[..], inc.has_lambda),
+            None => {
+                all = (0..p).collect();
+                (&all[..], &[][..], false)
+            }
+        };
+        // A chunk's buffers: the exact points' columns of Y (18k̂ each) and of X̂ (3k̂, gathered:
+        // the exact points need not be contiguous); the incremental points' Ĝ_c and W_c (and
+        // with λ a second W_c), 3 columns of k̂ each.
+        let sets = if has_lambda { 2 } else { 1 };
+        let width = 3 * (1 + sets) * kh;
+        // Each thread's pair blocks get a seventh, the Laplacian Σ Ĝ_c Ĝ_cᵀ the diagonal ones
+        // share ([`add_shared_laplacian`]).
+        let run = |exact: &[usize], incremental: &[usize]| -> Result<ThreadShare> {
+            let mut terms = Vec::with_capacity(exact.len() + incremental.len());
+            let mut blocks = Mat::<f64>::zeros(kh, 7 * kh);
+            let mut y = vec![0.0; 18 * kh * CHUNK.min(exact.len())];
+            let mut xs = vec![0.0; 3 * kh * CHUNK.min(exact.len())];
+            for chunk in exact.chunks(CHUNK) {
+                let n = chunk.len();
+                for (local, &c) in chunk.iter().enumerate() {
+                    let (t, factor) = self.point_terms(c, &grads[9 * c..9 * c + 9], &s[c], true)?;
+                    let l = &factor.as_slice()[..9 * r];
+                    let block = &mut y[18 * kh * local..18 * kh * (local + 1)];
                     scalar_point_block(x, c, l, self.cubature.volume[c], block);
+                    for s in 0..3 {
+                        let dst = &mut xs[(3 * local + s) * kh..(3 * local + s + 1) * kh];
+                        dst.copy_from_slice(
+                            x.col(3 * c + s).try_as_col_major().unwrap().as_slice(),
+                        );
+                    }
                     terms.push(t);
                 }
                 accumulate_pair_blocks(
                     blocks.as_mut(),
-                    x.subcols(3 * start, 3 * n),
+                    faer::MatRef::from_column_major_slice(&xs[..3 * kh * n], kh, 3 * n),
                     faer::MatRef::from_column_major_slice(&y[..18 * kh * n], 6 * kh, 3 * n),
+                );
+            }
+            let mut w = vec![0.0; width * CHUNK.min(incremental.len())];
+            for chunk in incremental.chunks(CHUNK) {
+                let n = chunk.len();
+                for (local, &c) in chunk.iter().enumerate() {
+                    let (t, _) = self.point_terms(c, &grads[9 * c..9 * c + 9], &s[c], false)?;
+                    let (lame, volume) = (self.cubature.lame[c], self.cubature.volume[c]);
+                    let weights = [(lame.mu * volume).sqrt(), (lame.lambda * volume).sqrt()];
+                    incremental_point_columns(
+                        x,
+                        c,
+                        &t.rotation,
+                        &t.stretch,
+                        &weights[..sets],
+                        &mut w[..width * n],
+                        local,
+                        n,
+                    );
+                    terms.push(t);
+                }
+                accumulate_incremental_blocks(
+                    blocks.as_mut(),
+                    faer::MatRef::from_column_major_slice(&w[..width * n], kh, width / kh * n),
+                    n,
+                    has_lambda,
                 );
             }
             Ok((terms, blocks))
         };
-        let half = p / 2;
-        let (first, second) = rayon::join(|| run(0, half), || run(half, p));
+        let (e0, e1) = exact.split_at(exact.len() / 2);
+        let (i0, i1) = incremental.split_at(incremental.len() / 2);
+        let (first, second) = rayon::join(|| run(e0, i0), || run(e1, i1));
         let ((mut terms, mut blocks), (rest, more)) = (first?, second?);
         terms.extend(rest);
         blocks += &more;
+        add_shared_laplacian(&mut blocks);
         let mut hess = &self.mass_r * c1;
         add_pair_blocks(&mut hess, &blocks);
         Ok((terms, hess))
@@ -511,7 +691,16 @@ impl MixedSim {
     /// (standard) iterations, stopped when the M_r-norm of the update falls below
     /// `config.newton_tol` times the step's own change (and, mixed, the constraint residual
     /// below `newton_tol`).
+    ///
+    /// The step runs inside rayon's pool. Called from a thread outside it (the CLI's, Python's),
+    /// each of a step's dozen parallel regions would hand its work to the pool and wake the
+    /// caller after; inside, they are the pool's own work (pegasus: the system assembly went
+    /// from 0.38–0.50 to 0.27–0.30 ms an iteration).
     pub fn step(&mut self) -> Result<MixedStepStats> {
+        rayon::scope(|_| self.step_in_pool())
+    }
+
+    fn step_in_pool(&mut self) -> Result<MixedStepStats> {
         let (h, k) = (self.config.dt, self.dim());
         let c1 = 1.0 / (h * h) + self.config.rayleigh_alpha / h;
         let drive = self.drive_quadratic(self.time + h);
@@ -563,7 +752,8 @@ impl MixedSim {
                         .par_chunks_mut(k * r)
                         .enumerate()
                         .map(|(c, block)| {
-                            let t = self.point_terms(c, &grads[9 * c..9 * c + 9], &s[c])?;
+                            let (t, factor) =
+                                self.point_terms(c, &grads[9 * c..9 * c + 9], &s[c], true)?;
                             let gt_c = faer::MatRef::from_column_major_slice(
                                 &gt[9 * k * c..9 * k * (c + 1)],
                                 k,
@@ -574,7 +764,7 @@ impl MixedSim {
                                 Accum::Replace,
                                 gt_c,
                                 faer::MatRef::from_column_major_slice(
-                                    &t.factor.as_slice()[..9 * r],
+                                    &factor.as_slice()[..9 * r],
                                     9,
                                     r,
                                 ),
@@ -594,15 +784,17 @@ impl MixedSim {
                 }
             };
             if self.formulation == Formulation::Mixed {
-                for (rot, t) in self.rotation.iter_mut().zip(&terms) {
-                    *rot = t.rotation;
+                for t in &terms {
+                    self.rotation[t.point] = t.rotation;
                 }
             }
-            let qv: Vec<f64> = terms
-                .iter()
-                .zip(&self.cubature.volume)
-                .flat_map(|(t, &vol)| t.q_vec.iter().map(move |q| vol * q))
-                .collect();
+            let mut qv = vec![0.0; 9 * p];
+            for t in &terms {
+                let vol = self.cubature.volume[t.point];
+                for (out, q) in qv[9 * t.point..9 * t.point + 9].iter_mut().zip(&t.q_vec) {
+                    *out = vol * q;
+                }
+            }
             if let Some((q, _)) = &drive {
                 hess += q;
             }
@@ -631,7 +823,8 @@ impl MixedSim {
             let mut rho = 0.0f64;
             let gdz = self.cubature.apply(&dz);
             if self.formulation == Formulation::Mixed {
-                for (c, t) in terms.iter().enumerate() {
+                for t in &terms {
+                    let c = t.point;
                     let gd = SVector::<f64, 9>::from_column_slice(&gdz[9 * c..9 * c + 9]);
                     ds[c] = t.stretch - s[c] + t.jacobian * gd;
                     let lambda = t.gradient6 + t.hessian6 * ds[c];
@@ -913,6 +1106,119 @@ fn accumulate_pair_blocks(
     );
 }
 
+/// Point c's columns for [`accumulate_incremental_blocks`]: Ĝ_c = ĝ_c S⁻¹ and W_c = Ĝ_c Rᵀ
+/// (k̂ × 3 each, ĝ_c the point's scalar map), Ĝ_c and W_c scaled by √(μV) and, with λ, a
+/// second W_c by √(λV) (`weights`). `out` holds a chunk of `n` points: set t (Ĝ, W, W_λ) and
+/// column a at column (3t + a) n + local. An S too near singular for S⁻¹ (a flattened tet)
+/// is taken as I there, the form at an unstretched point.
+#[allow(clippy::too_many_arguments)]
+fn incremental_point_columns(
+    x: &Mat<f64>,
+    c: usize,
+    rotation: &Matrix3<f64>,
+    stretch: &Vec6,
+    weights: &[f64],
+    out: &mut [f64],
+    local: usize,
+    n: usize,
+) {
+    let kh = x.nrows();
+    let s = from_six(stretch);
+    let s_inv = s
+        .try_inverse()
+        .filter(|inv| inv.iter().all(|v| v.is_finite()) && inv.norm() * s.norm() < 1e8)
+        .unwrap_or_else(Matrix3::identity);
+    // Column a of Ĝ is ĝ · S⁻¹[:, a]; of W, ĝ · (S⁻¹Rᵀ)[:, a].
+    let to_w = s_inv * rotation.transpose();
+    let cols: [&[f64]; 3] =
+        std::array::from_fn(|s| x.col(3 * c + s).try_as_col_major().unwrap().as_slice());
+    let mut write = |set: usize, a: usize, w: [f64; 3]| {
+        let col = (3 * set + a) * n + local;
+        let dst = &mut out[col * kh..(col + 1) * kh];
+        for (o, ((g0, g1), g2)) in dst.iter_mut().zip(cols[0].iter().zip(cols[1]).zip(cols[2])) {
+            *o = w[0] * g0 + w[1] * g1 + w[2] * g2;
+        }
+    };
+    for a in 0..3 {
+        let scale = weights[0];
+        write(0, a, std::array::from_fn(|k| scale * s_inv[(k, a)]));
+        for (t, &weight) in weights.iter().enumerate() {
+            write(1 + t, a, std::array::from_fn(|k| weight * to_w[(k, a)]));
+        }
+    }
+}
+
+/// [K^00 K^11 K^22 | K^10 K^20 K^21 | L] += the incremental system's products over a chunk
+/// of `n` points (`w`: [`incremental_point_columns`], k̂ × 6n or 9n), L = Σ Ĝ Ĝᵀ (lower
+/// half) the Laplacian the diagonal blocks share. With W_a the chunk's column a of
+/// √(μV) Ĝ Rᵀ and Λ_a that of √(λV) Ĝ Rᵀ, μ tr(BB) + λ tr(B)² gives K^{ii'} = W_{i'} W_iᵀ
+/// + Λ_i Λ_{i'}ᵀ: the transpose term crosses the components and the trace term does not.
+fn accumulate_incremental_blocks(
+    mut out: faer::MatMut<'_, f64>,
+    w: faer::MatRef<'_, f64>,
+    n: usize,
+    has_lambda: bool,
+) {
+    use faer::linalg::matmul::triangular::{BlockStructure, matmul};
+    let kh = w.nrows();
+    let col = |set: usize, a: usize| w.subcols((3 * set + a) * n, n);
+    let lower = |mut dst: faer::MatMut<'_, f64>, a: faer::MatRef<'_, f64>| {
+        matmul(
+            dst.as_mut(),
+            BlockStructure::TriangularLower,
+            Accum::Add,
+            a,
+            BlockStructure::Rectangular,
+            a.transpose(),
+            BlockStructure::Rectangular,
+            1.0,
+            Par::Seq,
+        );
+    };
+    lower(out.as_mut().subcols_mut(6 * kh, kh), w.subcols(0, 3 * n));
+    let sets = if has_lambda { 2 } else { 1 };
+    for i in 0..3 {
+        for t in 0..sets {
+            lower(out.as_mut().subcols_mut(i * kh, kh), col(1 + t, i));
+        }
+    }
+    for (p, &(i, ip)) in PAIRS.iter().enumerate().skip(3) {
+        let mut block = out.as_mut().subcols_mut(p * kh, kh);
+        faer::linalg::matmul::matmul(
+            block.as_mut(),
+            Accum::Add,
+            col(1, ip),
+            col(1, i).transpose(),
+            1.0,
+            Par::Seq,
+        );
+        if has_lambda {
+            faer::linalg::matmul::matmul(
+                block.as_mut(),
+                Accum::Add,
+                col(2, i),
+                col(2, ip).transpose(),
+                1.0,
+                Par::Seq,
+            );
+        }
+    }
+}
+
+/// Adds the incremental system's shared Laplacian (the seventh block, lower half) to the three
+/// diagonal pair blocks.
+fn add_shared_laplacian(blocks: &mut Mat<f64>) {
+    let kh = blocks.nrows();
+    for i in 0..3 {
+        for b in 0..kh {
+            for a in b..kh {
+                let v = blocks[(a, 6 * kh + b)];
+                blocks[(a, i * kh + b)] += v;
+            }
+        }
+    }
+}
+
 /// Adds the pair blocks' K^{ii'} ([`accumulate_pair_blocks`]) to the lower triangle of `hess`.
 fn add_pair_blocks(hess: &mut Mat<f64>, blocks: &Mat<f64>) {
     let kh = blocks.nrows();
@@ -933,7 +1239,8 @@ fn add_pair_blocks(hess: &mut Mat<f64>, blocks: &Mat<f64>) {
 }
 
 /// Points per chunk of [`MixedSim::scalar_terms_and_system`]: a chunk's Y columns (18 k̂ each,
-/// 216 KB at k̂ = 47) stay in a core's L2 cache between being written and multiplied.
+/// 216 KB at k̂ = 47; the incremental form's 6 k̂) stay in a core's L2 cache between being
+/// written and multiplied.
 const CHUNK: usize = 32;
 
 /// A · V with V = `v` read as a row-major (A's columns) × 3 matrix, the product row-major:
@@ -1040,7 +1347,7 @@ mod tests {
             ..SimConfig::default()
         };
         let density = vec![1000.0; mesh.num_tets()];
-        MixedSim::new(
+        let mut sim = MixedSim::new(
             &mesh,
             EnergyModel::Arap,
             &density,
@@ -1051,7 +1358,249 @@ mod tests {
             formulation,
             config,
         )
-        .unwrap()
+        .unwrap();
+        // The exact system, which the assembly tests compare with the dense form's.
+        sim.set_hessian(MixedHessian::Exact).unwrap();
+        sim
+    }
+
+    /// Σ V_c G_cᵀ Q_c G_c (no mass, lower triangle) for the points of `x` at F_c = R_c (I +
+    /// `strain`): the exact form from each point's ∂S/∂F, and the incremental one, both
+    /// through the pair blocks as the step forms them.
+    fn both_systems(
+        model: EnergyModel,
+        x: &Mat<f64>,
+        rotations: &[Matrix3<f64>],
+        strain: &Matrix3<f64>,
+        lame: Lame,
+    ) -> (Mat<f64>, Mat<f64>) {
+        let (kh, p) = (x.nrows(), rotations.len());
+        let volume = |c: usize| 0.5 + 0.1 * c as f64;
+        let mut y = vec![0.0; 18 * kh * p];
+        let mut w = vec![0.0; 9 * kh * p];
+        let lambda = if model == EnergyModel::Arap {
+            0.0
+        } else {
+            lame.lambda
+        };
+        let sets = if lambda > 0.0 { 2 } else { 1 };
+        for (c, rot) in rotations.iter().enumerate() {
+            let f = rot * (Matrix3::identity() + strain);
+            let mut r = *rot;
+            let (s_f, jac) = stretch_and_jacobian_near(&f, &mut r).unwrap();
+            let (_, _, h6) = energy_on_stretch(model, lame, &s_f).unwrap();
+            let factor = jac.transpose() * psd_factor(&h6).unwrap();
+            let block = &mut y[18 * kh * c..18 * kh * (c + 1)];
+            scalar_point_block(x, c, factor.as_slice(), volume(c), block);
+            let weights = [(lame.mu * volume(c)).sqrt(), (lambda * volume(c)).sqrt()];
+            let used = &mut w[..3 * (1 + sets) * kh * p];
+            incremental_point_columns(x, c, &r, &s_f, &weights[..sets], used, c, p);
+        }
+        let mut exact_blocks = Mat::<f64>::zeros(kh, 6 * kh);
+        accumulate_pair_blocks(
+            exact_blocks.as_mut(),
+            x.as_ref(),
+            faer::MatRef::from_column_major_slice(&y, 6 * kh, 3 * p),
+        );
+        let mut incremental_blocks = Mat::<f64>::zeros(kh, 7 * kh);
+        accumulate_incremental_blocks(
+            incremental_blocks.as_mut(),
+            faer::MatRef::from_column_major_slice(
+                &w[..3 * (1 + sets) * kh * p],
+                kh,
+                3 * (1 + sets) * p,
+            ),
+            p,
+            lambda > 0.0,
+        );
+        add_shared_laplacian(&mut incremental_blocks);
+        let lower = |blocks: &Mat<f64>| {
+            let mut hess = Mat::<f64>::zeros(3 * kh, 3 * kh);
+            add_pair_blocks(&mut hess, blocks);
+            Mat::<f64>::from_fn(
+                3 * kh,
+                3 * kh,
+                |i, j| if i >= j { hess[(i, j)] } else { 0.0 },
+            )
+        };
+        (lower(&exact_blocks), lower(&incremental_blocks))
+    }
+
+    fn test_rotations(p: usize) -> Vec<Matrix3<f64>> {
+        (0..p)
+            .map(|c| {
+                let axis = nalgebra::Vector3::new(1.0, 0.3 * c as f64, -0.5);
+                *nalgebra::Rotation3::from_axis_angle(
+                    &nalgebra::Unit::new_normalize(axis),
+                    0.4 + 0.7 * c as f64,
+                )
+                .matrix()
+            })
+            .collect()
+    }
+
+    /// A strain of a few percent, no two principal stretches equal.
+    fn test_strain() -> Matrix3<f64> {
+        Matrix3::new(0.08, 0.02, 0.0, 0.02, -0.05, 0.01, 0.0, 0.01, 0.03)
+    }
+
+    /// The incremental system (a Laplacian the diagonal component blocks share plus one outer
+    /// product per component pair, two with λ) is the exact one at unstretched points, for
+    /// ARAP and corotational (ν = 0.3), at arbitrary rotations; at a strain of a few percent
+    /// it differs by a few percent, not more.
+    #[test]
+    fn the_incremental_system_is_the_exact_one_at_unstretched_points() {
+        let (kh, p) = (5, 7);
+        let x = Mat::<f64>::from_fn(kh, 3 * p, |j, col| ((7 * j + 3 * col) as f64 * 0.37).sin());
+        let rotations = test_rotations(p);
+        let lame = Material {
+            youngs: 1e5,
+            poisson: 0.3,
+            density: 1000.0,
+        }
+        .lame();
+        for model in [EnergyModel::Arap, EnergyModel::Corotational] {
+            let (exact, inc) = both_systems(model, &x, &rotations, &Matrix3::zeros(), lame);
+            let diff = (&exact - &inc).norm_max() / exact.norm_max();
+            assert!(diff <= 1e-10, "{model:?}: {diff:e}");
+            let (exact, inc) = both_systems(model, &x, &rotations, &test_strain(), lame);
+            let diff = (&exact - &inc).norm_max() / exact.norm_max();
+            assert!((1e-3..0.3).contains(&diff), "{model:?}: {diff:e}");
+        }
+    }
+
+    /// What lets stiff parts turn: at a stretched point the system charges nothing along the
+    /// rotations of F (dF = [ω]× F), in the exact and in the incremental form alike, while a
+    /// stretch direction keeps its stiffness. (With the scalar map ĝ = I the 9 × 9 system is
+    /// V·Q on vec F itself.) The cheaper form with ∂S/∂F frozen at S = I, dS = sym(Rᵀ dF),
+    /// charges these rotations (μ‖[ω']× S − S[ω']×‖²): at a contrast of 1e12 that locked the
+    /// stiff part of the pendulum bar (it turned 8° where full space turns 74°).
+    #[test]
+    fn the_incremental_system_charges_nothing_for_rotating_a_stretched_point() {
+        let x = Mat::<f64>::identity(3, 3);
+        let rotation = test_rotations(2)[1];
+        let lame = Material {
+            youngs: 1e5,
+            poisson: 0.3,
+            density: 1000.0,
+        }
+        .lame();
+        let f = rotation * (Matrix3::identity() + test_strain());
+        for model in [EnergyModel::Arap, EnergyModel::Corotational] {
+            let (exact, inc) = both_systems(model, &x, &[rotation], &test_strain(), lame);
+            for (name, lower) in [("exact", exact), ("incremental", inc)] {
+                let q = Mat::<f64>::from_fn(9, 9, |i, j| lower[(i.max(j), i.min(j))]);
+                let apply = |d: &Matrix3<f64>| {
+                    let v = faer::Col::<f64>::from_fn(9, |i| d[(i % 3, i / 3)]);
+                    (&q * &v).norm_l2() / (q.norm_l2() * v.norm_l2())
+                };
+                for omega in [[1.0, 0.0, 0.0], [0.2, -1.0, 0.4], [0.0, 0.3, 1.0]] {
+                    let w = nalgebra::Vector3::from(omega).cross_matrix();
+                    let along = apply(&(w * f));
+                    assert!(along <= 1e-12, "{model:?} {name}: {along:e}");
+                }
+                let stretch =
+                    apply(&(rotation * Matrix3::new(1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)));
+                assert!(stretch >= 0.1, "{model:?} {name}: {stretch:e}");
+            }
+        }
+    }
+
+    /// Both system matrices converge to the same implicit Euler step (the right-hand side is
+    /// exact either way): 15 steps of the stiff-contrast bar, each solved to 1e-13, agree to
+    /// 1e-9 of the motion, every step converged.
+    #[test]
+    fn the_incremental_step_converges_to_the_exact_one() {
+        let mut exact = reduced_bar([6, 2, 2]);
+        let mut inc = reduced_bar([6, 2, 2]);
+        inc.set_hessian(MixedHessian::Incremental).unwrap();
+        assert_eq!(inc.hessian(), MixedHessian::Incremental);
+        for sim in [&mut exact, &mut inc] {
+            sim.config.dt = 0.05;
+        }
+        let mut iterations = [0, 0];
+        for _ in 0..15 {
+            for (sim, count) in [&mut exact, &mut inc].into_iter().zip(&mut iterations) {
+                let stats = sim.step().unwrap();
+                assert!(stats.converged, "{stats:?}");
+                *count += stats.iterations;
+            }
+        }
+        let scale = exact.z.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        let diff = exact
+            .z
+            .iter()
+            .zip(&inc.z)
+            .fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
+        assert!(scale > 1e-3, "the bar moved: {scale}");
+        assert!(
+            diff <= 1e-9 * scale,
+            "{diff:e} of {scale:e}; iterations {iterations:?}"
+        );
+    }
+
+    /// Under the incremental system the points stiffer than 10 × the softest (the bar's
+    /// E = 1e8 part against 1e5) keep the exact form, and so do corotational points with a
+    /// negative λ; the soft ones take the incremental form.
+    #[test]
+    fn stiff_points_keep_the_exact_form() {
+        let mut sim = reduced_bar([6, 2, 2]);
+        sim.set_hessian(MixedHessian::Auto).unwrap();
+        let inc = sim.incremental.as_ref().unwrap();
+        let mu = |c: &usize| sim.cubature.lame[*c].mu;
+        let soft = Material {
+            youngs: 1e5,
+            poisson: 0.0,
+            density: 1000.0,
+        }
+        .lame()
+        .mu;
+        assert!(!inc.exact.is_empty() && !inc.incremental.is_empty());
+        assert!(inc.exact.iter().all(|c| mu(c) > 100.0 * soft));
+        assert!(
+            inc.incremental
+                .iter()
+                .all(|c| (mu(c) / soft - 1.0).abs() < 1e-12)
+        );
+        assert_eq!(inc.exact.len() + inc.incremental.len(), sim.num_points());
+        let mut auxetic = reduced_bar([6, 2, 2]);
+        auxetic.energy = EnergyModel::Corotational;
+        for l in &mut auxetic.cubature.lame {
+            *l = Material {
+                youngs: 1e5,
+                poisson: -0.2,
+                density: 1000.0,
+            }
+            .lame();
+        }
+        auxetic.set_hessian(MixedHessian::Auto).unwrap();
+        let inc = auxetic.incremental.as_ref().unwrap();
+        assert!(inc.incremental.is_empty() && !inc.has_lambda);
+    }
+
+    /// The incremental form is refused, naming the parameter, where it does not apply: an
+    /// energy not quadratic in the stretch, a basis without componentwise structure.
+    #[test]
+    fn the_incremental_form_is_refused_where_it_does_not_apply() {
+        let mut dense = reduced_bar_as([3, 1, 1], true, Formulation::Mixed);
+        let err = dense.set_hessian(MixedHessian::Incremental).unwrap_err();
+        assert!(err.to_string().contains("solve.mfem_hessian"), "{err}");
+        // `auto` (the default) keeps the exact form there, and takes the incremental one
+        // where it applies.
+        dense.set_hessian(MixedHessian::Auto).unwrap();
+        assert_eq!(dense.hessian(), MixedHessian::Exact);
+        let mut componentwise = reduced_bar([3, 1, 1]);
+        componentwise.set_hessian(MixedHessian::Auto).unwrap();
+        assert_eq!(componentwise.hessian(), MixedHessian::Incremental);
+        let mut neo = reduced_bar([3, 1, 1]);
+        neo.energy = EnergyModel::StableNeoHookean;
+        let err = neo.set_hessian(MixedHessian::Incremental).unwrap_err();
+        assert!(err.to_string().contains("solve.mfem_hessian"), "{err}");
+        assert_eq!(neo.hessian(), MixedHessian::Exact);
+        // The standard formulation has no stretch: nothing to choose, and no error.
+        let mut standard = reduced_bar_as([3, 1, 1], false, Formulation::Standard);
+        standard.set_hessian(MixedHessian::Incremental).unwrap();
+        assert_eq!(standard.hessian(), MixedHessian::Exact);
     }
 
     /// The componentwise assembly (3 × 3 blocks of Q_c on the scalar maps) and the dense one
