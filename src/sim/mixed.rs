@@ -441,9 +441,13 @@ impl MixedSim {
         Ok(())
     }
 
-    /// The system matrix the mixed step uses.
+    /// The system matrix the mixed step uses (incremental where any point takes it).
     pub fn hessian(&self) -> MixedHessian {
-        if self.incremental.is_some() {
+        if self
+            .incremental
+            .as_ref()
+            .is_some_and(|inc| !inc.incremental.is_empty())
+        {
             MixedHessian::Incremental
         } else {
             MixedHessian::Exact
@@ -475,15 +479,16 @@ impl MixedSim {
 
     /// E_I(z) − f_rᵀz (the inertial part of the step's objective).
     fn inertia(&self, z: &[f64], y: &[f64], z_n: &[f64]) -> f64 {
-        let h = self.config.dt;
-        let (a, b): (Vec<f64>, Vec<f64>) = z
-            .iter()
-            .zip(y.iter().zip(z_n))
-            .map(|(z, (y, zn))| (z - y, z - zn))
-            .unzip();
-        0.5 / (h * h) * quad(&self.mass_r, &a)
-            + 0.5 * self.config.rayleigh_alpha / h * quad(&self.mass_r, &b)
-            - dot(&self.f_r, z)
+        let (h, alpha) = (self.config.dt, self.config.rayleigh_alpha);
+        let a: Vec<f64> = z.iter().zip(y).map(|(z, y)| z - y).collect();
+        let mut e = 0.5 / (h * h) * quad(&self.mass_r, &a) - dot(&self.f_r, z);
+        // The damping term's k × k product only where there is damping (the line search
+        // evaluates this once a try).
+        if alpha != 0.0 {
+            let b: Vec<f64> = z.iter().zip(z_n).map(|(z, zn)| z - zn).collect();
+            e += 0.5 * alpha / h * quad(&self.mass_r, &b);
+        }
+        e
     }
 
     /// Point c's terms, and L with Q = L Lᵀ (its first 6 columns, mixed; 9, standard) when
@@ -1576,6 +1581,7 @@ mod tests {
         auxetic.set_hessian(MixedHessian::Auto).unwrap();
         let inc = auxetic.incremental.as_ref().unwrap();
         assert!(inc.incremental.is_empty() && !inc.has_lambda);
+        assert_eq!(auxetic.hessian(), MixedHessian::Exact);
     }
 
     /// The incremental form is refused, naming the parameter, where it does not apply: an
