@@ -994,31 +994,33 @@ fn psd_factor<const N: usize>(h: &SMatrix<f64, N, N>) -> Option<SMatrix<f64, N, 
     shifted.cholesky().map(|c| c.l())
 }
 
+/// dst += A Aᵀ on dst's lower triangle only, on the calling thread.
+fn add_lower_aat(dst: faer::MatMut<'_, f64>, a: faer::MatRef<'_, f64>) {
+    use faer::linalg::matmul::triangular::{BlockStructure, matmul};
+    matmul(
+        dst,
+        BlockStructure::TriangularLower,
+        Accum::Add,
+        a,
+        BlockStructure::Rectangular,
+        a.transpose(),
+        BlockStructure::Rectangular,
+        1.0,
+        Par::Seq,
+    )
+}
+
 /// c₁M_r + A Aᵀ, lower triangle (all the Cholesky factorization reads). The product is split
 /// by columns of A over two threads, each a sequential product: faer's own parallel split of
 /// this small, wide product measured slower (0.55 against 0.46 ms on one thread, pegasus).
 fn c1_mass_plus_aat(mass_r: &Mat<f64>, c1: f64, a: faer::MatRef<'_, f64>) -> Mat<f64> {
-    use faer::linalg::matmul::triangular::{BlockStructure, matmul};
-    let lower_aat = |dst: faer::MatMut<'_, f64>, a: faer::MatRef<'_, f64>| {
-        matmul(
-            dst,
-            BlockStructure::TriangularLower,
-            Accum::Add,
-            a,
-            BlockStructure::Rectangular,
-            a.transpose(),
-            BlockStructure::Rectangular,
-            1.0,
-            Par::Seq,
-        )
-    };
     let half = a.ncols() / 2;
     let (left, right) = (a.subcols(0, half), a.subcols(half, a.ncols() - half));
     let mut hess = mass_r * c1;
     let mut other = Mat::<f64>::zeros(a.nrows(), a.nrows());
     rayon::join(
-        || lower_aat(hess.as_mut(), left),
-        || lower_aat(other.as_mut(), right),
+        || add_lower_aat(hess.as_mut(), left),
+        || add_lower_aat(other.as_mut(), right),
     );
     for j in 0..a.nrows() {
         for i in j..a.nrows() {
@@ -1164,27 +1166,13 @@ fn accumulate_incremental_blocks(
     n: usize,
     has_lambda: bool,
 ) {
-    use faer::linalg::matmul::triangular::{BlockStructure, matmul};
     let kh = w.nrows();
     let col = |set: usize, a: usize| w.subcols((3 * set + a) * n, n);
-    let lower = |mut dst: faer::MatMut<'_, f64>, a: faer::MatRef<'_, f64>| {
-        matmul(
-            dst.as_mut(),
-            BlockStructure::TriangularLower,
-            Accum::Add,
-            a,
-            BlockStructure::Rectangular,
-            a.transpose(),
-            BlockStructure::Rectangular,
-            1.0,
-            Par::Seq,
-        );
-    };
-    lower(out.as_mut().subcols_mut(6 * kh, kh), w.subcols(0, 3 * n));
+    add_lower_aat(out.as_mut().subcols_mut(6 * kh, kh), w.subcols(0, 3 * n));
     let sets = if has_lambda { 2 } else { 1 };
     for i in 0..3 {
         for t in 0..sets {
-            lower(out.as_mut().subcols_mut(i * kh, kh), col(1 + t, i));
+            add_lower_aat(out.as_mut().subcols_mut(i * kh, kh), col(1 + t, i));
         }
     }
     for (p, &(i, ip)) in PAIRS.iter().enumerate().skip(3) {
