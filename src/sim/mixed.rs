@@ -237,9 +237,10 @@ pub struct MixedSim {
     /// Each point's factor of ∂²Ψ/∂s² for the energies quadratic in s (ARAP, corotational),
     /// whose Hessian depends on the material alone: factored once, not every iteration.
     constant_stretch_factors: Option<Vec<Mat6>>,
-    /// Set where the step solves with the incremental-stretch system
-    /// ([`MixedHessian::Incremental`]): which points take it.
-    incremental: Option<IncrementalSystem>,
+    /// Which points the componentwise assembly forms in the exact and which in the
+    /// incremental form ([`MixedHessian`]); all exact unless [`MixedSim::set_hessian`] chose
+    /// the incremental system.
+    split: SystemSplit,
 }
 
 /// Which matrix the mixed step solves with. The right-hand side, the stretch update and the
@@ -267,14 +268,15 @@ pub enum MixedHessian {
     Incremental,
 }
 
-/// Which points the incremental system covers ([`MixedHessian::Incremental`]). Its error in a
-/// point's block is O(‖S_c − I‖) of that point's own stiffness. The iterates of a step stretch
-/// a stiff part far beyond its physical strain (1e-5 where the converged strain is 1e-13 on a
-/// 1e12-contrast bar), and that error times a stiffness 1e12 × the soft material's swamps the
-/// soft terms: the direction no longer lowers the merit function, and on that bar from 0.9 s
-/// on every step halved its line search 8 times and the swing froze. So points stiffer than
-/// [`EXACT_ABOVE`] × the softest keep the exact form (pegasus: its one horn point).
-struct IncrementalSystem {
+/// Which points the componentwise assembly forms in the exact and which in the incremental
+/// form ([`MixedHessian::Incremental`]). The incremental form's error in a point's block is
+/// O(‖S_c − I‖) of that point's own stiffness. The iterates of a step stretch a stiff part far
+/// beyond its physical strain (1e-5 where the converged strain is 1e-13 on a 1e12-contrast
+/// bar), and that error times a stiffness 1e12 × the soft material's swamps the soft terms:
+/// the direction no longer lowers the merit function, and on that bar from 0.9 s on every step
+/// halved its line search 8 times and the swing froze. So points stiffer than [`EXACT_ABOVE`]
+/// × the softest keep the exact form (pegasus: its one horn point).
+struct SystemSplit {
     /// Points in the exact form, ascending.
     exact: Vec<usize>,
     /// Points in the incremental form, ascending.
@@ -282,6 +284,17 @@ struct IncrementalSystem {
     /// Whether any incremental point has λ > 0 (corotational), whose (tr D)² term adds a
     /// second outer product per pair.
     has_lambda: bool,
+}
+
+impl SystemSplit {
+    /// Every point in the exact form.
+    fn all_exact(points: usize) -> Self {
+        SystemSplit {
+            exact: (0..points).collect(),
+            incremental: Vec::new(),
+            has_lambda: false,
+        }
+    }
 }
 
 /// One thread's part of the componentwise system: its points' terms and its pair blocks.
@@ -389,7 +402,7 @@ impl MixedSim {
             drives: Vec::new(),
             time: 0.0,
             constant_stretch_factors,
-            incremental: None,
+            split: SystemSplit::all_exact(points),
         })
         .and_then(|mut sim: MixedSim| {
             sim.set_hessian(MixedHessian::Auto)?;
@@ -403,7 +416,7 @@ impl MixedSim {
     /// quadratic in the stretch, a basis without componentwise structure) is an error naming
     /// `solve.mfem_hessian`; `Auto` then keeps the exact form.
     pub fn set_hessian(&mut self, hessian: MixedHessian) -> Result<()> {
-        self.incremental = None;
+        self.split = SystemSplit::all_exact(self.num_points());
         if hessian == MixedHessian::Exact || self.formulation != Formulation::Mixed {
             return Ok(());
         }
@@ -433,21 +446,17 @@ impl MixedSim {
             .partition(|&c| stiffness(c) > EXACT_ABOVE * softest || negative_lambda(c));
         let has_lambda = self.energy == EnergyModel::Corotational
             && incremental.iter().any(|&c| lame[c].lambda > 0.0);
-        self.incremental = Some(IncrementalSystem {
+        self.split = SystemSplit {
             exact,
             incremental,
             has_lambda,
-        });
+        };
         Ok(())
     }
 
     /// The system matrix the mixed step uses (incremental where any point takes it).
     pub fn hessian(&self) -> MixedHessian {
-        if self
-            .incremental
-            .as_ref()
-            .is_some_and(|inc| !inc.incremental.is_empty())
-        {
+        if !self.split.incremental.is_empty() {
             MixedHessian::Incremental
         } else {
             MixedHessian::Exact
@@ -570,18 +579,16 @@ impl MixedSim {
         c1: f64,
         r: usize,
     ) -> Result<(Vec<PointTerms>, Mat<f64>)> {
-        let (p, kh) = (self.num_points(), x.nrows());
-        let all: Vec<usize>;
-        let (exact, incremental, has_lambda) = match &self.incremental {
-            Some(inc) => (&inc.exact[..], &inc.incremental[..], inc.has_lambda),
-            None => {
-                all = (0..p).collect();
-                (&all[..], &[][..], false)
-            }
-        };
-        // A chunk's buffers: the exact points' columns of Y (18k̂ each) and of X̂ (3k̂, gathered:
-        // the exact points need not be contiguous); the incremental points' Ĝ_c and W_c (and
-        // with λ a second W_c), 3 columns of k̂ each.
+        let kh = x.nrows();
+        let SystemSplit {
+            exact,
+            incremental,
+            has_lambda,
+        } = &self.split;
+        let has_lambda = *has_lambda;
+        // A chunk's buffers: the exact points' columns of Y (18k̂ each) and, where the chunk's
+        // points are not consecutive, their columns of X̂ gathered (3k̂ each); the incremental
+        // points' Ĝ_c and W_c (and with λ a second W_c), 3 columns of k̂ each.
         let sets = if has_lambda { 2 } else { 1 };
         let width = 3 * (1 + sets) * kh;
         // Each thread's pair blocks get a seventh, the Laplacian Σ Ĝ_c Ĝ_cᵀ the diagonal ones
@@ -590,7 +597,7 @@ impl MixedSim {
             let mut terms = Vec::with_capacity(exact.len() + incremental.len());
             let mut blocks = Mat::<f64>::zeros(kh, 7 * kh);
             let mut y = vec![0.0; 18 * kh * CHUNK.min(exact.len())];
-            let mut xs = vec![0.0; 3 * kh * CHUNK.min(exact.len())];
+            let mut xs = Vec::new();
             for chunk in exact.chunks(CHUNK) {
                 let n = chunk.len();
                 for (local, &c) in chunk.iter().enumerate() {
@@ -598,17 +605,26 @@ impl MixedSim {
                     let l = &factor.as_slice()[..9 * r];
                     let block = &mut y[18 * kh * local..18 * kh * (local + 1)];
                     scalar_point_block(x, c, l, self.cubature.volume[c], block);
-                    for s in 0..3 {
-                        let dst = &mut xs[(3 * local + s) * kh..(3 * local + s + 1) * kh];
-                        dst.copy_from_slice(
-                            x.col(3 * c + s).try_as_col_major().unwrap().as_slice(),
-                        );
-                    }
                     terms.push(t);
                 }
+                let consecutive = chunk[n - 1] - chunk[0] == n - 1;
+                let x_chunk = if consecutive {
+                    x.subcols(3 * chunk[0], 3 * n)
+                } else {
+                    xs.resize(3 * kh * n, 0.0);
+                    for (local, &c) in chunk.iter().enumerate() {
+                        let dst = &mut xs[3 * kh * local..3 * kh * (local + 1)];
+                        for (s, d) in dst.chunks_exact_mut(kh).enumerate() {
+                            d.copy_from_slice(
+                                x.col(3 * c + s).try_as_col_major().unwrap().as_slice(),
+                            );
+                        }
+                    }
+                    faer::MatRef::from_column_major_slice(&xs[..3 * kh * n], kh, 3 * n)
+                };
                 accumulate_pair_blocks(
                     blocks.as_mut(),
-                    faer::MatRef::from_column_major_slice(&xs[..3 * kh * n], kh, 3 * n),
+                    x_chunk,
                     faer::MatRef::from_column_major_slice(&y[..18 * kh * n], 6 * kh, 3 * n),
                 );
             }
@@ -697,12 +713,10 @@ impl MixedSim {
     /// `config.newton_tol` times the step's own change (and, mixed, the constraint residual
     /// below `newton_tol`).
     ///
-    /// The step runs inside rayon's pool. Called from a thread outside it (the CLI's, Python's),
-    /// each of a step's dozen parallel regions would hand its work to the pool and wake the
-    /// caller after; inside, they are the pool's own work (pegasus: the system assembly went
-    /// from 0.38–0.50 to 0.27–0.30 ms an iteration).
+    /// The step runs on a pool worker ([`super::on_pool_worker`]; pegasus: the system assembly
+    /// went from 0.38–0.50 to 0.27–0.30 ms an iteration).
     pub fn step(&mut self) -> Result<MixedStepStats> {
-        rayon::scope(|_| self.step_in_pool())
+        super::on_pool_worker(|| self.step_in_pool())
     }
 
     fn step_in_pool(&mut self) -> Result<MixedStepStats> {
@@ -1539,7 +1553,7 @@ mod tests {
     fn stiff_points_keep_the_exact_form() {
         let mut sim = reduced_bar([6, 2, 2]);
         sim.set_hessian(MixedHessian::Auto).unwrap();
-        let inc = sim.incremental.as_ref().unwrap();
+        let inc = &sim.split;
         let mu = |c: &usize| sim.cubature.lame[*c].mu;
         let soft = Material {
             youngs: 1e5,
@@ -1567,7 +1581,7 @@ mod tests {
             .lame();
         }
         auxetic.set_hessian(MixedHessian::Auto).unwrap();
-        let inc = auxetic.incremental.as_ref().unwrap();
+        let inc = &auxetic.split;
         assert!(inc.incremental.is_empty() && !inc.has_lambda);
         assert_eq!(auxetic.hessian(), MixedHessian::Exact);
     }

@@ -547,14 +547,8 @@ impl ReducedSim {
             self.modal.project(&self.basis.apply_transpose(f), &mut fw);
             fw
         });
-        // Run the whole step on a pool worker: the per-iteration parallel loops then split work
-        // by stealing (the other worker joins if it is awake, else this one finishes alone)
-        // instead of handing each iteration from an outside thread to the pool and waiting.
-        if self.parallel
-            && rayon::current_num_threads() > 1
-            && rayon::current_thread_index().is_none()
-        {
-            rayon::scope(|_| self.step_on_worker(input.rig, extra.as_deref()))
+        if self.parallel {
+            super::on_pool_worker(|| self.step_on_worker(input.rig, extra.as_deref()))
         } else {
             self.step_on_worker(input.rig, extra.as_deref())
         }
