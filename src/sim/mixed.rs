@@ -1454,7 +1454,7 @@ mod tests {
     /// The incremental system (a Laplacian the diagonal component blocks share plus one outer
     /// product per component pair, two with λ) is the exact one at unstretched points, for
     /// ARAP and corotational (ν = 0.3), at arbitrary rotations; at a strain of a few percent
-    /// it differs by a few percent, not more.
+    /// it differs by about 9 %, not more.
     #[test]
     fn the_incremental_system_is_the_exact_one_at_unstretched_points() {
         let (kh, p) = (5, 7);
@@ -1472,7 +1472,8 @@ mod tests {
             assert!(diff <= 1e-10, "{model:?}: {diff:e}");
             let (exact, inc) = both_systems(model, &x, &rotations, &test_strain(), lame);
             let diff = (&exact - &inc).norm_max() / exact.norm_max();
-            assert!((1e-3..0.3).contains(&diff), "{model:?}: {diff:e}");
+            // Measured 0.085 (ARAP) and 0.087 (corotational).
+            assert!((0.04..0.2).contains(&diff), "{model:?}: {diff:e}");
         }
     }
 
@@ -1504,11 +1505,13 @@ mod tests {
                 for omega in [[1.0, 0.0, 0.0], [0.2, -1.0, 0.4], [0.0, 0.3, 1.0]] {
                     let w = nalgebra::Vector3::from(omega).cross_matrix();
                     let along = apply(&(w * f));
-                    assert!(along <= 1e-12, "{model:?} {name}: {along:e}");
+                    // Roundoff: 4e-17 to 9e-17 measured.
+                    assert!(along <= 1e-15, "{model:?} {name}: {along:e}");
                 }
                 let stretch =
                     apply(&(rotation * Matrix3::new(1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)));
-                assert!(stretch >= 0.1, "{model:?} {name}: {stretch:e}");
+                // Measured 0.36 to 0.52.
+                assert!(stretch >= 0.2, "{model:?} {name}: {stretch:e}");
             }
         }
     }
