@@ -2,10 +2,12 @@
 //! issue 17 defines it: Adam on a plain regression loss, batch 4096, f32, samples = point
 //! evaluations per second. Architectures: LiCROM's 3 → 60×5 → 60 (ELU), a 3 → 64 → 64 → 12
 //! MLP, and CROM's decoder at r = 4, (3 + 4) → 64×5 → 3. The PyTorch figures printed beside
-//! them are the issue's measurements on this machine (PyTorch 2.15 CPU, 2 threads); they are
-//! not rerun here (no PyTorch in this project).
+//! them are the issue's measurements on this machine (PyTorch 2.15 CPU, 2 threads);
+//! `scripts/torch_throughput.py` runs the same three cases in PyTorch, to be run right beside
+//! this bench (this machine's speed drifts by up to 2× within an hour).
 //! Each case runs `--repeats` times (default 3) and prints the median and the range, for
-//! romflex's ELU (`field::activate`) and, as the in-process baseline, burn's own `elu`.
+//! romflex's ELU (`field::activate`, the fused kernels of `fused_elu`) and, as the in-process
+//! baseline, burn's own `elu`.
 //! Run: `cargo bench -p romflex-training --bench throughput [-- --steps N --repeats R]`; on a
 //! GPU, `cargo bench -p romflex-training --features wgpu --bench throughput -- --device wgpu`.
 

@@ -22,7 +22,10 @@ impl TrainDevice {
     /// The device with autodiff, or an error saying what this build or machine lacks.
     pub fn autodiff(self) -> Result<Device> {
         match self {
-            Self::Cpu => Ok(Device::flex().autodiff()),
+            Self::Cpu => {
+                retain_freed_memory();
+                Ok(Device::flex().autodiff())
+            }
             Self::Wgpu => wgpu_device().map(Device::autodiff),
         }
     }
@@ -54,4 +57,28 @@ fn wgpu_device() -> Result<Device> {
          cargo build --release --features train-wgpu"
             .into(),
     ))
+}
+
+/// Keeps freed memory in the process (glibc's malloc, on the CPU device).
+///
+/// Why: flex allocates every activation, gradient and optimizer tensor afresh, and at a batch
+/// of 4096 points most are 0.3–1 MB, above glibc's threshold for serving an allocation by its
+/// own `mmap`. Each step then mapped and unmapped them again, and their page faults cost as
+/// much as the matrix products (LiCROM's MLP trained at ~0.6× the speed it reaches without).
+/// With the threshold at 64 MB and the heap no longer trimmed below 256 MB, freed tensors are
+/// reused. The process keeps up to that much memory it no longer needs; a training run peaks
+/// above it anyway. Process-wide and set once; other allocators are left alone.
+fn retain_freed_memory() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    {
+        static ONCE: std::sync::Once = std::sync::Once::new();
+        ONCE.call_once(|| {
+            // SAFETY: mallopt only changes malloc's tuning parameters; these two are
+            // documented for any value and take effect for later allocations.
+            unsafe {
+                libc::mallopt(libc::M_MMAP_THRESHOLD, 64 << 20);
+                libc::mallopt(libc::M_TRIM_THRESHOLD, 256 << 20);
+            }
+        });
+    }
 }

@@ -164,12 +164,12 @@ pub fn forward_tangents(
     (h, t)
 }
 
-/// σ(z). ELU is written as relu(z) + e^{min(z, 0)} − 1 rather than burn's `elu` (a mask
-/// select between z and eᶻ − 1): the same values bit for bit, but on flex the select and its
-/// two-sided backward cost more than the exponential, and eᶻ is taken for every entry anyway.
+/// σ(z). ELU is one fused operation with its own backward on the CPU
+/// ([`crate::fused_elu`]); burn's `elu` is a mask select whose forward and backward are
+/// several single-threaded passes on flex.
 pub fn activate(activation: Activation, z: Tensor<2>) -> Tensor<2> {
     match activation {
-        Activation::Elu => elu_parts(z).0,
+        Activation::Elu => crate::fused_elu::elu(z),
         Activation::Siren { omega0 } => z.mul_scalar(omega0).sin(),
     }
 }
@@ -178,21 +178,12 @@ pub fn activate(activation: Activation, z: Tensor<2>) -> Tensor<2> {
 /// value already needs; SIREN's is ω₀ cos(ω₀ z).
 pub fn activate_with_slope(activation: Activation, z: Tensor<2>) -> (Tensor<2>, Tensor<2>) {
     match activation {
-        Activation::Elu => elu_parts(z),
+        Activation::Elu => crate::fused_elu::elu_with_slope(z),
         Activation::Siren { omega0 } => {
             let scaled = z.mul_scalar(omega0);
             (scaled.clone().sin(), scaled.cos().mul_scalar(omega0))
         }
     }
-}
-
-/// (ELU(z), ELU'(z)) = (relu(z) + e − 1, e) with e = e^{min(z, 0)}.
-fn elu_parts(z: Tensor<2>) -> (Tensor<2>, Tensor<2>) {
-    let e = z.clone().clamp_max(0.0).exp();
-    (
-        burn::tensor::activation::relu(z) + e.clone().sub_scalar(1.0),
-        e,
-    )
 }
 
 impl NeuralField {

@@ -23,6 +23,8 @@ pub mod device;
 #[cfg(feature = "burn")]
 pub mod field;
 #[cfg(feature = "burn")]
+pub mod fused_elu;
+#[cfg(feature = "burn")]
 pub mod licrom;
 #[cfg(feature = "burn")]
 pub mod shape_space;
