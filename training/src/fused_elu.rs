@@ -166,13 +166,14 @@ fn scale_f32(
 }
 
 /// The trait's default bodies, composed from burn primitives (also flex's f64 path).
-fn compose_elu<B: Backend>(z: FloatTensor<B>) -> FloatTensor<B> {
-    let e = B::float_exp(B::float_clamp_max(z.clone(), 0.0.into()));
-    B::float_add(B::relu(z), B::float_sub_scalar(e, 1.0.into()))
-}
-
+/// ELU'(z) = e^{min(z, 0)}, the exponential the value and ELU'' are built on too.
 fn compose_elu_slope<B: Backend>(z: FloatTensor<B>) -> FloatTensor<B> {
     B::float_exp(B::float_clamp_max(z, 0.0.into()))
+}
+
+fn compose_elu<B: Backend>(z: FloatTensor<B>) -> FloatTensor<B> {
+    let e = compose_elu_slope::<B>(z.clone());
+    B::float_add(B::relu(z), B::float_sub_scalar(e, 1.0.into()))
 }
 
 /// grad ⊙ ELU''(z), ELU''(z) = eᶻ · [z < 0], where the step is 1 − ⌈clamp(z, 0, 1)⌉
@@ -181,7 +182,7 @@ fn compose_elu_slope_backward<B: Backend>(
     z: FloatTensor<B>,
     grad: FloatTensor<B>,
 ) -> FloatTensor<B> {
-    let e = B::float_exp(B::float_clamp_max(z.clone(), 0.0.into()));
+    let e = compose_elu_slope::<B>(z.clone());
     let at_or_above = B::float_ceil(B::float_clamp(z, 0.0.into(), 1.0.into()));
     let below = B::float_neg(B::float_sub_scalar(at_or_above, 1.0.into()));
     B::float_mul(grad, B::float_mul(e, below))
@@ -431,9 +432,9 @@ mod tests {
         assert!(a.iter().zip(&b).all(|(a, b)| a.to_bits() == b.to_bits()));
     }
 
-    /// The fused kernels (value and slope) against the composed form (glibc's expf), the tail lanes included
-    /// (the length is not a multiple of 8); a transposed (strided) input gives the transpose of
-    /// the plain result exactly; NaN and ±∞ come through as ELU defines them.
+    /// The fused kernels (value and slope) against the composed forms (glibc's expf), the tail
+    /// lanes included (the length is not a multiple of 8); a transposed (strided) input gives
+    /// the transpose of the plain result exactly; NaN and ±∞ come through as ELU defines them.
     #[test]
     fn the_fused_elu_is_the_composed_one() {
         let device = Device::flex();
