@@ -57,6 +57,7 @@ fn random_decoder(r: usize) -> CromWeights {
         displacement_scale: 0.01,
         decoder,
         encoder: None,
+        frame: None,
     }
 }
 

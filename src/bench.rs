@@ -452,7 +452,10 @@ pub fn sweep(
                 false => None,
             };
             for &r in clusters {
-                progress(&format!("CROM, r = {}, {r} sample clusters", model.latent));
+                progress(&format!(
+                    "CROM, r = {}, {r} sample clusters",
+                    model.latent_size()
+                ));
                 let (run, _) = run_latent(&prep, spec, &model, r, sub.seed, steps)?;
                 let budget_errors = match &galerkin {
                     Some(g) => {
@@ -466,7 +469,7 @@ pub fn sweep(
                 };
                 runs.push(SweepRun {
                     kind,
-                    modes: model.latent,
+                    modes: model.latent_size(),
                     clusters: r,
                     dim: run.dim,
                     clusters_used: run.clusters_used,

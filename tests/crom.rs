@@ -63,6 +63,7 @@ fn random_crom(r: usize, activation: Activation, seed: u64) -> CromWeights {
         displacement_scale: 0.1,
         decoder: random_layers(&[3 + r, 24, 24, 3], &mut rng),
         encoder: None,
+        frame: None,
     }
 }
 
@@ -323,6 +324,7 @@ fn translation_model(dir: &std::path::Path) -> std::path::PathBuf {
             bias: vec![0.0; 3],
         }],
         encoder: None,
+        frame: None,
     };
     let path = dir.join("translation.json");
     model.save(&path).unwrap();
@@ -431,6 +433,7 @@ fn the_batched_decoder_equals_the_per_point_one() {
             displacement_scale: 0.3,
             decoder: random_layers(&sizes, &mut rng),
             encoder: None,
+            frame: None,
         };
         let decoder =
             NeuralDecoder::new(model, body.mesh.vertices.clone(), Some(&body.pinned)).unwrap();

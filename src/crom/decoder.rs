@@ -161,12 +161,14 @@ impl LatentDecoder for NeuralDecoder {
                     for j in 0..r.min(blocks - 1) {
                         h[((1 + j) * s + i, o)] = w0[(3 + j, o)];
                     }
-                } else {
-                    let slope = act.slope(z);
-                    h[(i, o)] = act.apply(z);
+                } else if with_t {
+                    let (value, slope) = act.apply_and_slope(z);
+                    h[(i, o)] = value;
                     for j in 0..blocks - 1 {
                         h[((1 + j) * s + i, o)] = slope * w0[(3 + j, o)];
                     }
+                } else {
+                    h[(i, o)] = act.apply(z);
                 }
             }
         }
@@ -187,12 +189,16 @@ impl LatentDecoder for NeuralDecoder {
             }
             if l < last {
                 for o in 0..wl.ncols() {
+                    let mut col = z.col_mut(o);
                     for i in 0..s {
-                        let zi = z[(i, o)];
-                        let slope = act.slope(zi);
-                        z[(i, o)] = act.apply(zi);
-                        for j in 0..blocks - 1 {
-                            z[((1 + j) * s + i, o)] *= slope;
+                        if with_t {
+                            let (value, slope) = act.apply_and_slope(col[i]);
+                            col[i] = value;
+                            for j in 0..blocks - 1 {
+                                col[(1 + j) * s + i] *= slope;
+                            }
+                        } else {
+                            col[i] = act.apply(col[i]);
                         }
                     }
                 }

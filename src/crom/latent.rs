@@ -106,6 +106,9 @@ pub struct LatentSim {
     rest: Vec<f64>,
     q: Vec<f64>,
     qdot: Vec<f64>,
+    /// (u(q_n) − u(q_{n−1}))/h at the stencil after a step: the velocity implicit Euler
+    /// carries, as in full space. None after the latent or velocity was set (then J q̇).
+    chord_velocity: Option<Vec<[f64; 3]>>,
     time: f64,
 }
 
@@ -227,6 +230,7 @@ impl LatentSim {
             rest: mesh.vertices.iter().flatten().copied().collect(),
             q: vec![0.0; r],
             qdot: vec![0.0; r],
+            chord_velocity: None,
             time: 0.0,
         };
         // Start at the latent of the rest state (a decoder need not give u = 0 at q = 0).
@@ -261,6 +265,7 @@ impl LatentSim {
         }
         self.q = q.to_vec();
         self.qdot = qdot.to_vec();
+        self.chord_velocity = None;
         Ok(())
     }
 
@@ -288,6 +293,7 @@ impl LatentSim {
             );
         }
         self.qdot = solve_spd(jtj, &rhs)?;
+        self.chord_velocity = None;
         Ok(())
     }
 
@@ -502,16 +508,29 @@ impl LatentSim {
     pub fn step(&mut self) -> Result<LatentStepStats> {
         let h = self.config.dt;
         let r = self.q.len();
-        let start = self.decode(&self.q, true);
-        // ũ = u(q_n) + h J(q_n) q̇_n at the stencil.
-        let target: Vec<[f64; 3]> = (0..self.stencil.len())
-            .map(|i| {
-                let j = &start.jac[3 * r * i..3 * r * (i + 1)];
-                std::array::from_fn(|c| {
-                    start.u[i][c] + h * (0..r).map(|k| j[c * r + k] * self.qdot[k]).sum::<f64>()
+        // ũ = u(q_n) + h v_n at the stencil, v_n the last step's chord (u(q_n) − u(q_{n−1}))/h,
+        // the velocity full-space implicit Euler carries: J(q_n) q̇_n, the tangent at the end
+        // of the step, differs from it by O(h) where the decoder curves (a rotation: the
+        // tangent overshoots the arc), a different and more damped integrator. After the latent
+        // or the velocity was set there is no chord, and J q̇ is the velocity. For a linear
+        // decoder the two are equal.
+        let start = self.decode(&self.q, self.chord_velocity.is_none());
+        let target: Vec<[f64; 3]> = match &self.chord_velocity {
+            Some(v) => start
+                .u
+                .iter()
+                .zip(v)
+                .map(|(u, v)| std::array::from_fn(|c| u[c] + h * v[c]))
+                .collect(),
+            None => (0..self.stencil.len())
+                .map(|i| {
+                    let j = &start.jac[3 * r * i..3 * r * (i + 1)];
+                    std::array::from_fn(|c| {
+                        start.u[i][c] + h * (0..r).map(|k| j[c * r + k] * self.qdot[k]).sum::<f64>()
+                    })
                 })
-            })
-            .collect();
+                .collect(),
+        };
         let mut q: Vec<f64> = self
             .q
             .iter()
@@ -572,6 +591,12 @@ impl LatentSim {
             return Err(Error::Solver("the latent step diverged".into()));
         }
         self.qdot = q.iter().zip(&self.q).map(|(a, b)| (a - b) / h).collect();
+        self.chord_velocity = Some(
+            d.u.iter()
+                .zip(&start.u)
+                .map(|(a, b)| std::array::from_fn(|c| (a[c] - b[c]) / h))
+                .collect(),
+        );
         self.q = q;
         self.time += h;
         Ok(stats)

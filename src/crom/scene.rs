@@ -3,7 +3,7 @@
 //! analogue of clustering on the modes: tets that move alike share a sample), one
 //! representative tet per cluster carrying its volume, and the latent integrator on them.
 
-use super::decoder::{LatentDecoder, NeuralDecoder};
+use super::frame::model_decoder;
 use super::latent::{LatentCubature, LatentSim};
 use super::projection::{ProjectionOptions, project};
 use crate::body::Body;
@@ -12,7 +12,6 @@ use crate::error::{Error, Result};
 use crate::fem::ElementGeometry;
 use crate::sim::SimConfig;
 use romflex_training::{CromWeights, DecodeScratch};
-use std::sync::Arc;
 use std::time::Instant;
 
 /// What building the latent simulator took.
@@ -53,14 +52,17 @@ pub fn latent_sim(
             "kind = \"crom\" has no contact yet",
         ));
     }
+    if model.frame.is_some_and(|f| !f.translation) && !body.pinned.iter().any(|&p| p) {
+        return Err(Error::param(
+            "subspace.model",
+            "a rotation-frame model turns about its pivot, a ball joint, and this body has no \
+             pins: train a free body with [network] frame = \"rigid\"",
+        ));
+    }
     let t0 = Instant::now();
     let mesh = &body.mesh;
     let n = mesh.num_vertices();
-    let decoder = Arc::new(NeuralDecoder::new(
-        model.clone(),
-        mesh.vertices.clone(),
-        Some(&body.pinned),
-    )?);
+    let decoder = model_decoder(model, &mesh.vertices, Some(&body.pinned))?;
     let r = decoder.latent_dim();
     // The rest latent (the decoder need not give u = 0 at q = 0) from a strided subset.
     let step = n.div_ceil(REST_PROJECTION_VERTICES).max(1);
@@ -148,19 +150,16 @@ pub fn projection_floor(
     dof_mass: &[f64],
 ) -> Result<f64> {
     let n = body.mesh.num_vertices();
-    let decoder = NeuralDecoder::new(
-        model.clone(),
-        body.mesh.vertices.clone(),
-        Some(&body.pinned),
-    )?;
+    let decoder = model_decoder(model, &body.mesh.vertices, Some(&body.pinned))?;
+    let decoder = decoder.as_ref();
     let vertices: Vec<usize> = (0..n).collect();
     let weights: Vec<f64> = (0..n).map(|v| dof_mass[3 * v]).collect();
     let mut q = project(
-        &decoder,
+        decoder,
         &vertices,
         &weights,
         &vec![[0.0; 3]; n],
-        &vec![0.0; model.latent],
+        &vec![0.0; decoder.latent_dim()],
         ProjectionOptions::default(),
     )?
     .q;
@@ -170,7 +169,7 @@ pub fn projection_floor(
             .map(|v| std::array::from_fn(|c| reference[(3 * v + c, s)]))
             .collect();
         q = project(
-            &decoder,
+            decoder,
             &vertices,
             &weights,
             &targets,
@@ -178,7 +177,7 @@ pub fn projection_floor(
             ProjectionOptions::default(),
         )?
         .q;
-        let u = super::decoder::decode_all(&decoder, &q);
+        let u = super::decoder::decode_all(decoder, &q);
         for i in 0..3 * n {
             err += dof_mass[i] * (u[i] - reference[(i, s)]).powi(2);
             size += dof_mass[i] * reference[(i, s)].powi(2);

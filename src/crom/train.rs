@@ -2,6 +2,7 @@
 //! LiCROM (full-space runs of training scenes, or a dataset), CROM's autoencoder trained in
 //! burn, then the model file, a loss-curve PNG and a report.
 
+use super::frame;
 use crate::error::{Error, Result};
 use crate::neural::train::{DataSpec, TrainOutput, config_table, snapshots, training_set};
 use romflex_training::crom::{self, CromCheckpoints, CromConfig, CromEpoch, CromSchedule};
@@ -74,19 +75,40 @@ impl CromTrainJob {
         let t = Instant::now();
         let (set, weights) = snapshots(&self.config.data, &self.file, &mut progress)?;
         let snapshot_s = t.elapsed().as_secs_f64();
-        let training = training_set(&set, weights)?;
-        let gradients =
-            if self.config.schedule.gradient_weight > 0.0 {
-                let first =
-                    self.config.data.scenes.first().ok_or_else(|| {
-                        Error::Scene {
-                file: self.file.clone(),
-                msg: "schedule.gradient_weight > 0 needs data.scenes (their mesh gives ∂u/∂X)"
-                    .into(),
+        let mut training = training_set(&set, weights)?;
+        let network = &self.config.network;
+        // The first training scene's body: its pins place a rotation's pivot and its mesh
+        // gives ∂u/∂X for the gradient loss.
+        let needs_body = self.config.schedule.gradient_weight > 0.0
+            || network.frame == romflex_training::FrameKind::Rotation;
+        let body = match (needs_body, self.config.data.scenes.first()) {
+            (false, _) => None,
+            (true, Some(first)) => Some(crate::scene::prepare(&crate::scene::Scene::load(
+                &self.resolve(first),
+            )?)?),
+            (true, None) => {
+                return Err(Error::Scene {
+                    file: self.file.clone(),
+                    msg: "schedule.gradient_weight > 0 and network.frame = \"rotation\" need \
+                          data.scenes (their mesh gives ∂u/∂X, their pins the pivot)"
+                        .into(),
+                });
             }
-                    })?;
-                let scene = crate::scene::Scene::load(&self.resolve(first))?;
-                let body = crate::scene::prepare(&scene)?;
+        };
+        let frame = frame::training_frame(
+            network.frame,
+            &training.points,
+            &training.weights,
+            body.as_ref().map(|b| b.pinned.as_slice()),
+        )?;
+        if let Some(frame) = &frame {
+            progress("removing each frame's rigid motion");
+            for u in training.frames.iter_mut() {
+                *u = frame::remove_rigid_motion(frame, &training.points, &training.weights, u)?.0;
+            }
+        }
+        let gradients = match &body {
+            Some(body) if self.config.schedule.gradient_weight > 0.0 => {
                 let geom = crate::fem::ElementGeometry::new(&body.mesh)?;
                 Some(
                     training
@@ -95,9 +117,9 @@ impl CromTrainJob {
                         .map(|u| geom.vertex_gradients(&body.mesh, u))
                         .collect::<Vec<_>>(),
                 )
-            } else {
-                None
-            };
+            }
+            _ => None,
+        };
         let out = &self.config.output;
         let checkpoints = CromCheckpoints {
             dir: out.checkpoints.as_ref().map(|c| self.resolve(c)),
@@ -105,7 +127,7 @@ impl CromTrainJob {
             resume,
         };
         progress("training");
-        let trained = crom::train(
+        let mut trained = crom::train(
             &training,
             gradients.as_deref(),
             &self.config.network,
@@ -113,6 +135,7 @@ impl CromTrainJob {
             &checkpoints,
             on_epoch,
         )?;
+        trained.weights.frame = frame;
         let losses: Vec<(usize, f64)> = trained.history.iter().map(|h| (h.epoch, h.loss)).collect();
         let (model, loss_plot) = out.write(
             &self.file,
@@ -122,7 +145,7 @@ impl CromTrainJob {
         )?;
         Ok(CromTrainReport {
             model,
-            latent: trained.weights.latent,
+            latent: trained.weights.latent_size(),
             sequences: set.sequences.len(),
             frames: training.frames.len(),
             points: training.points.len(),

@@ -13,7 +13,7 @@
 //! The same [`TrainingSet`] as LiCROM (points, masses, frames), so both train from one dataset.
 
 use crate::checkpoint;
-use crate::crom_weights::{CromEncoder, CromWeights};
+use crate::crom_weights::{CromEncoder, CromWeights, FrameKind};
 use crate::field::{activate, dense_layers, init_layers, to_f32};
 use crate::licrom::TrainingSet;
 use crate::weights::Activation;
@@ -33,7 +33,7 @@ use std::time::Instant;
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct CromConfig {
-    /// r, the latent dimension.
+    /// r, the network's latent dimension (a `frame` adds its 3 or 6 ahead of these).
     pub latent: usize,
     /// Decoder hidden width and depth (CROM: 5 hidden layers).
     #[serde(default = "default_width")]
@@ -45,6 +45,11 @@ pub struct CromConfig {
     pub encoder_width: usize,
     #[serde(default = "default_activation")]
     pub activation: Activation,
+    /// Rigid motion kept out of the network. The trainer here sees only what it is given: the
+    /// caller removes each frame's best-fit rigid motion from the snapshots first and records
+    /// the frame in the model (`romflex::crom::frame`).
+    #[serde(default)]
+    pub frame: FrameKind,
 }
 
 fn default_width() -> usize {
@@ -413,6 +418,7 @@ pub fn train(
             point_layers: dense_layers(&net.point_layers)?,
             head_layers: dense_layers(&net.head_layers)?,
         }),
+        frame: None,
     };
     weights.validate()?;
     Ok(TrainedCrom {

@@ -24,6 +24,41 @@ pub struct CromEncoder {
     pub head_layers: Vec<DenseLayer>,
 }
 
+/// Which rigid motion a model's latent carries outside the network (`[network] frame`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum FrameKind {
+    /// The network decodes the whole displacement (CROM as published).
+    #[default]
+    None,
+    /// A rotation about the pins' centroid (a ball joint): 3 more latents.
+    Rotation,
+    /// A rotation about the rest centre of mass and a translation (a free body): 6 more.
+    Rigid,
+}
+
+/// Rigid motion applied exactly around the network's deformation: the position of X is
+/// pivot + t + R(ω)(X − pivot + g(X, q)), with ω ∈ R³ (a rotation vector, the exponential map)
+/// and t ∈ R³ (when `translation`) leading the latent, then the network's r latents. The network
+/// was trained on snapshots with their best-fit rigid motion removed, so it holds only the
+/// deformation in the body's own frame; a rotated body then costs no strain, where a decoder of
+/// the whole displacement pays its strain error on every rotated shape.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CromFrame {
+    /// The rotation's fixed point at rest (the pins' centroid, or the rest centre of mass).
+    pub pivot: [f64; 3],
+    /// Whether a translation follows the rotation in the latent (free bodies).
+    pub translation: bool,
+}
+
+impl CromFrame {
+    /// Latents the frame adds ahead of the network's: 3 for ω, 3 more for t.
+    pub fn latents(&self) -> usize {
+        if self.translation { 6 } else { 3 }
+    }
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct CromWeights {
@@ -38,6 +73,9 @@ pub struct CromWeights {
     pub decoder: Vec<DenseLayer>,
     #[serde(default)]
     pub encoder: Option<CromEncoder>,
+    /// Rigid motion outside the network (absent: the network decodes everything).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub frame: Option<CromFrame>,
 }
 
 /// Forward-mode scratch of one point's decoder evaluation (reused across points).
@@ -50,6 +88,11 @@ pub struct DecodeScratch {
 }
 
 impl CromWeights {
+    /// The whole latent's size: the frame's latents, then the network's r.
+    pub fn latent_size(&self) -> usize {
+        self.frame.map_or(0, |f| f.latents()) + self.latent
+    }
+
     pub fn validate(&self) -> Result<()> {
         let bad = |msg: String| Err(Error::Model(msg));
         if self.latent == 0 {
@@ -75,6 +118,11 @@ impl CromWeights {
             return bad(format!(
                 "SIREN ω₀ must be positive and finite, got {omega0}"
             ));
+        }
+        if let Some(frame) = &self.frame
+            && frame.pivot.iter().any(|c| !c.is_finite())
+        {
+            return bad(format!("frame.pivot must be finite, got {:?}", frame.pivot));
         }
         let out = validate_layers(&self.decoder, 3 + self.latent)
             .map_err(|e| Error::Model(format!("decoder: {e}")))?;
@@ -154,12 +202,14 @@ impl CromWeights {
                 for o in 0..n_out {
                     let z = s.next[o];
                     if with_tangents {
-                        let slope = self.activation.slope(z);
+                        let (value, slope) = self.activation.apply_and_slope(z);
                         for j in 0..r {
                             s.dnext[j * n_out + o] *= slope;
                         }
+                        s.next[o] = value;
+                    } else {
+                        s.next[o] = self.activation.apply(z);
                     }
-                    s.next[o] = self.activation.apply(z);
                 }
             }
             std::mem::swap(&mut s.h, &mut s.next);

@@ -29,7 +29,7 @@ pub mod licrom;
 #[cfg(feature = "burn")]
 pub mod shape_space;
 
-pub use crom_weights::{CromEncoder, CromWeights, DecodeScratch};
+pub use crom_weights::{CromEncoder, CromFrame, CromWeights, DecodeScratch, FrameKind};
 pub use shape_weights::{Objective, ShapeFieldWeights};
 pub use weights::{Activation, DenseLayer, FieldWeights};
 

@@ -44,6 +44,26 @@ impl Activation {
             Activation::Siren { omega0 } => omega0 * (omega0 * z).cos(),
         }
     }
+
+    /// (σ(z), σ′(z)) from one transcendental evaluation (ELU: eᶻ − 1 and eᶻ share `exp_m1`),
+    /// for forward-mode tangents, where the two are needed together: the same values as
+    /// [`Activation::apply`] and, to an ulp of 1, [`Activation::slope`].
+    pub fn apply_and_slope(self, z: f64) -> (f64, f64) {
+        match self {
+            Activation::Elu => {
+                if z > 0.0 {
+                    (z, 1.0)
+                } else {
+                    let e = z.exp_m1();
+                    (e, e + 1.0)
+                }
+            }
+            Activation::Siren { omega0 } => {
+                let (s, c) = (omega0 * z).sin_cos();
+                (s, omega0 * c)
+            }
+        }
+    }
 }
 
 /// One dense layer, y = x W + b, W stored row-major as `inputs × outputs`.

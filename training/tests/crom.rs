@@ -53,6 +53,7 @@ fn network() -> CromConfig {
         depth: 3,
         encoder_width: 32,
         activation: Activation::Elu,
+        frame: Default::default(),
     }
 }
 

@@ -1,0 +1,428 @@
+//! A CROM decoder's rigid frame (`[network] frame`), without training: its Jacobian against
+//! central differences, the removal of a snapshot's rigid motion (exact for rigid motion,
+//! invariant under a further rotation), and the frame's point in dynamics: the spherical
+//! pendulum with four deformation modes inside a rotation frame follows the full-space
+//! reference, where the same modes (or seven) without it lock.
+
+mod common;
+use common::{Rng, load};
+use romflex::body::Body;
+use romflex::crom::frame::{FramedDecoder, remove_rigid_motion, training_frame};
+use romflex::crom::{LatentCubature, LatentDecoder, LatentSim, LinearDecoder, NeuralDecoder};
+use romflex::fem::ElementGeometry;
+use romflex::fem::mass::lumped_vertex_masses;
+use romflex::sim::{MassKind, SimConfig};
+use romflex::subspace::modes::ModeKind;
+use romflex_training::{Activation, CromFrame, CromWeights, DecodeScratch, DenseLayer, FrameKind};
+use std::sync::Arc;
+
+fn random_network(r: usize, seed: u64) -> CromWeights {
+    let mut rng = Rng(seed);
+    let sizes = [3 + r, 24, 24, 3];
+    CromWeights {
+        latent: r,
+        activation: Activation::Elu,
+        center: [0.5, 0.05, 0.05],
+        scale: 2.0,
+        displacement_scale: 0.05,
+        decoder: sizes
+            .windows(2)
+            .map(|io| DenseLayer {
+                inputs: io[0],
+                outputs: io[1],
+                weight: (0..io[0] * io[1])
+                    .map(|_| (1.5 * rng.sym() / (io[0] as f64).sqrt()) as f32)
+                    .collect(),
+                bias: (0..io[1]).map(|_| (0.3 * rng.sym()) as f32).collect(),
+            })
+            .collect(),
+        encoder: None,
+        frame: None,
+    }
+}
+
+fn bar_points() -> Vec<[f64; 3]> {
+    let mut p = Vec::new();
+    for i in 0..9 {
+        for j in 0..3 {
+            for k in 0..3 {
+                p.push([i as f64 / 8.0, 0.05 * j as f64, 0.05 * k as f64]);
+            }
+        }
+    }
+    p
+}
+
+#[test]
+fn framed_decoder_jacobian_matches_central_differences() {
+    let points = bar_points();
+    let rd = 3;
+    for translation in [false, true] {
+        let frame = CromFrame {
+            pivot: [0.0, 0.05, 0.05],
+            translation,
+        };
+        let inner = NeuralDecoder::new(random_network(rd, 5), points.clone(), None).unwrap();
+        let mut pinned = vec![false; points.len()];
+        pinned[4] = true;
+        let dec = FramedDecoder::new(inner, frame, points.clone(), Some(&pinned)).unwrap();
+        let r = dec.latent_dim();
+        assert_eq!(r, frame.latents() + rd);
+        let mut rng = Rng(3);
+        let mut scratch = DecodeScratch::default();
+        let mut worst = 0.0f64;
+        for trial in 0..8 {
+            // Rotations up to ~2.6 rad, where the right Jacobian is far from the identity.
+            let q: Vec<f64> = (0..r)
+                .map(|i| if i < 3 { 1.5 * rng.sym() } else { rng.sym() })
+                .collect();
+            let vertices: Vec<usize> = (0..points.len()).step_by(3 + trial % 2).collect();
+            let mut jac = vec![0.0; 3 * r * vertices.len()];
+            let many = dec.decode_many(&vertices, &q, Some(&mut jac));
+            for (i, &v) in vertices.iter().enumerate() {
+                let mut one_jac = vec![0.0; 3 * r];
+                let one = dec.displacement(v, &q, Some(&mut one_jac), &mut scratch);
+                // The batched and the per-point paths agree (roundoff of the batched products).
+                for c in 0..3 {
+                    assert!((one[c] - many[i][c]).abs() < 1e-12, "vertex {v}");
+                }
+                let j = &jac[3 * r * i..3 * r * (i + 1)];
+                for (a, b) in one_jac.iter().zip(j) {
+                    assert!((a - b).abs() < 1e-12, "vertex {v}: {a} vs {b}");
+                }
+                if pinned[v] {
+                    assert!(one == [0.0; 3] && j.iter().all(|&x| x == 0.0));
+                }
+                let eps = 1e-6;
+                for k in 0..r {
+                    let (mut qp, mut qm) = (q.clone(), q.clone());
+                    qp[k] += eps;
+                    qm[k] -= eps;
+                    let up = dec.displacement(v, &qp, None, &mut scratch);
+                    let um = dec.displacement(v, &qm, None, &mut scratch);
+                    for c in 0..3 {
+                        let fd = (up[c] - um[c]) / (2.0 * eps);
+                        worst = worst.max((fd - j[c * r + k]).abs());
+                    }
+                }
+            }
+        }
+        eprintln!("translation {translation}: worst |∂u/∂q − central difference| {worst:e}");
+        // Displacements O(1) m, central differences at 1e-6: truncation ~1e-12, roundoff 1e-10.
+        assert!(worst < 1e-8, "{worst:e}");
+    }
+}
+
+fn rotation(axis: [f64; 3], angle: f64) -> nalgebra::Matrix3<f64> {
+    nalgebra::Rotation3::from_axis_angle(
+        &nalgebra::Unit::new_normalize(nalgebra::Vector3::from(axis)),
+        angle,
+    )
+    .into_inner()
+}
+
+/// u of the points moved by `rot` about `pivot`, then by `t`, after the deformation `d`.
+fn moved(
+    points: &[[f64; 3]],
+    d: &[f64],
+    rot: &nalgebra::Matrix3<f64>,
+    pivot: [f64; 3],
+    t: [f64; 3],
+) -> Vec<f64> {
+    let p = nalgebra::Vector3::from(pivot);
+    let mut u = Vec::new();
+    for (i, x) in points.iter().enumerate() {
+        let x = nalgebra::Vector3::from(*x);
+        let y = x - p + nalgebra::Vector3::new(d[3 * i], d[3 * i + 1], d[3 * i + 2]);
+        let moved = p + nalgebra::Vector3::from(t) + rot * y;
+        u.extend((moved - x).iter());
+    }
+    u
+}
+
+#[test]
+fn removing_rigid_motion_is_exact_for_rigid_motion_and_invariant_under_rotation() {
+    let points = bar_points();
+    let n = points.len();
+    let weights: Vec<f64> = (0..n).map(|i| 1.0 + (i % 5) as f64 * 0.1).collect();
+    let zero = vec![0.0; 3 * n];
+    // A bend: d = (0, 0, −0.2 x²) (no rigid part of its own only approximately).
+    let bend: Vec<f64> = points
+        .iter()
+        .flat_map(|p| [0.0, 0.0, -0.2 * p[0] * p[0]])
+        .collect();
+    for kind in [FrameKind::Rotation, FrameKind::Rigid] {
+        let mut pinned = vec![false; n];
+        pinned[4] = true; // (0, 0.05, 0.05)
+        let frame = training_frame(kind, &points, &weights, Some(&pinned))
+            .unwrap()
+            .unwrap();
+        let t = if frame.translation {
+            [0.3, -0.2, 1.1]
+        } else {
+            [0.0; 3]
+        };
+        let r0 = rotation([0.3, 1.0, -0.4], 2.4);
+        // Pure rigid motion: no deformation left, and R and t are recovered.
+        let (d, rot, tr) = remove_rigid_motion(
+            &frame,
+            &points,
+            &weights,
+            &moved(&points, &zero, &r0, frame.pivot, t),
+        )
+        .unwrap();
+        let worst = d.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+        assert!(worst < 1e-13, "{kind:?}: rigid motion left {worst:e}");
+        assert!((rot - r0).norm() < 1e-13 && (tr - nalgebra::Vector3::from(t)).norm() < 1e-13);
+        // A bent body: turning it further does not change what is left.
+        let bent = moved(&points, &bend, &r0, frame.pivot, t);
+        let (d1, rot1, _) = remove_rigid_motion(&frame, &points, &weights, &bent).unwrap();
+        let q = rotation([1.0, -0.5, 0.2], 1.3);
+        let (d2, rot2, _) = remove_rigid_motion(
+            &frame,
+            &points,
+            &weights,
+            &moved(&points, &d1, &(q * rot1), frame.pivot, t),
+        )
+        .unwrap();
+        let diff = d1
+            .iter()
+            .zip(&d2)
+            .fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
+        assert!(diff < 1e-13, "{kind:?}: {diff:e}");
+        assert!((rot2 - q * rot1).norm() < 1e-12);
+        // The bend survives (0.2 m at the tip, less the part a rotation takes up).
+        let size = d1.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+        assert!(size > 0.02 && size < 0.2, "{kind:?}: {size}");
+    }
+    // A rotation frame without pins, and mismatched lengths, are named errors.
+    let err = training_frame(FrameKind::Rotation, &points, &weights, None).unwrap_err();
+    assert!(err.to_string().contains("network.frame"), "{err}");
+    let err = training_frame(FrameKind::Rigid, &points, &weights[1..], None).unwrap_err();
+    assert!(err.to_string().contains("network.frame"), "{err}");
+    // So is a model file whose frame has no finite pivot.
+    let mut model = random_network(2, 1);
+    model.frame = Some(CromFrame {
+        pivot: [0.0, f64::NAN, 0.0],
+        translation: false,
+    });
+    let err = model.validate().unwrap_err();
+    assert!(err.to_string().contains("frame.pivot"), "{err}");
+}
+
+/// The spherical pendulum of `data/crom`, `steps` steps.
+fn pendulum(steps: usize) -> Body {
+    let text = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/data/crom/pendulum_v1.5.toml"
+    ))
+    .unwrap();
+    let text = text.replace("steps = 120", &format!("steps = {steps}"));
+    load(&text).1
+}
+
+fn run(
+    body: &Body,
+    decoder: Arc<dyn LatentDecoder>,
+    cfg: SimConfig,
+    steps: usize,
+) -> (Vec<Vec<f64>>, usize) {
+    let geom = ElementGeometry::new(&body.mesh).unwrap();
+    let mut sim = LatentSim::new(
+        &body.mesh,
+        &geom,
+        &body.materials.lame(),
+        &body.materials.density(),
+        body.energy,
+        Some(&body.loads),
+        decoder,
+        &LatentCubature::every_tet(body.mesh.num_tets()),
+        cfg,
+    )
+    .unwrap();
+    sim.set_velocity(&body.velocity).unwrap();
+    let mut unconverged = 0;
+    let frames = (0..steps)
+        .map(|_| {
+            unconverged += usize::from(!sim.step().unwrap().converged);
+            sim.displacement()
+        })
+        .collect();
+    (frames, unconverged)
+}
+
+#[test]
+fn a_rotation_frame_lets_four_modes_swing_like_the_full_space_pendulum() {
+    let steps = 120;
+    let body = pendulum(steps);
+    let cfg = SimConfig {
+        dt: 0.01,
+        gravity: [0.0, 0.0, -10.0],
+        mass: MassKind::Lumped,
+        newton_tol: 1e-12,
+        max_newton_iters: 100,
+        ..SimConfig::default()
+    };
+    let mut full = body.full_space_sim(cfg).unwrap();
+    let reference: Vec<Vec<f64>> = (0..steps)
+        .map(|s| {
+            assert!(full.step().unwrap().converged, "full step {s}");
+            full.displacement()
+        })
+        .collect();
+    let geom = ElementGeometry::new(&body.mesh).unwrap();
+    let mass = lumped_vertex_masses(&body.mesh, &geom, &body.materials.density());
+    let error = |frames: &[Vec<f64>]| {
+        let (mut e, mut s) = (0.0, 0.0);
+        for (f, r) in frames.iter().zip(&reference) {
+            for i in 0..f.len() {
+                e += mass[i / 3] * (f[i] - r[i]).powi(2);
+                s += mass[i / 3] * r[i].powi(2);
+            }
+        }
+        (e / s).sqrt()
+    };
+    // Displacement modes held at the pin: the first three are its infinitesimal rotations
+    // (zero energy about a ball joint), which the frame replaces; the next four bend and twist.
+    let modes = body
+        .eigenmodes(ModeKind::Displacement, 10, MassKind::Lumped, None)
+        .unwrap()
+        .basis
+        .to_dense();
+    let columns = |range: std::ops::Range<usize>| {
+        faer::Mat::from_fn(modes.nrows(), range.len(), |i, j| {
+            modes[(i, range.start + j)]
+        })
+    };
+    let pivot = body.mesh.vertices[body.pinned.iter().position(|&p| p).unwrap()];
+    let frame = CromFrame {
+        pivot,
+        translation: false,
+    };
+    let framed_run = |k: usize| {
+        let framed = FramedDecoder::new(
+            LinearDecoder::new(columns(3..3 + k)).unwrap(),
+            frame,
+            body.mesh.vertices.clone(),
+            Some(&body.pinned),
+        )
+        .unwrap();
+        let (frames, unconverged) = run(&body, Arc::new(framed), cfg, steps);
+        (error(&frames), unconverged)
+    };
+    let framed: Vec<(usize, f64, usize)> = [1, 2, 4, 5]
+        .into_iter()
+        .map(|k| {
+            let (e, u) = framed_run(k);
+            (k, e, u)
+        })
+        .collect();
+    let mut linear = Vec::new();
+    for k in [4, 7] {
+        let (frames, unconverged) = run(
+            &body,
+            Arc::new(LinearDecoder::new(columns(0..k)).unwrap()),
+            cfg,
+            steps,
+        );
+        linear.push((k, error(&frames), unconverged));
+    }
+    eprintln!(
+        "pendulum trajectory error (modes, error, unconverged steps): rotation frame + modes \
+         {framed:?}; linear modes {linear:?}"
+    );
+    for &(k, _, unconverged) in &framed {
+        assert_eq!(unconverged, 0, "frame + {k} modes");
+    }
+    // Measured 0.070 / 0.024 / 0.010 / 0.011 for 1 / 2 / 4 / 5 modes in the frame; 0.97 and 0.96
+    // for 4 and 7 modes without it.
+    let (one, four) = (framed[0].1, framed[2].1);
+    assert!(one < 0.2, "frame + 1 mode: {one}");
+    assert!(four < 0.03, "frame + 4 modes: {four}");
+    assert!(
+        four < 0.5 * one,
+        "more modes in the frame: {four} against {one}"
+    );
+    for &(k, e, unconverged) in &linear {
+        assert_eq!(unconverged, 0, "{k} linear modes");
+        assert!(
+            e > 0.8 && e > 10.0 * four,
+            "{k} linear modes: {e} against {four}"
+        );
+    }
+}
+
+/// The shipped rotation-frame decoder (`data/crom/train_pendulum_frame_r4.toml`: 3 rotation
+/// latents and 1 for the network) on the held-out pendulum, against POD with the same r = 4
+/// trained on the same four runs (out of sample), both on 50 sample clusters, and against
+/// the full-space reference.
+#[test]
+fn the_shipped_rotation_frame_decoder_swings_the_held_out_pendulum() {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("data/crom");
+    let scene = romflex::scene::Scene::load(&dir.join("pendulum_v1.5.toml")).unwrap();
+    let crom_model = dir.join("pendulum_crom_frame_r4.json");
+    let model = romflex::crom::load_model(&crom_model).unwrap();
+    assert_eq!((model.latent, model.latent_size()), (1, 4));
+    let report = romflex::bench::sweep(
+        &scene,
+        &[
+            romflex::scene::SubspaceKind::Crom,
+            romflex::scene::SubspaceKind::Pod,
+        ],
+        &[4],
+        &[50],
+        &romflex::bench::SweepOptions {
+            reference: None,
+            budget: true,
+            crom_model: Some(&crom_model),
+        },
+        |_| {},
+    )
+    .unwrap();
+    let (crom, pod) = (&report.runs[0], &report.runs[1]);
+    let budget = crom.budget.as_ref().expect("the budget was asked for");
+    eprintln!(
+        "pendulum, r = 4: CROM with a rotation frame {:.4} (floor {:.4}, Galerkin {:.4}), POD {:.4}",
+        crom.trajectory_rel_error,
+        crom.projection_rel_error,
+        budget.galerkin_rel_error,
+        pod.trajectory_rel_error
+    );
+    assert_eq!((crom.modes, pod.modes), (4, 4));
+    assert!(!pod.in_sample);
+    assert_eq!(
+        crom.unconverged_steps
+            + report.reference_unconverged_steps
+            + budget.galerkin_unconverged_steps,
+        0
+    );
+    // Measured 0.024 (Galerkin 0.035, floor 0.0089) against POD's 0.947.
+    assert!(
+        crom.trajectory_rel_error < 0.06,
+        "{}",
+        crom.trajectory_rel_error
+    );
+    assert!(
+        budget.galerkin_rel_error < 0.08,
+        "{}",
+        budget.galerkin_rel_error
+    );
+    assert!(crom.trajectory_rel_error < 0.1 * pod.trajectory_rel_error);
+    assert!(crom.projection_rel_error < crom.trajectory_rel_error);
+}
+
+/// A rotation-frame model on a body with no pins would hold it at the pivot: a named error.
+#[test]
+fn a_rotation_frame_model_on_a_free_body_is_refused() {
+    let mut body = pendulum(2);
+    body.pinned.iter_mut().for_each(|p| *p = false);
+    let model = romflex::crom::load_model(
+        &std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("data/crom/pendulum_crom_frame_r4.json"),
+    )
+    .unwrap();
+    let err = romflex::crom::scene::latent_sim(&body, &model, 10, 1, SimConfig::default())
+        .err()
+        .expect("refused");
+    assert!(err.to_string().contains("frame = \"rigid\""), "{err}");
+}
