@@ -5,14 +5,12 @@
 //! (the LiCROM/eigenmode run), and bad model files.
 
 mod common;
-use common::{Rng, load};
+use common::{Rng, load, random_layers};
 use romflex::body::Body;
 use romflex::crom::{
-    LatentCubature, LatentDecoder, LatentSim, LinearDecoder, NeuralDecoder, ProjectionOptions,
-    project,
+    LatentDecoder, LatentSim, LinearDecoder, NeuralDecoder, ProjectionOptions, project,
 };
 use romflex::cubature::Clusters;
-use romflex::fem::ElementGeometry;
 use romflex::sim::{MassKind, SimConfig};
 use romflex::subspace::modes::ModeKind;
 use romflex_training::{Activation, CromEncoder, CromWeights, DecodeScratch, DenseLayer};
@@ -36,20 +34,6 @@ dt = 0.02
 gravity = [0.0, 0.0, -9.81]
 "#
     )
-}
-
-fn random_layers(sizes: &[usize], rng: &mut Rng) -> Vec<DenseLayer> {
-    sizes
-        .windows(2)
-        .map(|io| DenseLayer {
-            inputs: io[0],
-            outputs: io[1],
-            weight: (0..io[0] * io[1])
-                .map(|_| (1.5 * rng.sym() / (io[0] as f64).sqrt()) as f32)
-                .collect(),
-            bias: (0..io[1]).map(|_| (0.3 * rng.sym()) as f32).collect(),
-        })
-        .collect()
 }
 
 /// A random decoder (3 + r) → 24 → 24 → 3.
@@ -79,19 +63,7 @@ fn config(dt: f64) -> SimConfig {
 }
 
 fn latent_sim(body: &Body, decoder: Arc<dyn LatentDecoder>, config: SimConfig) -> LatentSim {
-    let geom = ElementGeometry::new(&body.mesh).unwrap();
-    LatentSim::new(
-        &body.mesh,
-        &geom,
-        &body.materials.lame(),
-        &body.materials.density(),
-        body.energy,
-        Some(&body.loads),
-        decoder,
-        &LatentCubature::every_tet(body.mesh.num_tets()),
-        config,
-    )
-    .unwrap()
+    common::every_tet_latent_sim(body, decoder, config)
 }
 
 fn relative_difference(a: &[f64], b: &[f64]) -> f64 {
@@ -473,24 +445,12 @@ fn the_batched_decoder_equals_the_per_point_one() {
 #[test]
 fn the_shipped_cantilever_decoder_tracks_the_held_out_swing() {
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("data/crom");
-    let scene = romflex::scene::Scene::load(&dir.join("swing_g10.toml")).unwrap();
     let crom_model = dir.join("swing_crom_r4.json");
-    let report = romflex::bench::sweep(
-        &scene,
-        &[
-            romflex::scene::SubspaceKind::Crom,
-            romflex::scene::SubspaceKind::Neural,
-        ],
-        &[4],
-        &[50],
-        &romflex::bench::SweepOptions {
-            reference: None,
-            budget: true,
-            crom_model: Some(&crom_model),
-        },
-        |_| {},
-    )
-    .unwrap();
+    let report = common::crom_beside(
+        &dir.join("swing_g10.toml"),
+        &crom_model,
+        romflex::scene::SubspaceKind::Neural,
+    );
     let crom = &report.runs[0];
     let licrom = &report.runs[1];
     eprintln!(

@@ -5,15 +5,17 @@
 //! reference, where the same modes (or seven) without it lock.
 
 mod common;
-use common::{Rng, load};
+#[cfg(feature = "train")]
+use common::romflex;
+use common::{Rng, load, random_layers, rotation};
 use romflex::body::Body;
 use romflex::crom::frame::{FramedDecoder, remove_rigid_motion, training_frame};
-use romflex::crom::{LatentCubature, LatentDecoder, LatentSim, LinearDecoder, NeuralDecoder};
+use romflex::crom::{LatentDecoder, LinearDecoder, NeuralDecoder};
 use romflex::fem::ElementGeometry;
 use romflex::fem::mass::lumped_vertex_masses;
 use romflex::sim::{MassKind, SimConfig};
 use romflex::subspace::modes::ModeKind;
-use romflex_training::{Activation, CromFrame, CromWeights, DecodeScratch, DenseLayer, FrameKind};
+use romflex_training::{Activation, CromFrame, CromWeights, DecodeScratch, FrameKind};
 use std::sync::Arc;
 
 fn random_network(r: usize, seed: u64) -> CromWeights {
@@ -25,17 +27,7 @@ fn random_network(r: usize, seed: u64) -> CromWeights {
         center: [0.5, 0.05, 0.05],
         scale: 2.0,
         displacement_scale: 0.05,
-        decoder: sizes
-            .windows(2)
-            .map(|io| DenseLayer {
-                inputs: io[0],
-                outputs: io[1],
-                weight: (0..io[0] * io[1])
-                    .map(|_| (1.5 * rng.sym() / (io[0] as f64).sqrt()) as f32)
-                    .collect(),
-                bias: (0..io[1]).map(|_| (0.3 * rng.sym()) as f32).collect(),
-            })
-            .collect(),
+        decoder: random_layers(&sizes, &mut rng),
         encoder: None,
         frame: None,
     }
@@ -111,14 +103,6 @@ fn framed_decoder_jacobian_matches_central_differences() {
         // Displacements O(1) m, central differences at 1e-6: truncation ~1e-12, roundoff 1e-10.
         assert!(worst < 1e-8, "{worst:e}");
     }
-}
-
-fn rotation(axis: [f64; 3], angle: f64) -> nalgebra::Matrix3<f64> {
-    nalgebra::Rotation3::from_axis_angle(
-        &nalgebra::Unit::new_normalize(nalgebra::Vector3::from(axis)),
-        angle,
-    )
-    .into_inner()
 }
 
 /// u of the points moved by `rot` about `pivot`, then by `t`, after the deformation `d`.
@@ -227,19 +211,7 @@ fn run(
     cfg: SimConfig,
     steps: usize,
 ) -> (Vec<Vec<f64>>, usize) {
-    let geom = ElementGeometry::new(&body.mesh).unwrap();
-    let mut sim = LatentSim::new(
-        &body.mesh,
-        &geom,
-        &body.materials.lame(),
-        &body.materials.density(),
-        body.energy,
-        Some(&body.loads),
-        decoder,
-        &LatentCubature::every_tet(body.mesh.num_tets()),
-        cfg,
-    )
-    .unwrap();
+    let mut sim = common::every_tet_latent_sim(body, decoder, cfg);
     sim.set_velocity(&body.velocity).unwrap();
     let mut unconverged = 0;
     let frames = (0..steps)
@@ -359,26 +331,14 @@ fn a_rotation_frame_lets_four_modes_swing_like_the_full_space_pendulum() {
 #[test]
 fn the_shipped_rotation_frame_decoder_swings_the_held_out_pendulum() {
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("data/crom");
-    let scene = romflex::scene::Scene::load(&dir.join("pendulum_v1.5.toml")).unwrap();
     let crom_model = dir.join("pendulum_crom_frame_r4.json");
     let model = romflex::crom::load_model(&crom_model).unwrap();
     assert_eq!((model.latent, model.latent_size()), (1, 4));
-    let report = romflex::bench::sweep(
-        &scene,
-        &[
-            romflex::scene::SubspaceKind::Crom,
-            romflex::scene::SubspaceKind::Pod,
-        ],
-        &[4],
-        &[50],
-        &romflex::bench::SweepOptions {
-            reference: None,
-            budget: true,
-            crom_model: Some(&crom_model),
-        },
-        |_| {},
-    )
-    .unwrap();
+    let report = common::crom_beside(
+        &dir.join("pendulum_v1.5.toml"),
+        &crom_model,
+        romflex::scene::SubspaceKind::Pod,
+    );
     let (crom, pod) = (&report.runs[0], &report.runs[1]);
     let budget = crom.budget.as_ref().expect("the budget was asked for");
     eprintln!(
@@ -425,4 +385,68 @@ fn a_rotation_frame_model_on_a_free_body_is_refused() {
         .err()
         .expect("refused");
     assert!(err.to_string().contains("frame = \"rigid\""), "{err}");
+}
+
+/// `romflex train` with `frame = "rotation"` end to end (feature `train`): the model records
+/// the pins' centroid as its pivot and r = 3 + 1, a scene simulates with it, and a rotation
+/// frame for scenes without pins is refused naming the key.
+#[cfg(feature = "train")]
+#[test]
+fn romflex_train_writes_a_rotation_frame_model_that_simulates() {
+    let dir = std::env::temp_dir().join(format!("romflex-crom-frame-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let bar = |velocity: f64, pin: bool, sub: &str| {
+        format!(
+            "[mesh]\nbox = {{ size = [1.0, 0.1, 0.1], cells = [8, 1, 1] }}\n[material]\n\
+             model = \"arap\"\nyoungs = 1e6\npoisson = 0.3\ndensity = 1000.0\n{}\
+             [initial]\nvelocity = [0.0, {velocity}, 0.0]\n[solve]\nkind = \"dynamic\"\n\
+             dt = 0.01\nsteps = 15\ngravity = [0.0, 0.0, -10.0]\nintegrator = \"{}\"\n{sub}",
+            if pin {
+                "[[pin]]\ncenter = [0.0, 0.0, 0.0]\nradius = 0.01\n"
+            } else {
+                ""
+            },
+            if sub.is_empty() { "full" } else { "reduced" }
+        )
+    };
+    std::fs::write(dir.join("a.toml"), bar(1.0, true, "")).unwrap();
+    std::fs::write(dir.join("b.toml"), bar(-0.5, true, "")).unwrap();
+    std::fs::write(dir.join("free.toml"), bar(1.0, false, "")).unwrap();
+    let config = |scenes: &str| {
+        format!(
+            "[data]\nscenes = [{scenes}]\n[network]\nkind = \"crom\"\nlatent = 1\n\
+             frame = \"rotation\"\nwidth = 16\ndepth = 2\nencoder_width = 16\n[schedule]\n\
+             epochs = 5\nbatch_frames = 6\nencoder_points = 20\ndecoder_points = 20\n\
+             learning_rate = 1e-3\nseed = 1\n[output]\nmodel = \"out/crom.json\"\n"
+        )
+    };
+    std::fs::write(dir.join("train.toml"), config("\"a.toml\", \"b.toml\"")).unwrap();
+    let (code, out, err) = romflex(&["train", "train.toml", "--json"], &dir);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+    assert_eq!(v["latent"], 4, "{v}");
+    let model = romflex::crom::load_model(&dir.join("out/crom.json")).unwrap();
+    let frame = model.frame.expect("the model records its frame");
+    // The only pinned vertex is the corner at the origin.
+    assert_eq!((frame.pivot, frame.translation), ([0.0; 3], false));
+    assert_eq!((model.latent, model.latent_size()), (1, 4));
+    let sub = "[subspace]\nkind = \"crom\"\nmodel = \"out/crom.json\"\nclusters = 10\n";
+    std::fs::write(dir.join("c.toml"), bar(0.7, true, sub)).unwrap();
+    let (code, out, err) = romflex(&["simulate", "c.toml", "--json"], &dir);
+    assert_eq!(code, 0, "{err}");
+    let s: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+    assert_eq!(
+        (s["steps"].as_u64(), s["subspace"]["dim"].as_u64()),
+        (Some(15), Some(4)),
+        "{s}"
+    );
+    std::fs::write(dir.join("train_free.toml"), config("\"free.toml\"")).unwrap();
+    let (code, _, err) = romflex(&["train", "train_free.toml"], &dir);
+    assert_eq!(code, 1);
+    assert!(
+        err.contains("network.frame") && err.contains("pins"),
+        "{err}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
 }

@@ -67,16 +67,7 @@ impl NeuralDecoder {
         weights
             .validate()
             .map_err(|e| Error::param("model", e.to_string()))?;
-        let pinned = match pinned {
-            Some(p) if p.len() != rest.len() => {
-                return Err(Error::param(
-                    "pins",
-                    format!("{} pin flags for {} vertices", p.len(), rest.len()),
-                ));
-            }
-            Some(p) => p.to_vec(),
-            None => vec![false; rest.len()],
-        };
+        let pinned = pin_flags(pinned, rest.len())?;
         let layers = weights
             .decoder
             .iter()
@@ -229,6 +220,18 @@ impl LatentDecoder for NeuralDecoder {
                 }
             })
             .collect()
+    }
+}
+
+/// One pin flag per vertex (none given: nothing pinned); a count that is not `n` is an error.
+pub(crate) fn pin_flags(pinned: Option<&[bool]>, n: usize) -> Result<Vec<bool>> {
+    match pinned {
+        Some(p) if p.len() != n => Err(Error::param(
+            "pins",
+            format!("{} pin flags for {n} vertices", p.len()),
+        )),
+        Some(p) => Ok(p.to_vec()),
+        None => Ok(vec![false; n]),
     }
 }
 

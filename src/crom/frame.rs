@@ -11,7 +11,7 @@
 //! swing or a half turn; its Jacobian is the right Jacobian of SO(3) (written out here:
 //! nalgebra offers the map, not its derivative).
 
-use super::decoder::{LatentDecoder, NeuralDecoder};
+use super::decoder::{LatentDecoder, NeuralDecoder, pin_flags};
 use crate::error::{Error, Result};
 use crate::linalg::small::polar_rotation;
 use nalgebra::{Matrix3, Rotation3, Vector3};
@@ -46,16 +46,7 @@ impl<D: LatentDecoder> FramedDecoder<D> {
         if frame.pivot.iter().any(|c| !c.is_finite()) {
             return Err(Error::param("frame.pivot", "must be finite"));
         }
-        let pinned = match pinned {
-            Some(p) if p.len() != rest.len() => {
-                return Err(Error::param(
-                    "pins",
-                    format!("{} pin flags for {} vertices", p.len(), rest.len()),
-                ));
-            }
-            Some(p) => p.to_vec(),
-            None => vec![false; rest.len()],
-        };
+        let pinned = pin_flags(pinned, rest.len())?;
         Ok(FramedDecoder {
             inner,
             frame,
@@ -260,13 +251,7 @@ pub fn training_frame(
     match kind {
         FrameKind::None => Ok(None),
         FrameKind::Rotation => {
-            let pins = pinned.filter(|p| p.iter().any(|&x| x)).ok_or_else(|| {
-                Error::param(
-                    "network.frame",
-                    "\"rotation\" turns about the pins' centroid: the training scenes pin nothing \
-                     (use \"rigid\" for a free body)",
-                )
-            })?;
+            let pins = rotation_pins(pinned)?;
             let pivot = centroid(&|i| pins[i], &|_| 1.0).expect("some vertex is pinned");
             Ok(Some(CromFrame {
                 pivot: pivot.into(),
@@ -283,6 +268,18 @@ pub fn training_frame(
             }))
         }
     }
+}
+
+/// The pin flags a rotation frame turns about: an error naming `network.frame` when nothing is
+/// pinned (checked before the snapshots are simulated, and again by [`training_frame`]).
+pub fn rotation_pins(pinned: Option<&[bool]>) -> Result<&[bool]> {
+    pinned.filter(|p| p.iter().any(|&x| x)).ok_or_else(|| {
+        Error::param(
+            "network.frame",
+            "\"rotation\" turns about the pins' centroid: the training scenes pin nothing \
+             (use \"rigid\" for a free body)",
+        )
+    })
 }
 
 /// The displacement `u` (flat 3n) with its best-fit rigid motion in `frame` removed, the

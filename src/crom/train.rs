@@ -72,10 +72,6 @@ impl CromTrainJob {
         mut progress: impl FnMut(&str),
         on_epoch: impl FnMut(&CromEpoch),
     ) -> Result<CromTrainReport> {
-        let t = Instant::now();
-        let (set, weights) = snapshots(&self.config.data, &self.file, &mut progress)?;
-        let snapshot_s = t.elapsed().as_secs_f64();
-        let mut training = training_set(&set, weights)?;
         let network = &self.config.network;
         // The first training scene's body: its pins place a rotation's pivot and its mesh
         // gives ∂u/∂X for the gradient loss.
@@ -95,6 +91,13 @@ impl CromTrainJob {
                 });
             }
         };
+        if network.frame == romflex_training::FrameKind::Rotation {
+            frame::rotation_pins(body.as_ref().map(|b| b.pinned.as_slice()))?;
+        }
+        let t = Instant::now();
+        let (set, weights) = snapshots(&self.config.data, &self.file, &mut progress)?;
+        let snapshot_s = t.elapsed().as_secs_f64();
+        let mut training = training_set(&set, weights)?;
         let frame = frame::training_frame(
             network.frame,
             &training.points,

@@ -145,3 +145,63 @@ direction = [1.0, 0.0, 0.0]
 "#
     )
 }
+
+/// `romflex bench`'s sweep of a shipped CROM model beside one other kind, r = 4 on 50 sample
+/// clusters, with the error budget: CROM's run is `runs[0]`, the other's `runs[1]`.
+pub fn crom_beside(
+    scene: &Path,
+    crom_model: &Path,
+    other: romflex::scene::SubspaceKind,
+) -> romflex::bench::SweepReport {
+    let scene = romflex::scene::Scene::load(scene).unwrap();
+    romflex::bench::sweep(
+        &scene,
+        &[romflex::scene::SubspaceKind::Crom, other],
+        &[4],
+        &[50],
+        &romflex::bench::SweepOptions {
+            reference: None,
+            budget: true,
+            crom_model: Some(crom_model),
+        },
+        |_| {},
+    )
+    .unwrap()
+}
+
+/// The latent simulator of `decoder` on `body` with every tet sampled (exact integration).
+pub fn every_tet_latent_sim(
+    body: &romflex::body::Body,
+    decoder: std::sync::Arc<dyn romflex::crom::LatentDecoder>,
+    config: romflex::sim::SimConfig,
+) -> romflex::crom::LatentSim {
+    let geom = romflex::fem::ElementGeometry::new(&body.mesh).unwrap();
+    romflex::crom::LatentSim::new(
+        &body.mesh,
+        &geom,
+        &body.materials.lame(),
+        &body.materials.density(),
+        body.energy,
+        Some(&body.loads),
+        decoder,
+        &romflex::crom::LatentCubature::every_tet(body.mesh.num_tets()),
+        config,
+    )
+    .unwrap()
+}
+
+/// Dense layers of `sizes` with weights ~ 1.5/√fan-in and biases ~ 0.3, uniform (decoders for
+/// tests that need no training).
+pub fn random_layers(sizes: &[usize], rng: &mut Rng) -> Vec<romflex_training::DenseLayer> {
+    sizes
+        .windows(2)
+        .map(|io| romflex_training::DenseLayer {
+            inputs: io[0],
+            outputs: io[1],
+            weight: (0..io[0] * io[1])
+                .map(|_| (1.5 * rng.sym() / (io[0] as f64).sqrt()) as f32)
+                .collect(),
+            bias: (0..io[1]).map(|_| (0.3 * rng.sym()) as f32).collect(),
+        })
+        .collect()
+}
