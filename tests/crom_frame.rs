@@ -450,3 +450,93 @@ fn romflex_train_writes_a_rotation_frame_model_that_simulates() {
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// A free bar spun at 10 rad/s for 3 s (2.6 turns of its tip; implicit Euler slows the spin)
+/// with a rigid frame around four of its deformation modes, against the full-space run: past
+/// each half turn the latent's rotation vector is moved to the equivalent one below π, and the
+/// motion goes on as in full space. Without that a step fails to converge after 2 s, where
+/// |ω| nears 2π and the exponential map's Jacobian turns singular.
+#[test]
+fn a_rigid_frame_keeps_spinning_past_a_full_turn_as_the_full_space_does() {
+    let (_, mut body) = load(
+        "[mesh]\nbox = { size = [1.0, 0.1, 0.1], cells = [10, 1, 1] }\n[material]\n\
+         model = \"arap\"\nyoungs = 1e6\npoisson = 0.3\ndensity = 1000.0\n[solve]\n\
+         kind = \"dynamic\"\ndt = 0.01\nsteps = 300\ngravity = [0.0, 0.0, 0.0]\n",
+    );
+    let geom = ElementGeometry::new(&body.mesh).unwrap();
+    let mass = lumped_vertex_masses(&body.mesh, &geom, &body.materials.density());
+    let frame = training_frame(FrameKind::Rigid, &body.mesh.vertices, &mass, None)
+        .unwrap()
+        .unwrap();
+    // ω = 10 rad/s about z through the centre of mass.
+    let spin = nalgebra::Vector3::new(0.0, 0.0, 10.0);
+    let tip = body.mesh.vertices.iter().position(|x| x[0] == 1.0).unwrap();
+    let c = nalgebra::Vector3::from(frame.pivot);
+    body.velocity = body
+        .mesh
+        .vertices
+        .iter()
+        .flat_map(|x| {
+            let v = spin.cross(&(nalgebra::Vector3::from(*x) - c));
+            [v.x, v.y, v.z]
+        })
+        .collect();
+    let steps = 300;
+    let cfg = SimConfig {
+        dt: 0.01,
+        gravity: [0.0; 3],
+        mass: MassKind::Lumped,
+        newton_tol: 1e-12,
+        max_newton_iters: 100,
+        ..SimConfig::default()
+    };
+    let mut full = body.full_space_sim(cfg).unwrap();
+    // The free body's displacement modes: six rigid ones (zero energy) that the frame
+    // replaces, then the deformations.
+    let modes = body
+        .eigenmodes(ModeKind::Displacement, 10, MassKind::Lumped, None)
+        .unwrap()
+        .basis
+        .to_dense();
+    let inner = LinearDecoder::new(faer::Mat::from_fn(modes.nrows(), 4, |i, j| {
+        modes[(i, 6 + j)]
+    }))
+    .unwrap();
+    let framed = FramedDecoder::new(inner, frame, body.mesh.vertices.clone(), None).unwrap();
+    let mut sim = common::every_tet_latent_sim(&body, Arc::new(framed), cfg);
+    sim.set_velocity(&body.velocity).unwrap();
+    let (mut err, mut size, mut turned, mut largest) = (0.0, 0.0, 0.0, 0.0f64);
+    let mut previous = vec![0.0; 3 * body.mesh.num_vertices()];
+    for s in 0..steps {
+        assert!(full.step().unwrap().converged, "full step {s}");
+        let stats = sim.step().unwrap();
+        assert!(stats.converged, "latent step {s}: {stats:?}");
+        let omega = &sim.latent()[..3];
+        largest = largest.max(omega.iter().map(|w| w * w).sum::<f64>().sqrt());
+        let (a, b) = (sim.displacement(), full.displacement());
+        for i in 0..a.len() {
+            err += mass[i / 3] * (a[i] - b[i]).powi(2);
+            size += mass[i / 3] * b[i].powi(2);
+        }
+        // The full-space tip's angle about the centre, unwrapped.
+        let arm = |u: &[f64]| {
+            let x = body.mesh.vertices[tip];
+            (x[1] + u[3 * tip + 1] - c.y).atan2(x[0] + u[3 * tip] - c.x)
+        };
+        let before = if s == 0 { 0.0 } else { arm(&previous) };
+        let mut delta = arm(&b) - before;
+        if delta < -std::f64::consts::PI {
+            delta += 2.0 * std::f64::consts::PI;
+        }
+        turned += delta;
+        previous = b;
+    }
+    let error = (err / size).sqrt();
+    eprintln!(
+        "spinning bar, {turned:.1} rad: trajectory error {error:.2e}, largest |ω| {largest:.3}"
+    );
+    assert!(turned > 2.0 * std::f64::consts::PI);
+    assert!(largest <= std::f64::consts::PI + 0.2, "{largest}");
+    // Measured 0.030.
+    assert!(error < 0.08, "{error:e}");
+}

@@ -7,9 +7,10 @@
 //! whose best-fit rigid motion was removed first ([`remove_rigid_motion`]), the network never
 //! has to hold a rotated shape, so a turned body costs it neither reconstruction nor strain
 //! error: the elastic energy of R(I + ∇d) is that of I + ∇d for every rotation-invariant
-//! material. ω is the exponential map's coordinate, smooth for |ω| < 2π, which covers a
-//! swing or a half turn; its Jacobian is the right Jacobian of SO(3) (written out here:
-//! nalgebra offers the map, not its derivative).
+//! material. ω is the exponential map's coordinate, smooth for |ω| < 2π; past a half turn
+//! the latent integrator moves it to the equivalent |ω′| < π after each step
+//! ([`LatentDecoder::recenter`]), so a body may keep spinning. Its Jacobian is the right
+//! Jacobian of SO(3) (written out here: nalgebra offers the map, not its derivative).
 
 use super::decoder::{LatentDecoder, NeuralDecoder, pin_flags};
 use crate::error::{Error, Result};
@@ -140,6 +141,27 @@ impl<D: LatentDecoder> LatentDecoder for FramedDecoder<D> {
             .inner
             .displacement(v, &q[k..], inner_jac.as_deref_mut(), scratch);
         self.apply(v, d, &rot, &jr, &t, inner_jac.as_deref(), jacobian)
+    }
+
+    /// Past a half turn, ω goes to ω(1 − 2π/|ω|), the same rotation with |ω′| < π, and ω̇ to
+    /// J_r(ω′)⁻¹ J_r(ω) ω̇, the same angular velocity: the exponential map's Jacobian is
+    /// singular at |ω| = 2π, which a body that keeps spinning would otherwise reach.
+    fn recenter(&self, q: &mut [f64], qdot: &mut [f64]) {
+        let omega = Vector3::new(q[0], q[1], q[2]);
+        let theta = omega.norm();
+        if theta <= std::f64::consts::PI {
+            return;
+        }
+        let turned = omega * (1.0 - 2.0 * std::f64::consts::PI / theta);
+        let (_, jr) = rotation_and_right_jacobian(&omega);
+        let (_, jr_turned) = rotation_and_right_jacobian(&turned);
+        // J_r is invertible for |ω′| < π (its singular values are 1 and |sin(θ/2)/(θ/2)|).
+        let Some(inverse) = jr_turned.try_inverse() else {
+            return;
+        };
+        let rate = inverse * jr * Vector3::new(qdot[0], qdot[1], qdot[2]);
+        q[..3].copy_from_slice(turned.as_slice());
+        qdot[..3].copy_from_slice(rate.as_slice());
     }
 
     fn decode_many(
@@ -327,6 +349,46 @@ pub fn remove_rigid_motion(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::crom::decoder::LinearDecoder;
+
+    #[test]
+    fn recentering_keeps_the_positions_and_velocities() {
+        let rest: Vec<[f64; 3]> = (0..6)
+            .map(|i| [0.2 * i as f64, 0.1 * (i % 2) as f64, 0.05 * (i % 3) as f64])
+            .collect();
+        let basis = faer::Mat::from_fn(18, 2, |i, j| ((i * 7 + j * 3) % 5) as f64 * 0.01);
+        let frame = CromFrame {
+            pivot: [0.3, 0.05, 0.02],
+            translation: true,
+        };
+        let dec =
+            FramedDecoder::new(LinearDecoder::new(basis).unwrap(), frame, rest, None).unwrap();
+        let all: Vec<usize> = (0..6).collect();
+        let r = dec.latent_dim();
+        let mut q = vec![2.0, -2.5, 1.5, 0.1, 0.2, -0.3, 0.4, -0.2];
+        let mut qdot = vec![0.7, 0.3, -1.1, 0.5, 0.0, 0.2, -0.3, 0.1];
+        let state = |q: &[f64], qdot: &[f64]| {
+            let mut jac = vec![0.0; 3 * r * all.len()];
+            let u = dec.decode_many(&all, q, Some(&mut jac));
+            let v: Vec<f64> = (0..all.len() * 3)
+                .map(|row| (0..r).map(|k| jac[row * r + k] * qdot[k]).sum())
+                .collect();
+            (u, v)
+        };
+        let (u0, v0) = state(&q, &qdot);
+        let before: f64 = q[..3].iter().map(|w| w * w).sum::<f64>().sqrt();
+        dec.recenter(&mut q, &mut qdot);
+        let after: f64 = q[..3].iter().map(|w| w * w).sum::<f64>().sqrt();
+        assert!(before > std::f64::consts::PI && after < std::f64::consts::PI);
+        assert!((before + after - 2.0 * std::f64::consts::PI).abs() < 1e-12);
+        let (u1, v1) = state(&q, &qdot);
+        for (a, b) in u0.iter().flatten().zip(u1.iter().flatten()) {
+            assert!((a - b).abs() < 1e-13, "{a} vs {b}");
+        }
+        for (a, b) in v0.iter().zip(&v1) {
+            assert!((a - b).abs() < 1e-12, "{a} vs {b}");
+        }
+    }
 
     #[test]
     fn the_right_jacobian_is_the_derivative_of_the_rotation() {

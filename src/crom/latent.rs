@@ -598,6 +598,7 @@ impl LatentSim {
                 .collect(),
         );
         self.q = q;
+        self.decoder.recenter(&mut self.q, &mut self.qdot);
         self.time += h;
         Ok(stats)
     }
