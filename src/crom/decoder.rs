@@ -23,8 +23,11 @@ pub trait LatentDecoder: Send + Sync {
 
     /// Moves (q, q̇) to another chart of the same state where the decoder has one that is
     /// better conditioned, after each latent step; the decoded positions and velocities do
-    /// not change. Most decoders have one chart: nothing to do.
-    fn recenter(&self, _q: &mut [f64], _qdot: &mut [f64]) {}
+    /// not change (to roundoff). Returns whether it moved them. Most decoders have one chart:
+    /// nothing to do.
+    fn recenter(&self, _q: &mut [f64], _qdot: &mut [f64]) -> bool {
+        false
+    }
 
     /// u at each of `vertices` and, when `jacobians` is given (3 × r per vertex, row-major,
     /// vertex-major), ∂u/∂q: what a latent step evaluates at its stencil. Per vertex in

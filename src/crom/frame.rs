@@ -146,22 +146,23 @@ impl<D: LatentDecoder> LatentDecoder for FramedDecoder<D> {
     /// Past a half turn, ω goes to ω(1 − 2π/|ω|), the same rotation with |ω′| < π, and ω̇ to
     /// J_r(ω′)⁻¹ J_r(ω) ω̇, the same angular velocity: the exponential map's Jacobian is
     /// singular at |ω| = 2π, which a body that keeps spinning would otherwise reach.
-    fn recenter(&self, q: &mut [f64], qdot: &mut [f64]) {
+    fn recenter(&self, q: &mut [f64], qdot: &mut [f64]) -> bool {
         let omega = Vector3::new(q[0], q[1], q[2]);
         let theta = omega.norm();
         if theta <= std::f64::consts::PI {
-            return;
+            return false;
         }
         let turned = omega * (1.0 - 2.0 * std::f64::consts::PI / theta);
         let (_, jr) = rotation_and_right_jacobian(&omega);
         let (_, jr_turned) = rotation_and_right_jacobian(&turned);
         // J_r is invertible for |ω′| < π (its singular values are 1 and |sin(θ/2)/(θ/2)|).
         let Some(inverse) = jr_turned.try_inverse() else {
-            return;
+            return false;
         };
         let rate = inverse * jr * Vector3::new(qdot[0], qdot[1], qdot[2]);
         q[..3].copy_from_slice(turned.as_slice());
         qdot[..3].copy_from_slice(rate.as_slice());
+        true
     }
 
     fn decode_many(
@@ -228,12 +229,22 @@ fn rotation_and_right_jacobian(omega: &Vector3<f64>) -> (Matrix3<f64>, Matrix3<f
 }
 
 /// The decoder a model file describes at a mesh's rest vertices: its network, wrapped in its
-/// rigid frame when it has one. Pinned vertices decode to zero.
+/// rigid frame when it has one. Pinned vertices decode to zero. A rotation frame on a body with
+/// no pins is refused: it would hold the body at its pivot.
 pub fn model_decoder(
     weights: &CromWeights,
     rest: &[[f64; 3]],
     pinned: Option<&[bool]>,
 ) -> Result<Arc<dyn LatentDecoder>> {
+    if weights.frame.is_some_and(|f| !f.translation)
+        && !pinned.is_some_and(|p| p.iter().any(|&x| x))
+    {
+        return Err(Error::param(
+            "subspace.model",
+            "a rotation-frame model turns about its pivot, a ball joint, and this body has no \
+             pins: train a free body with [network] frame = \"rigid\"",
+        ));
+    }
     Ok(match weights.frame {
         None => Arc::new(NeuralDecoder::new(weights.clone(), rest.to_vec(), pinned)?),
         Some(frame) => {

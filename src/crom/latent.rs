@@ -106,10 +106,17 @@ pub struct LatentSim {
     rest: Vec<f64>,
     q: Vec<f64>,
     qdot: Vec<f64>,
-    /// (u(q_n) − u(q_{n−1}))/h at the stencil after a step: the velocity implicit Euler
-    /// carries, as in full space. None after the latent or velocity was set (then J q̇).
-    chord_velocity: Option<Vec<[f64; 3]>>,
+    /// The stencil after a step: u(q_n) and the chord (u(q_n) − u(q_{n−1}))/h, the velocity
+    /// implicit Euler carries, as in full space. The next step starts from it without decoding
+    /// q_n again. None after the latent or velocity was set (then J q̇ is the velocity).
+    last_step: Option<StencilMotion>,
     time: f64,
+}
+
+/// The stencil's displacements at the end of a step and its chord velocity over the step.
+struct StencilMotion {
+    u: Vec<[f64; 3]>,
+    velocity: Vec<[f64; 3]>,
 }
 
 /// The stencil's displacements and 3 × r Jacobians at one latent.
@@ -230,7 +237,7 @@ impl LatentSim {
             rest: mesh.vertices.iter().flatten().copied().collect(),
             q: vec![0.0; r],
             qdot: vec![0.0; r],
-            chord_velocity: None,
+            last_step: None,
             time: 0.0,
         };
         // Start at the latent of the rest state (a decoder need not give u = 0 at q = 0).
@@ -265,7 +272,7 @@ impl LatentSim {
         }
         self.q = q.to_vec();
         self.qdot = qdot.to_vec();
-        self.chord_velocity = None;
+        self.last_step = None;
         Ok(())
     }
 
@@ -293,7 +300,7 @@ impl LatentSim {
             );
         }
         self.qdot = solve_spd(jtj, &rhs)?;
-        self.chord_velocity = None;
+        self.last_step = None;
         Ok(())
     }
 
@@ -514,22 +521,30 @@ impl LatentSim {
         // tangent overshoots the arc), a different and more damped integrator. After the latent
         // or the velocity was set there is no chord, and J q̇ is the velocity. For a linear
         // decoder the two are equal.
-        let start = self.decode(&self.q, self.chord_velocity.is_none());
-        let target: Vec<[f64; 3]> = match &self.chord_velocity {
-            Some(v) => start
-                .u
-                .iter()
-                .zip(v)
-                .map(|(u, v)| std::array::from_fn(|c| u[c] + h * v[c]))
-                .collect(),
-            None => (0..self.stencil.len())
-                .map(|i| {
-                    let j = &start.jac[3 * r * i..3 * r * (i + 1)];
-                    std::array::from_fn(|c| {
-                        start.u[i][c] + h * (0..r).map(|k| j[c * r + k] * self.qdot[k]).sum::<f64>()
+        let (start, target): (Vec<[f64; 3]>, Vec<[f64; 3]>) = match &self.last_step {
+            // Cloned, not taken: a step that fails leaves the state it started from.
+            Some(last) => {
+                let target = last
+                    .u
+                    .iter()
+                    .zip(&last.velocity)
+                    .map(|(u, v)| std::array::from_fn(|c| u[c] + h * v[c]))
+                    .collect();
+                (last.u.clone(), target)
+            }
+            None => {
+                let start = self.decode(&self.q, true);
+                let target = (0..self.stencil.len())
+                    .map(|i| {
+                        let j = &start.jac[3 * r * i..3 * r * (i + 1)];
+                        std::array::from_fn(|c| {
+                            start.u[i][c]
+                                + h * (0..r).map(|k| j[c * r + k] * self.qdot[k]).sum::<f64>()
+                        })
                     })
-                })
-                .collect(),
+                    .collect();
+                (start.u, target)
+            }
         };
         let mut q: Vec<f64> = self
             .q
@@ -591,14 +606,19 @@ impl LatentSim {
             return Err(Error::Solver("the latent step diverged".into()));
         }
         self.qdot = q.iter().zip(&self.q).map(|(a, b)| (a - b) / h).collect();
-        self.chord_velocity = Some(
+        let velocity =
             d.u.iter()
-                .zip(&start.u)
+                .zip(&start)
                 .map(|(a, b)| std::array::from_fn(|c| (a[c] - b[c]) / h))
-                .collect(),
-        );
+                .collect();
         self.q = q;
-        self.decoder.recenter(&mut self.q, &mut self.qdot);
+        // In a new chart the next step decodes its start there, as every step did before the
+        // stencil was kept: the same positions to roundoff, and the same digits as then.
+        let u = match self.decoder.recenter(&mut self.q, &mut self.qdot) {
+            true => self.decode(&self.q, false).u,
+            false => d.u,
+        };
+        self.last_step = Some(StencilMotion { u, velocity });
         self.time += h;
         Ok(stats)
     }

@@ -52,13 +52,6 @@ pub fn latent_sim(
             "kind = \"crom\" has no contact yet",
         ));
     }
-    if model.frame.is_some_and(|f| !f.translation) && !body.pinned.iter().any(|&p| p) {
-        return Err(Error::param(
-            "subspace.model",
-            "a rotation-frame model turns about its pivot, a ball joint, and this body has no \
-             pins: train a free body with [network] frame = \"rigid\"",
-        ));
-    }
     let t0 = Instant::now();
     let mesh = &body.mesh;
     let n = mesh.num_vertices();

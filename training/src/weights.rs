@@ -31,23 +31,9 @@ impl Activation {
         }
     }
 
-    /// σ'(z) in f64 (forward-mode tangents through a layer).
-    pub fn slope(self, z: f64) -> f64 {
-        match self {
-            Activation::Elu => {
-                if z > 0.0 {
-                    1.0
-                } else {
-                    z.exp()
-                }
-            }
-            Activation::Siren { omega0 } => omega0 * (omega0 * z).cos(),
-        }
-    }
-
-    /// (σ(z), σ′(z)) from one transcendental evaluation (ELU: eᶻ − 1 and eᶻ share `exp_m1`),
-    /// for forward-mode tangents, where the two are needed together: the same values as
-    /// [`Activation::apply`] and, to an ulp of 1, [`Activation::slope`].
+    /// (σ(z), σ′(z)) in f64 from one transcendental evaluation (ELU: eᶻ − 1 and eᶻ share
+    /// `exp_m1`), for forward-mode tangents through a layer: σ is the same value as
+    /// [`Activation::apply`].
     pub fn apply_and_slope(self, z: f64) -> (f64, f64) {
         match self {
             Activation::Elu => {
