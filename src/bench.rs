@@ -10,6 +10,7 @@ use crate::scene::reduced::{
     build_clusters, build_subspace, full_space_run_cached, training_snapshots,
 };
 use crate::scene::{Integrator, Scene, SubspaceKind, prepare};
+use crate::sim::ClusterRotations;
 use crate::sim::MassKind;
 use faer::Mat;
 use serde::Serialize;
@@ -20,6 +21,8 @@ pub struct SweepRun {
     pub kind: SubspaceKind,
     pub modes: usize,
     pub clusters: usize,
+    /// How the clustered energy rotates a cluster (one rotation, or a linear field).
+    pub cluster_rotations: ClusterRotations,
     /// Reduced dimension k and clusters after splitting into connected pieces.
     pub dim: usize,
     pub clusters_used: usize,
@@ -81,6 +84,9 @@ pub struct SweepOptions<'a> {
     /// The CROM model for `kinds` containing crom (default: the scene's `model` when its kind
     /// is crom), so that it can be compared with a neural `model` in one sweep.
     pub crom_model: Option<&'a std::path::Path>,
+    /// The cluster rotation models to run each cluster count with (empty: the scene's
+    /// `solve.cluster_rotations`), compared in one process on the same subspace and clusters.
+    pub rotations: &'a [ClusterRotations],
 }
 
 /// A reduced run's frames (secondary motion with a rig), timings and convergence.
@@ -471,6 +477,7 @@ pub fn sweep(
                     kind,
                     modes: model.latent_size(),
                     clusters: r,
+                    cluster_rotations: spec.solve.cluster_rotations,
                     dim: run.dim,
                     clusters_used: run.clusters_used,
                     precompute_s: run.setup_s,
@@ -522,44 +529,54 @@ pub fn sweep(
             }
             false => None,
         };
+        let rotations = match options.rotations {
+            [] => vec![spec.solve.cluster_rotations],
+            given => given.to_vec(),
+        };
         for &r in clusters {
-            progress(&format!("{m} modes, {r} clusters"));
             let t = Instant::now();
             let cl = build_clusters(&prep, &built, r, sub.seed)?;
             let clustering_s = t.elapsed().as_secs_f64();
-            let run = run_reduced(&prep, spec, &built, &cl, steps)?;
-            let budget_errors = match &galerkin {
-                Some(g) => {
-                    progress(&format!(
-                        "{m} modes, {r} clusters, converged (error budget)"
-                    ));
-                    let converged = run_reduced(&prep, &tight, &built, &cl, steps)?;
-                    Some(error_budget(g, &converged, &run, full, &dof_mass))
-                }
-                None => None,
-            };
-            runs.push(SweepRun {
-                kind,
-                // A neural field brings its own k.
-                modes: if kind == SubspaceKind::Neural {
-                    built.basis.dim()
-                } else {
-                    m
-                },
-                clusters: r,
-                dim: run.dim,
-                clusters_used: run.clusters_used,
-                precompute_s: built.seconds + clustering_s + run.setup_s,
-                ms_per_step: median_ms(run.step_seconds),
-                max_rel_error: max_relative_error(full, &run.frames, &dof_mass),
-                trajectory_rel_error: trajectory_relative_error(full, &run.frames, &dof_mass),
-                error_over_time: error_over_time(&run.frames, full, &dof_mass),
-                projection_rel_error: projection,
-                mean_iterations: run.iterations as f64 / steps as f64,
-                unconverged_steps: run.unconverged_steps,
-                in_sample: kind == SubspaceKind::Pod && sub.snapshot_scenes.is_empty(),
-                budget: budget_errors,
-            });
+            for &rotation in &rotations {
+                progress(&format!("{m} modes, {r} clusters, {rotation:?} rotations"));
+                let (mut config, mut tight_config) = (spec.clone(), tight.clone());
+                config.solve.cluster_rotations = rotation;
+                tight_config.solve.cluster_rotations = rotation;
+                let run = run_reduced(&prep, &config, &built, &cl, steps)?;
+                let budget_errors = match &galerkin {
+                    Some(g) => {
+                        progress(&format!(
+                            "{m} modes, {r} clusters, {rotation:?} rotations, converged (error budget)"
+                        ));
+                        let converged = run_reduced(&prep, &tight_config, &built, &cl, steps)?;
+                        Some(error_budget(g, &converged, &run, full, &dof_mass))
+                    }
+                    None => None,
+                };
+                runs.push(SweepRun {
+                    kind,
+                    // A neural field brings its own k.
+                    modes: if kind == SubspaceKind::Neural {
+                        built.basis.dim()
+                    } else {
+                        m
+                    },
+                    clusters: r,
+                    cluster_rotations: rotation,
+                    dim: run.dim,
+                    clusters_used: run.clusters_used,
+                    precompute_s: built.seconds + clustering_s + run.setup_s,
+                    ms_per_step: median_ms(run.step_seconds),
+                    max_rel_error: max_relative_error(full, &run.frames, &dof_mass),
+                    trajectory_rel_error: trajectory_relative_error(full, &run.frames, &dof_mass),
+                    error_over_time: error_over_time(&run.frames, full, &dof_mass),
+                    projection_rel_error: projection,
+                    mean_iterations: run.iterations as f64 / steps as f64,
+                    unconverged_steps: run.unconverged_steps,
+                    in_sample: kind == SubspaceKind::Pod && sub.snapshot_scenes.is_empty(),
+                    budget: budget_errors,
+                });
+            }
         }
     }
     Ok(SweepReport {
@@ -578,24 +595,39 @@ pub fn sweep(
 
 /// Error against time per step, one line per mode count (the Pareto front is the lower left).
 pub fn pareto_plot(report: &SweepReport, path: &std::path::Path) -> Result<()> {
-    let mut lines: Vec<(SubspaceKind, usize)> =
-        report.runs.iter().map(|r| (r.kind, r.modes)).collect();
-    lines.dedup();
+    let mut lines: Vec<(SubspaceKind, usize, ClusterRotations)> = Vec::new();
+    for r in &report.runs {
+        if !lines.contains(&(r.kind, r.modes, r.cluster_rotations)) {
+            lines.push((r.kind, r.modes, r.cluster_rotations));
+        }
+    }
     let several = report.kinds.len() > 1;
+    let rotations = lines.iter().any(|l| l.2 != lines[0].2);
     let names: Vec<String> = lines
         .iter()
-        .map(|(k, m)| match several {
-            true => format!("{k:?} {m}"),
-            false => format!("{m} modes"),
+        .map(|(k, m, rot)| {
+            let name = match several {
+                true => format!("{k:?} {m}"),
+                false => format!("{m} modes"),
+            };
+            match rotations {
+                true => format!("{name}, {rot:?} rotations"),
+                false => name,
+            }
         })
         .collect();
     let points: Vec<Vec<(f64, f64)>> = lines
         .iter()
-        .map(|&(k, m)| {
+        .map(|&(k, m, rot)| {
             let mut p: Vec<(f64, f64)> = report
                 .runs
                 .iter()
-                .filter(|r| r.kind == k && r.modes == m && r.max_rel_error > 0.0)
+                .filter(|r| {
+                    r.kind == k
+                        && r.modes == m
+                        && r.cluster_rotations == rot
+                        && r.max_rel_error > 0.0
+                })
                 .map(|r| (r.ms_per_step, r.max_rel_error.log10()))
                 .collect();
             p.sort_by(|a, b| a.0.total_cmp(&b.0));
@@ -617,10 +649,9 @@ pub fn pareto_plot(report: &SweepReport, path: &std::path::Path) -> Result<()> {
 pub fn error_over_time_plot(report: &SweepReport, path: &std::path::Path) -> Result<()> {
     let mut best: Vec<&SweepRun> = Vec::new();
     for r in &report.runs {
-        match best
-            .iter_mut()
-            .find(|b| b.kind == r.kind && b.modes == r.modes)
-        {
+        match best.iter_mut().find(|b| {
+            b.kind == r.kind && b.modes == r.modes && b.cluster_rotations == r.cluster_rotations
+        }) {
             Some(b) if b.clusters < r.clusters => *b = r,
             Some(_) => {}
             None => best.push(r),
@@ -628,7 +659,12 @@ pub fn error_over_time_plot(report: &SweepReport, path: &std::path::Path) -> Res
     }
     let names: Vec<String> = best
         .iter()
-        .map(|r| format!("{:?} {} modes, {} clusters", r.kind, r.modes, r.clusters))
+        .map(|r| {
+            format!(
+                "{:?} {} modes, {} clusters, {:?} rotations",
+                r.kind, r.modes, r.clusters, r.cluster_rotations
+            )
+        })
         .collect();
     let points: Vec<Vec<(f64, f64)>> = best
         .iter()

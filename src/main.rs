@@ -118,6 +118,10 @@ enum Command {
         /// crom).
         #[arg(long)]
         crom_model: Option<PathBuf>,
+        /// Run each cluster count with these cluster rotation models (constant, linear;
+        /// default: the scene's `solve.cluster_rotations`), side by side in one process.
+        #[arg(long, value_delimiter = ',', value_enum)]
+        cluster_rotations: Vec<RotationsArg>,
         #[arg(long)]
         json: bool,
     },
@@ -231,6 +235,21 @@ impl From<KindArg> for romflex::scene::SubspaceKind {
             KindArg::Neural => S::Neural,
             KindArg::ShapeSpace => S::ShapeSpace,
             KindArg::Crom => S::Crom,
+        }
+    }
+}
+
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum RotationsArg {
+    Constant,
+    Linear,
+}
+
+impl From<RotationsArg> for romflex::sim::ClusterRotations {
+    fn from(r: RotationsArg) -> Self {
+        match r {
+            RotationsArg::Constant => Self::Constant,
+            RotationsArg::Linear => Self::Linear,
         }
     }
 }
@@ -388,10 +407,11 @@ fn bench(
             println!("rigged scene: errors are those of the secondary motion");
         }
         println!(
-            "{:>9} {:>5} {:>8} {:>5} {:>10} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>6} {:>5}",
+            "{:>9} {:>5} {:>8} {:>8} {:>5} {:>10} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>6} {:>5}",
             "kind",
             "modes",
             "clusters",
+            "rotation",
             "dim",
             "precomp s",
             "ms/step",
@@ -407,10 +427,11 @@ fn bench(
         let budget = |v: Option<f64>| v.map_or("-".to_string(), |e| format!("{e:.3e}"));
         for r in &report.runs {
             println!(
-                "{:>9} {:>5} {:>8} {:>5} {:>10.3} {:>9.4} {:>9.3e} {:>9.3e} {:>9.3e} {:>9} {:>9} {:>9} {:>6.1} {:>5}",
+                "{:>9} {:>5} {:>8} {:>8} {:>5} {:>10.3} {:>9.4} {:>9.3e} {:>9.3e} {:>9.3e} {:>9} {:>9} {:>9} {:>6.1} {:>5}",
                 format!("{:?}", r.kind),
                 r.modes,
                 r.clusters_used,
+                format!("{:?}", r.cluster_rotations).to_lowercase(),
                 r.dim,
                 r.precompute_s,
                 r.ms_per_step,
@@ -1253,6 +1274,7 @@ fn main() {
             reference,
             no_budget,
             crom_model,
+            cluster_rotations,
             json,
         } => bench(
             &scene,
@@ -1264,6 +1286,10 @@ fn main() {
                 reference: reference.as_deref(),
                 budget: !no_budget,
                 crom_model: crom_model.as_deref(),
+                rotations: &cluster_rotations
+                    .iter()
+                    .map(|&r| r.into())
+                    .collect::<Vec<_>>(),
             },
             json,
         ),

@@ -318,8 +318,8 @@ fn skinning_gradient_map_matches_the_dense_map_of_the_same_basis() {
     };
     let geom = ElementGeometry::new(&mesh).unwrap();
     let clusters = Clusters {
-        of_tet: (0..nt).map(|t| (t % 70) as u32).collect(),
-        count: 70,
+        of_tet: (0..nt).map(|t| (t % 72) as u32).collect(),
+        count: 72,
     };
     let weights: Vec<f64> = (0..nt)
         .map(|t| geom.volume[t] * (1.0 + (t % 3) as f64))
@@ -360,20 +360,30 @@ fn skinning_gradient_map_matches_the_dense_map_of_the_same_basis() {
                 "transpose {a} vs {v}"
             );
         }
-        let visit = |c: usize, g: [f64; 9]| Ok(g.map(|v| (v + c as f64).sin()));
-        let mut scratch = vec![0.0; 9 * (hi - lo)];
-        let (mut ls, mut ld) = (vec![0.0; 3 * kw], vec![0.0; 3 * kw]);
-        map_s
-            .local_block(b, &x, &mut scratch, &mut ls, &mut { visit })
-            .unwrap();
-        map_d
-            .local_block(b, &x, &mut scratch, &mut ld, &mut { visit })
-            .unwrap();
-        for (a, v) in ls.iter().zip(&ld) {
-            assert!(
-                (a - v).abs() <= 1e-11 * (1.0 + v.abs()),
-                "local step {a} vs {v}"
-            );
+        // Groups of 1 and of 4 rows (a cluster with its moments): the visit mixes a group's
+        // rows, as the linear rotation fit does.
+        for group in [1, 4] {
+            let visit = |c: usize, g: &mut [f64]| {
+                let total: f64 = g.iter().sum();
+                g.iter_mut()
+                    .enumerate()
+                    .for_each(|(i, v)| *v = (*v + c as f64 + 0.1 * i as f64 * total).sin());
+                Ok(())
+            };
+            let mut scratch = vec![0.0; 9 * (hi - lo)];
+            let (mut ls, mut ld) = (vec![0.0; 3 * kw], vec![0.0; 3 * kw]);
+            map_s
+                .local_block(b, &x, &mut scratch, &mut ls, group, &mut { visit })
+                .unwrap();
+            map_d
+                .local_block(b, &x, &mut scratch, &mut ld, group, &mut { visit })
+                .unwrap();
+            for (a, v) in ls.iter().zip(&ld) {
+                assert!(
+                    (a - v).abs() <= 1e-11 * (1.0 + v.abs()),
+                    "local step (groups of {group}) {a} vs {v}"
+                );
+            }
         }
     }
 }

@@ -781,6 +781,7 @@ fn error_budget_bounds_the_error_and_isolates_each_cause() {
             reference: None,
             budget: true,
             crom_model: None,
+            ..Default::default()
         };
         romflex::bench::sweep(&scene, &[], &[4], &[10, tets], &options, |_| {}).unwrap()
     };

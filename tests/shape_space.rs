@@ -341,6 +341,7 @@ fn a_scene_simulates_in_the_field_subspace_about_as_well_as_in_fem_eigenmodes() 
                 reference: Some(&reference),
                 budget: false,
                 crom_model: None,
+                ..Default::default()
             },
             |_| {},
         )

@@ -335,6 +335,10 @@ impl Sim {
                     let act: Vec<f64> = st.active_rotations.iter().flatten().copied().collect();
                     d.set_item("active_rotations", act.into_pyarray(py))?;
                 }
+                if !st.rotation_gradients.is_empty() {
+                    let g: Vec<f64> = st.rotation_gradients.iter().flatten().copied().collect();
+                    d.set_item("rotation_gradients", g.into_pyarray(py))?;
+                }
             }
             Engine::Full(s) => {
                 let st = s.state();
@@ -382,6 +386,12 @@ impl Sim {
                         "state[\"active_rotations\"] must hold 9 numbers per active cluster",
                     ));
                 }
+                let gradients = optional("rotation_gradients")?.unwrap_or_default();
+                if gradients.len() % 9 != 0 {
+                    return Err(value_error(
+                        "state[\"rotation_gradients\"] must hold 9 numbers per cluster",
+                    ));
+                }
                 let rig = match (optional("rig")?, optional("rig_velocity")?) {
                     (Some(p), Some(pd)) => Some((p, pd)),
                     (None, None) => None,
@@ -397,6 +407,10 @@ impl Sim {
                         .collect(),
                     rig,
                     active_rotations: active
+                        .chunks_exact(9)
+                        .map(|c| std::array::from_fn(|i| c[i]))
+                        .collect(),
+                    rotation_gradients: gradients
                         .chunks_exact(9)
                         .map(|c| std::array::from_fn(|i| c[i]))
                         .collect(),

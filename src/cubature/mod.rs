@@ -230,6 +230,97 @@ impl ClusterAverage {
     }
 }
 
+/// Eigenvalues of a cluster's normalized second moment below this fraction of its largest are
+/// left out of its rotation gradient: along a direction in which the cluster is that thin
+/// (under a tenth of its longest extent) the fit of a rotation gradient is noise, and keeping it
+/// stalled the local-global iteration (a quadruped's two-cell legs: 30 of 30 iterations on
+/// every step, against 14 with the cut, the error unchanged to 0.001).
+pub const MOMENT_EIGEN_CUT: f64 = 1e-2;
+
+/// A cluster average with first moments: for each cluster c, row 4c is the average of
+/// [`ClusterAverage`] (weights ŵ_t summing to 1) and rows 4c + 1 + j the first moments
+/// Σ_t ŵ_t (ΔX_t)_j / ℓ_c, with ΔX_t the tet centroid's offset from the cluster's ŵ-weighted
+/// centroid and ℓ_c the cluster's RMS radius (so that all four rows are of one size).
+/// Applied to deformation gradients, they give a cluster's mean F̄_c and its first moments,
+/// all that a rotation varying linearly over the cluster needs (see
+/// [`crate::sim::rotation_field`]).
+#[derive(Debug, Clone)]
+pub struct MomentAverage {
+    /// 4 rows per cluster, `totals` repeated in each.
+    pub rows: ClusterAverage,
+    /// Per cluster, the pseudo-inverse of the normalized second moment
+    /// Ĉ_c = Σ_t ŵ_t ΔX_t ΔX_tᵀ / ℓ_c² (column-major 3×3), its thin directions left out.
+    pub inverse_moment: Vec<[f64; 9]>,
+    /// Per cluster Ĉ_c itself (column-major), for the energy.
+    pub moment: Vec<[f64; 9]>,
+}
+
+impl ClusterAverage {
+    /// The averages with their first moments over `centroids` (one rest position per tet).
+    pub fn with_first_moments(&self, centroids: &[[f64; 3]]) -> MomentAverage {
+        let r = self.num_clusters();
+        let mut ptr = Vec::with_capacity(4 * r + 1);
+        let mut tets = Vec::with_capacity(4 * self.tets.len());
+        let mut weights = Vec::with_capacity(4 * self.tets.len());
+        let mut inverse_moment = Vec::with_capacity(r);
+        let mut moment = Vec::with_capacity(r);
+        ptr.push(0);
+        for c in 0..r {
+            let members = self.ptr[c]..self.ptr[c + 1];
+            let mut mean = nalgebra::Vector3::zeros();
+            for q in members.clone() {
+                mean += self.weights[q] * nalgebra::Vector3::from(centroids[self.tets[q] as usize]);
+            }
+            let offset =
+                |q: usize| nalgebra::Vector3::from(centroids[self.tets[q] as usize]) - mean;
+            let mut second = nalgebra::Matrix3::zeros();
+            for q in members.clone() {
+                let d = offset(q);
+                second += self.weights[q] * d * d.transpose();
+            }
+            let radius2 = second.trace();
+            let scale = if radius2 > 0.0 {
+                radius2.sqrt().recip()
+            } else {
+                0.0
+            };
+            let normalized = second * scale * scale;
+            let eig = nalgebra::SymmetricEigen::new(normalized);
+            let top = eig.eigenvalues.max();
+            let mut inverse = nalgebra::Matrix3::zeros();
+            for i in 0..3 {
+                let l = eig.eigenvalues[i];
+                if l > MOMENT_EIGEN_CUT * top && l > 0.0 {
+                    let v = eig.eigenvectors.column(i);
+                    inverse += v * v.transpose() / l;
+                }
+            }
+            inverse_moment.push(inverse.as_slice().try_into().expect("3×3"));
+            moment.push(normalized.as_slice().try_into().expect("3×3"));
+            for row in 0..4 {
+                for q in members.clone() {
+                    tets.push(self.tets[q]);
+                    weights.push(match row {
+                        0 => self.weights[q],
+                        j => self.weights[q] * offset(q)[j - 1] * scale,
+                    });
+                }
+                ptr.push(tets.len());
+            }
+        }
+        MomentAverage {
+            rows: ClusterAverage {
+                ptr,
+                tets,
+                weights,
+                totals: self.totals.iter().flat_map(|&t| [t; 4]).collect(),
+            },
+            inverse_moment,
+            moment,
+        }
+    }
+}
+
 /// Per-tet features: the mean of the tet's four vertex features (`f` per vertex, row-major).
 pub fn tet_features(mesh: &TetMesh, vertex_features: &[f64], f: usize) -> Vec<f64> {
     let mut out = vec![0.0; mesh.num_tets() * f];

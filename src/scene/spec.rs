@@ -598,6 +598,10 @@ pub struct SolveSpec {
     /// Reduced: finish a step by Newton when local-global would not converge within the cap.
     #[serde(default = "yes")]
     pub newton_finish: bool,
+    /// Reduced: "constant" (one rotation per cluster) or "linear" (a rotation varying linearly
+    /// over each cluster, for clusters that bend; [`crate::sim::rotation_field`]).
+    #[serde(default)]
+    pub cluster_rotations: crate::sim::ClusterRotations,
     /// mfem: the step's system matrix, "auto" (the default), "exact" or "incremental"
     /// ([`crate::sim::mixed::MixedHessian`]).
     #[serde(default)]
@@ -1172,6 +1176,7 @@ impl SceneSpec {
             max_newton_iters: s.max_iters,
             anderson_depth: s.anderson,
             newton_finish: s.newton_finish,
+            cluster_rotations: s.cluster_rotations,
         }
     }
 }

@@ -47,6 +47,9 @@ pub struct SimConfig {
     /// clusters when local-global's rate says it would not converge within the cap
     /// ([`crate::sim::newton_finish`]).
     pub newton_finish: bool,
+    /// Reduced integrator only: one rotation per cluster, or one varying linearly over it
+    /// ([`crate::sim::rotation_field`]).
+    pub cluster_rotations: super::ClusterRotations,
 }
 
 impl Default for SimConfig {
@@ -61,6 +64,7 @@ impl Default for SimConfig {
             max_newton_iters: 50,
             anderson_depth: 5,
             newton_finish: true,
+            cluster_rotations: super::ClusterRotations::Constant,
         }
     }
 }

@@ -242,32 +242,33 @@ impl GradientMap {
         }
     }
 
-    /// The local step of block b: for each cluster c its gradient g_c = S_c x, then
-    /// y_c = `visit`(c, g_c) (the weighted rotation residual), and `out` = S_bᵀ y_b. `scratch`
-    /// holds 9 values per cluster of the block. A skinning map runs it fused, cluster by
-    /// cluster, so that a cluster's rows of Ĉ are read from memory once per iteration, not
-    /// twice.
+    /// The local step of block b: for each group of `group` consecutive clusters (rows; 1, or
+    /// [`super::rotation_field::ROWS`] for a cluster with its moments) their gradients
+    /// g = S_c x, replaced in place by `visit`(first row of the group in the block, g) with
+    /// the weighted rotation residuals y, and `out` = S_bᵀ y_b. `scratch` holds 9 values per
+    /// row of the block. A skinning map runs it fused, group by group, so that a group's rows
+    /// of Ĉ are read from memory once per iteration, not twice.
     pub fn local_block(
         &self,
         b: usize,
         x: &[f64],
         scratch: &mut [f64],
         out: &mut [f64],
-        visit: &mut dyn FnMut(usize, [f64; 9]) -> Result<[f64; 9]>,
+        group: usize,
+        visit: &mut dyn FnMut(usize, &mut [f64]) -> Result<()>,
     ) -> Result<()> {
         match &self.blocks {
             Blocks::Dense { .. } => {
                 self.apply_block(b, x, scratch);
-                for (c, g) in scratch.chunks_exact_mut(9).enumerate() {
-                    let y = visit(c, g.try_into().unwrap())?;
-                    g.copy_from_slice(&y);
+                for (c, g) in scratch.chunks_exact_mut(9 * group).enumerate() {
+                    visit(group * c, g)?;
                 }
                 self.transpose_block(b, scratch, out);
                 Ok(())
             }
             Blocks::Skinning { width, blocks } => {
                 out.fill(0.0);
-                local_block(&blocks[b], *width, x, out, visit)
+                local_block(&blocks[b], *width, x, out, group, visit)
             }
         }
     }
@@ -419,15 +420,26 @@ fn local_block(
     width: usize,
     t: &[f64],
     out: &mut [f64],
-    visit: &mut dyn FnMut(usize, [f64; 9]) -> Result<[f64; 9]>,
+    group: usize,
+    visit: &mut dyn FnMut(usize, &mut [f64]) -> Result<()>,
 ) -> Result<()> {
     const FMA: bool = multiversion::target::target_cfg_f!(target_feature = "fma");
-    for (c, rows) in block.chunks_exact(3 * width).enumerate() {
-        let y = visit(c, cluster_gradient::<FMA>(rows, width, t))?;
-        accumulate_transpose::<FMA>(rows, width, &y, out);
+    let mut g = [0.0; 9 * MAX_GROUP];
+    let g = &mut g[..9 * group];
+    for (c, rows) in block.chunks_exact(3 * width * group).enumerate() {
+        for (row, gc) in rows.chunks_exact(3 * width).zip(g.chunks_exact_mut(9)) {
+            gc.copy_from_slice(&cluster_gradient::<FMA>(row, width, t));
+        }
+        visit(group * c, g)?;
+        for (row, yc) in rows.chunks_exact(3 * width).zip(g.chunks_exact(9)) {
+            accumulate_transpose::<FMA>(row, width, yc.try_into().unwrap(), out);
+        }
     }
     Ok(())
 }
+
+/// The largest group [`GradientMap::local_block`] takes.
+const MAX_GROUP: usize = super::rotation_field::ROWS;
 
 /// Per-cluster scratch: the per-vertex coefficients g_ca, with the touched vertices listed so
 /// clearing costs only what was used.

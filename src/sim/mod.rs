@@ -11,12 +11,14 @@ pub mod input;
 pub mod mixed;
 pub mod newton_finish;
 pub mod reduced;
+pub mod rotation_field;
 pub mod stretch;
 
 pub use drive::{Drive, Keyframe};
 pub use full::{FullSpaceSim, FullState, MassKind, SimConfig, StepStats};
 pub use input::StepInput;
 pub use reduced::{ReducedSim, ReducedState, ReducedStepStats};
+pub use rotation_field::ClusterRotations;
 
 /// Runs a whole step on a rayon pool worker. Called from a thread outside the pool (the CLI's,
 /// Python's), each of the step's parallel loops would hand its work to the pool and wake the

@@ -42,6 +42,7 @@ use super::anderson::Anderson;
 use super::contact::{Contact, ReducedContact};
 use super::gradient_map::{GradientMap, to_columns};
 use super::input::{StepInput, check_vector};
+use super::rotation_field::{self, ClusterFit, ClusterRotations};
 use crate::actuation::{Actuation, Signal};
 use crate::cubature::Clusters;
 use crate::error::{Error, Result};
@@ -138,6 +139,9 @@ pub struct ReducedSim {
     w: Vec<f64>,
     w_dot: Vec<f64>,
     rotations: Vec<Matrix3<f64>>,
+    /// With [`ClusterRotations::Linear`]: per cluster Ĉ⁺, Ĉ and the rotation gradient Θ (the
+    /// columns θ_j, a warm start like the rotations); the maps then hold 4 rows per cluster.
+    linear: Option<LinearRotations>,
     rig: Option<RigCoupling>,
     /// Modal actuation: the active energy's maps and the signal driving it.
     active: Option<ActiveState>,
@@ -167,6 +171,10 @@ pub struct ReducedState {
     /// The active clusters' rotations (column-major), when actuated.
     #[serde(default)]
     pub active_rotations: Vec<[f64; 9]>,
+    /// With linear cluster rotations, each cluster's rotation gradient (column-major columns
+    /// θ_j; empty otherwise, and read as zeros when empty).
+    #[serde(default)]
+    pub rotation_gradients: Vec<[f64; 9]>,
 }
 
 /// Modal actuation in the step (see [`crate::sim::active`]).
@@ -260,6 +268,28 @@ impl Modal {
     }
 }
 
+/// The clusters' linear rotation fields ([`super::rotation_field`]).
+#[derive(Clone)]
+struct LinearRotations {
+    inverse_moment: Vec<[f64; 9]>,
+    moment: Vec<[f64; 9]>,
+    gradients: Vec<Matrix3<f64>>,
+}
+
+impl ReducedSim {
+    /// Map rows per cluster: 1, or the mean and three moments.
+    fn group(&self) -> usize {
+        group_of(&self.linear)
+    }
+}
+
+fn group_of(linear: &Option<LinearRotations>) -> usize {
+    match linear {
+        Some(_) => rotation_field::ROWS,
+        None => 1,
+    }
+}
+
 #[derive(Clone)]
 struct BlockScratch {
     grads: Vec<f64>,
@@ -340,11 +370,25 @@ impl ReducedSim {
         let stiffness_volume: Vec<f64> = (0..nt).map(|t| geom.volume[t] * mu[t]).collect();
         let avg = clusters.averaging_operator(&stiffness_volume)?;
         let r = avg.num_clusters();
-        let map = GradientMap::new(mesh, &geom, basis.as_ref(), &avg);
+        // With linear rotations the maps give each cluster's mean gradient and its first moments.
+        let (rows, linear) = match config.cluster_rotations {
+            ClusterRotations::Constant => (std::borrow::Cow::Borrowed(&avg), None),
+            ClusterRotations::Linear => {
+                let centroids: Vec<[f64; 3]> = (0..nt).map(|t| mesh.tet_centroid(t)).collect();
+                let m = avg.with_first_moments(&centroids);
+                let linear = LinearRotations {
+                    inverse_moment: m.inverse_moment,
+                    moment: m.moment,
+                    gradients: vec![Matrix3::zeros(); r],
+                };
+                (std::borrow::Cow::Owned(m.rows), Some(linear))
+            }
+        };
+        let map = GradientMap::new(mesh, &geom, basis.as_ref(), &rows);
         let rig_jacobian: Option<SkinningBasis> = rig.map(|r| r.jacobian(mesh));
         let rig_map = rig_jacobian
             .as_ref()
-            .map(|j| GradientMap::new(mesh, &geom, j, &avg));
+            .map(|j| GradientMap::new(mesh, &geom, j, &rows));
         let gradient_map_s = t0.elapsed().as_secs_f64();
 
         let t1 = Instant::now();
@@ -407,7 +451,7 @@ impl ReducedSim {
                     rig_mass: jacobian.project_vertex_operator(mass_op.as_ref()),
                     rig_laplacian: jacobian.project_vertex_operator(laplacian.as_ref()),
                     map,
-                    offsets: vec![0.0; 9 * r],
+                    offsets: vec![0.0; 9 * r * group_of(&linear)],
                     p_dot: rig.animation.initial_velocity(h)?,
                     p: p0,
                     animation: rig.animation.clone(),
@@ -455,6 +499,7 @@ impl ReducedSim {
         let factorization_s = t2.elapsed().as_secs_f64();
 
         Ok(ReducedSim {
+            linear,
             config,
             basis,
             rest: mesh.vertices.iter().flatten().copied().collect(),
@@ -605,13 +650,29 @@ impl ReducedSim {
         self.modal.solve_in_place(&mut w_b);
 
         // Partials of the rotations carried over from the previous step (warm start).
+        let group = self.group();
         for (b, sc) in self.scratch.iter_mut().enumerate() {
             let (lo, hi) = self.map.ranges[b];
-            weighted_residuals(
-                &self.rotations[lo..hi],
-                &self.cluster_weight[lo..],
-                &mut sc.y,
-            );
+            let clusters = lo / group..hi / group;
+            match &self.linear {
+                None => weighted_residuals(
+                    &self.rotations[clusters],
+                    &self.cluster_weight[lo..],
+                    &mut sc.y,
+                ),
+                Some(l) => {
+                    for (c, yc) in clusters.zip(sc.y.chunks_exact_mut(9 * group)) {
+                        let fit = ClusterFit {
+                            rotation: self.rotations[c],
+                            gradient: l.gradients[c],
+                        };
+                        yc.copy_from_slice(&rotation_field::weighted_residuals(
+                            &fit,
+                            self.cluster_weight[c],
+                        ));
+                    }
+                }
+            }
             self.map.transpose_block(b, &sc.y, &mut sc.partial);
         }
 
@@ -639,8 +700,11 @@ impl ReducedSim {
         let mut extrapolated = false;
         // The Newton finish reads the clusters' passive energy alone: not with actuation or
         // contact, whose terms it does not model.
-        let newton_allowed =
-            self.config.newton_finish && self.active.is_none() && self.contact.is_none();
+        // Nor with linear rotations, whose Θ it does not model.
+        let newton_allowed = self.config.newton_finish
+            && self.active.is_none()
+            && self.contact.is_none()
+            && self.linear.is_none();
         let mut history = Vec::new();
         let mut switch_to_newton = false;
         for it in 2..=self.config.max_newton_iters {
@@ -808,6 +872,16 @@ impl ReducedSim {
                         .collect()
                 })
                 .unwrap_or_default(),
+            rotation_gradients: self
+                .linear
+                .as_ref()
+                .map(|l| {
+                    l.gradients
+                        .iter()
+                        .map(|r| std::array::from_fn(|i| r.as_slice()[i]))
+                        .collect()
+                })
+                .unwrap_or_default(),
         }
     }
 
@@ -856,6 +930,35 @@ impl ReducedSim {
         }
         let flat: Vec<f64> = state.active_rotations.iter().flatten().copied().collect();
         check_vector("state.active_rotations", &flat, 9 * active_clusters)?;
+        let gradients = state.rotation_gradients.len();
+        match &self.linear {
+            Some(_) if gradients == 0 || gradients == self.clusters => {}
+            None if gradients == 0 => {}
+            _ => {
+                return Err(Error::param(
+                    "state.rotation_gradients",
+                    format!(
+                        "expected {} (one per cluster with linear cluster rotations, or none), \
+                         got {gradients}",
+                        if self.linear.is_some() {
+                            self.clusters
+                        } else {
+                            0
+                        }
+                    ),
+                ));
+            }
+        }
+        let flat: Vec<f64> = state.rotation_gradients.iter().flatten().copied().collect();
+        check_vector("state.rotation_gradients", &flat, 9 * gradients)?;
+        if let Some(l) = &mut self.linear {
+            for (c, g) in l.gradients.iter_mut().enumerate() {
+                *g = state
+                    .rotation_gradients
+                    .get(c)
+                    .map_or(Matrix3::zeros(), |s| Matrix3::from_column_slice(s));
+            }
+        }
         if let Some(act) = &mut self.active {
             let rots: Vec<Matrix3<f64>> = state
                 .active_rotations
@@ -937,35 +1040,72 @@ impl ReducedSim {
     }
 
     fn passive_local_step(&mut self, w: &[f64]) -> Result<()> {
+        let group = self.group();
         let (map, weights) = (&self.map, &self.cluster_weight);
         let offsets = self.rig.as_ref().map(|r| r.offsets.as_slice());
-        let work = |(b, (sc, rots)): (usize, (&mut BlockScratch, &mut [Matrix3<f64>]))| {
+        let mut empty: Vec<Matrix3<f64>> = Vec::new();
+        let (linear, mut rest_gradients) = match &mut self.linear {
+            Some(LinearRotations {
+                inverse_moment,
+                gradients,
+                ..
+            }) => (Some(inverse_moment.as_slice()), gradients.as_mut_slice()),
+            None => (None, empty.as_mut_slice()),
+        };
+        type Chunk<'a> = (&'a mut [Matrix3<f64>], &'a mut [Matrix3<f64>]);
+        let work = |(b, (sc, (rots, grads))): (usize, (&mut BlockScratch, Chunk<'_>))| {
             let lo = map.ranges[b].0;
-            // Cluster c of the block: F = I + S_c T w (+ S_J p), R = polar(F), y = 2W vec(R − I).
-            let mut rotate = |c: usize, mut g: [f64; 9]| -> Result<[f64; 9]> {
+            // The group of rows from row c of the block: F̄ − I = S_c T w (+ S_J p) and, with
+            // linear rotations, the moments; R = polar(F̄) and y = 2W vec(R − I), or the linear
+            // fit and its residuals.
+            let mut rotate = |c: usize, g: &mut [f64]| -> Result<()> {
                 if let Some(off) = offsets {
                     g.iter_mut()
-                        .zip(&off[9 * (lo + c)..9 * (lo + c) + 9])
+                        .zip(&off[9 * (lo + c)..9 * (lo + c + group)])
                         .for_each(|(g, o)| *g += o);
                 }
-                let f = Matrix3::from_column_slice(&g) + Matrix3::identity();
-                let rot = &mut rots[c];
-                *rot = polar_rotation_near(&f, rot).ok_or_else(|| {
+                let (cluster, at) = ((lo + c) / group, c / group);
+                let not_finite = |_| {
                     Error::Solver(format!(
-                        "cluster {}: deformation gradient is not finite",
-                        lo + c
+                        "cluster {cluster}: deformation gradient is not finite"
                     ))
-                })?;
-                Ok(weighted_residual(rot, weights[lo + c]))
+                };
+                match linear {
+                    None => {
+                        let f = Matrix3::from_column_slice(g) + Matrix3::identity();
+                        let rot = &mut rots[at];
+                        *rot = polar_rotation_near(&f, rot).ok_or(()).map_err(not_finite)?;
+                        g.copy_from_slice(&weighted_residual(rot, weights[cluster]));
+                    }
+                    Some(inverse_moment) => {
+                        let mut fit = ClusterFit {
+                            rotation: rots[at],
+                            gradient: grads[at],
+                        };
+                        let moments: &rotation_field::Moments = (&*g).try_into().expect("4 rows");
+                        rotation_field::fit_cluster(moments, &inverse_moment[cluster], &mut fit)
+                            .map_err(|_| not_finite(()))?;
+                        (rots[at], grads[at]) = (fit.rotation, fit.gradient);
+                        g.copy_from_slice(&rotation_field::weighted_residuals(
+                            &fit,
+                            weights[cluster],
+                        ));
+                    }
+                }
+                Ok(())
             };
-            map.local_block(b, w, &mut sc.grads, &mut sc.partial, &mut rotate)
+            map.local_block(b, w, &mut sc.grads, &mut sc.partial, group, &mut rotate)
         };
-        let mut chunks: Vec<&mut [Matrix3<f64>]> = Vec::with_capacity(map.ranges.len());
+        let mut chunks: Vec<Chunk<'_>> = Vec::with_capacity(map.ranges.len());
         let mut rest = self.rotations.as_mut_slice();
         for &(lo, hi) in &map.ranges {
-            let (head, tail) = rest.split_at_mut(hi - lo);
-            chunks.push(head);
+            let count = (hi - lo) / group;
+            let (head, tail) = rest.split_at_mut(count);
+            let split = count.min(rest_gradients.len());
+            let (g_head, g_tail) = rest_gradients.split_at_mut(split);
+            chunks.push((head, g_head));
             rest = tail;
+            rest_gradients = g_tail;
         }
         // Parallel only with blocks to share and threads to share them (a one-thread pool would
         // only add a hand-off per iteration); the result is the same either way.
@@ -1032,26 +1172,47 @@ impl ReducedSim {
 
     /// Clustered ARAP energy of the current state, from reduced quantities only.
     pub fn elastic_energy(&self) -> Result<f64> {
-        let mut grads = vec![0.0; 9 * self.clusters];
+        let group = self.group();
+        let mut grads = vec![0.0; 9 * self.clusters * group];
         self.map.apply(&self.w, &mut grads);
         let mut lz = vec![0.0; self.z.len()];
         gemv_mat(&self.laplacian_r, &self.z, &mut lz);
         let mut quad = 0.5 * dot(&self.z, &lz);
         if let Some(rig) = &self.rig {
             // ½ uᵀLu with u = Jp + Bz, and the rig's share of the cluster gradients.
-            let mut rig_grads = vec![0.0; 9 * self.clusters];
+            let mut rig_grads = vec![0.0; 9 * self.clusters * group];
             rig_gradients(&rig.map, &rig.p, &mut rig_grads);
             add_into(&mut grads, &rig_grads);
             quad += dot(&self.w, &mul_vec(&rig.stiffness_coupling_w, &rig.p))
                 + 0.5 * dot(&rig.p, &mul_vec(&rig.rig_laplacian, &rig.p));
         }
         let mut rot_part = 0.0;
-        for c in 0..self.clusters {
-            let f = Matrix3::from_column_slice(&grads[9 * c..9 * c + 9]) + Matrix3::identity();
-            let svd = signed_svd(&f).ok_or_else(|| {
-                Error::Solver(format!("cluster {c}: deformation gradient is not finite"))
-            })?;
-            rot_part += 2.0 * self.cluster_weight[c] * (f.trace() - svd.sigma.sum());
+        for (c, g) in grads.chunks_exact(9 * group).enumerate() {
+            let not_finite =
+                || Error::Solver(format!("cluster {c}: deformation gradient is not finite"));
+            let weight = self.cluster_weight[c];
+            match &self.linear {
+                None => {
+                    let f = Matrix3::from_column_slice(g) + Matrix3::identity();
+                    let svd = signed_svd(&f).ok_or_else(not_finite)?;
+                    rot_part += 2.0 * weight * (f.trace() - svd.sigma.sum());
+                }
+                Some(l) => {
+                    // The minimum over R and Θ, from the last iterate's (a few alternations
+                    // settle it to roundoff from there).
+                    let mut fit = ClusterFit {
+                        rotation: self.rotations[c],
+                        gradient: l.gradients[c],
+                    };
+                    let moments: &rotation_field::Moments = g.try_into().expect("4 rows");
+                    for _ in 0..ENERGY_FIT_PASSES {
+                        rotation_field::fit_cluster(moments, &l.inverse_moment[c], &mut fit)
+                            .map_err(|_| not_finite())?;
+                    }
+                    rot_part +=
+                        rotation_field::rotation_energy(moments, &l.moment[c], &fit, weight);
+                }
+            }
         }
         if let Some(act) = &self.active {
             // The Laplacian's quadratic already holds the active ½wᵀL_γw.
@@ -1193,6 +1354,9 @@ pub(crate) fn check_pins(basis: &dyn Subspace, pinned: &[bool]) -> Result<()> {
     }
     Ok(())
 }
+
+/// Alternations of the linear rotation fit when measuring the energy (from the step's last fit).
+const ENERGY_FIT_PASSES: usize = 4;
 
 /// y_c = 2 W_c vec(R_c − I) (column-major, the layout of the gradients).
 fn weighted_residual(rot: &Matrix3<f64>, weight: f64) -> [f64; 9] {

@@ -163,6 +163,7 @@ pub fn crom_beside(
             reference: None,
             budget: true,
             crom_model: Some(crom_model),
+            ..Default::default()
         },
         |_| {},
     )
