@@ -77,12 +77,8 @@ fn linear_rotations_cut_the_cubature_error_of_a_bending_rig() {
     }
 }
 
-#[test]
-fn linear_rotations_let_few_clusters_hold_a_bending_cantilever() {
-    // A cantilever sagging under gravity and swinging back: 6 skinning modes follow the full
-    // space to 0.4 % with exact integration; 10 clusters of one rotation each stiffen it
-    // (measured 0.10), 10 with a linear rotation field do not (0.018).
-    let text = r#"
+/// A stiff cantilever (E = 5e5) sagging under gravity and swinging back.
+const CANTILEVER: &str = r#"
 [mesh]
 box = { size = [1.0, 0.2, 0.2], cells = [20, 4, 4] }
 [material]
@@ -104,7 +100,13 @@ kind = "skinning"
 modes = 6
 clusters = 10
 "#;
-    let (scene, _) = load(text);
+
+#[test]
+fn linear_rotations_let_few_clusters_hold_a_bending_cantilever() {
+    // 6 skinning modes follow the full space to 0.4 % with exact integration; 10 clusters of
+    // one rotation each stiffen it (measured 0.10), 10 with a linear rotation field do not
+    // (0.018).
+    let (scene, _) = load(CANTILEVER);
     let rows = compare(&scene, 6, &[10]);
     let (cc, cl, ec, el) = rows[0];
     assert!(cl < 0.3 * cc, "cubature: linear {cl} vs constant {cc}");
@@ -254,5 +256,64 @@ fn linear_energy_is_the_minimum_over_a_set_holding_the_constant_rotation() {
     assert!(
         nearer >= 36,
         "linear energy the nearer to exact on {nearer} of 40 steps"
+    );
+}
+
+#[test]
+fn the_newton_finish_converges_stiff_steps_with_linear_rotations() {
+    // With 20 clusters the stiff cantilever's local-global converges slowly: without the
+    // finish 14 of 60 steps stopped at the cap (measured); with it every step converges, to
+    // the same motion.
+    let (scene, prep) = load(CANTILEVER);
+    let built = romflex::scene::reduced::build_subspace(
+        &prep,
+        &scene.spec,
+        romflex::scene::SubspaceKind::Skinning,
+        6,
+        None,
+        None,
+        0,
+    )
+    .unwrap();
+    let clusters = prep.clusters(&built, 20, 7).unwrap();
+    let run = |finish: bool| {
+        let mut config = scene.spec.sim_config();
+        config.cluster_rotations = ClusterRotations::Linear;
+        config.newton_finish = finish;
+        config.max_newton_iters = 30;
+        let mut sim = prep
+            .reduced_sim(built.basis.clone(), &clusters, config)
+            .unwrap();
+        let (mut unconverged, mut newton) = (0, 0);
+        for _ in 0..60 {
+            let stats = sim.step().unwrap();
+            unconverged += usize::from(!stats.converged);
+            newton += stats.newton_iterations;
+        }
+        (sim.positions(), unconverged, newton)
+    };
+    let (plain, plain_unconverged, _) = run(false);
+    let (finished, unconverged, newton) = run(true);
+    println!(
+        "unconverged: {plain_unconverged} without the finish, {unconverged} with it ({newton} Newton iterations)"
+    );
+    assert!(
+        plain_unconverged > 5,
+        "local-global alone: {plain_unconverged}"
+    );
+    assert_eq!(unconverged, 0);
+    assert!(newton > 0);
+    let rest = prep.mesh.vertices.iter().flatten();
+    let sag = finished
+        .iter()
+        .zip(rest)
+        .fold(0.0f64, |m, (x, x0)| m.max((x - x0).abs()));
+    let gap = finished
+        .iter()
+        .zip(&plain)
+        .fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
+    assert!(
+        gap < 1e-3 * sag,
+        "finish moved the motion by {gap} of {sag}"
     );
 }

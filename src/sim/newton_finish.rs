@@ -21,8 +21,19 @@
 //! H = D − U Uᵀ (U: k × 3r, columns √(2W_c) X_cᵀ t_k) factors by Cholesky, and its step is a
 //! descent direction, checked by a backtracking line search on Φ. An iteration costs a k × k
 //! rank-3r update and a factorization, ~10 local-global iterations.
+//!
+//! With linear cluster rotations ([`super::rotation_field`]) each cluster's energy is the
+//! minimum over R and Θ, fitted to convergence at every w (so Φ is that minimum and ∇Φ the
+//! local step's residuals, by the envelope theorem). For R held, the minimum over Θ is exactly
+//! quadratic in the moments F¹: −2W Σ_jl Ĉ⁺_jl ω_j·ω_l with ω_j = axial(skew(RᵀF¹_j)), which
+//! adds the rank-≤9 term W Σ_p Σ_m μ_m (Σ_j v_mj ⟨F¹_j, R[e_p]×⟩)² (Ĉ⁺ = Σ_m μ_m v_m v_mᵀ) to
+//! the mean's twist term; R's own coupling to Θ is left out as R's curvature is. It stays
+//! positive definite by the same argument: the cluster's constant-plus-linear least-squares fit
+//! of its tets' skew gradients carries no more than the tets themselves (Bessel). 12 columns
+//! of U per cluster instead of 3.
 
 use super::gradient_map::GradientMap;
+use super::rotation_field::{self, ClusterFit};
 use crate::error::{Error, Result};
 use crate::linalg::dense::SpdSolver;
 use crate::linalg::small::polar_rotation_near;
@@ -40,7 +51,13 @@ pub struct ClusterObjective<'a> {
     pub d: &'a [f64],
     /// w_b = D⁻¹b.
     pub w_b: &'a [f64],
+    /// With linear cluster rotations: per cluster Ĉ⁺ and Ĉ (column-major); the map then has
+    /// [`super::rotation_field::ROWS`] rows per cluster.
+    pub linear: Option<LinearMoments<'a>>,
 }
+
+/// Per cluster Ĉ⁺ and Ĉ (column-major 3×3).
+pub type LinearMoments<'a> = (&'a [[f64; 9]], &'a [[f64; 9]]);
 
 /// Φ, ∇Φ and the factor of the projected Hessian at one w, with the clusters' rotations there.
 pub struct Linearization {
@@ -49,6 +66,8 @@ pub struct Linearization {
     /// U (k × 3r, column-major): H = D − U Uᵀ.
     pub factor: Vec<f64>,
     pub rotations: Vec<Matrix3<f64>>,
+    /// The clusters' rotation gradients with linear rotations (empty otherwise).
+    pub gradients: Vec<Matrix3<f64>>,
 }
 
 /// What one Newton iteration did.
@@ -66,17 +85,20 @@ impl ClusterObjective<'_> {
         self.weights.len()
     }
 
-    /// Every cluster's F̄_c (9 per cluster, column-major).
-    fn deformation_gradients(&self, w: &[f64]) -> Vec<f64> {
-        let mut grads = vec![0.0; 9 * self.num_clusters()];
+    fn group(&self) -> usize {
+        match self.linear {
+            Some(_) => rotation_field::ROWS,
+            None => 1,
+        }
+    }
+
+    /// Every map row's value at w (9 per row, column-major): F̄_c − I, and with linear
+    /// rotations the moments after it.
+    fn map_rows(&self, w: &[f64]) -> Vec<f64> {
+        let mut grads = vec![0.0; 9 * self.num_clusters() * self.group()];
         self.map.apply(w, &mut grads);
         if let Some(off) = self.offsets {
             grads.iter_mut().zip(off).for_each(|(g, o)| *g += o);
-        }
-        for f in grads.chunks_exact_mut(9) {
-            f[0] += 1.0;
-            f[4] += 1.0;
-            f[8] += 1.0;
         }
         grads
     }
@@ -89,46 +111,95 @@ impl ClusterObjective<'_> {
     }
 
     /// Φ(w), ∇Φ(w) and (`with_factor`) the Hessian's factor U, from each cluster's polar
-    /// rotation R_c (Σσ(F̄) = tr(RᵀF̄) for the closest rotation), warm-started at `guess`.
+    /// rotation R_c (Σσ(F̄) = tr(RᵀF̄) for the closest rotation), warm-started at `guess` (and,
+    /// with linear rotations, the fit of R_c and Θ_c from `guess` and `guess_gradients`).
     pub fn linearize(
         &self,
         w: &[f64],
         guess: &[Matrix3<f64>],
+        guess_gradients: &[Matrix3<f64>],
         with_factor: bool,
     ) -> Result<Linearization> {
-        let (k, r) = (w.len(), self.num_clusters());
-        let grads = self.deformation_gradients(w);
+        let (k, r, group) = (w.len(), self.num_clusters(), self.group());
+        let columns_per_cluster = 3 * group;
+        let rows = self.map_rows(w);
         let mut value = self.quadratic(w);
         let mut gradient: Vec<f64> = (0..k).map(|i| self.d[i] * (w[i] - self.w_b[i])).collect();
         let mut factor = if with_factor {
-            vec![0.0; k * 3 * r]
+            vec![0.0; k * columns_per_cluster * r]
         } else {
             Vec::new()
         };
         let mut rotations = Vec::with_capacity(r);
+        let mut gradients = Vec::new();
         let mut column = vec![0.0; k];
         let scale = std::f64::consts::FRAC_1_SQRT_2;
-        for (c, f) in grads.chunks_exact(9).enumerate() {
-            let f = Matrix3::from_column_slice(f);
-            let rot = polar_rotation_near(&f, &guess[c]).ok_or_else(|| not_finite(c))?;
+        for (c, g) in rows.chunks_exact(9 * group).enumerate() {
             let weight = 2.0 * self.weights[c];
-            value -= weight * ((rot.transpose() * f).trace() - f.trace());
-            // ∇Φ −= 2W_c X_cᵀ vec(R − I).
-            let mut y: [f64; 9] = rot.as_slice().try_into().unwrap();
-            y[0] -= 1.0;
-            y[4] -= 1.0;
-            y[8] -= 1.0;
-            self.map
-                .transpose_cluster(c, &y.map(|v| weight * v), &mut column);
-            gradient.iter_mut().zip(&column).for_each(|(g, x)| *g -= x);
-            // √(2W_c) X_cᵀ vec(R[e_p]×)/√2.
-            for p in (0..3).filter(|_| with_factor) {
-                let mut axis = nalgebra::Vector3::zeros();
-                axis[p] = 1.0;
-                let t = rot * axis.cross_matrix() * (weight.sqrt() * scale);
-                let col = &mut factor[k * (3 * c + p)..k * (3 * c + p + 1)];
+            let mut y = [0.0; 9 * rotation_field::ROWS];
+            let rot = match self.linear {
+                None => {
+                    let f = Matrix3::from_column_slice(g) + Matrix3::identity();
+                    let rot = polar_rotation_near(&f, &guess[c]).ok_or_else(|| not_finite(c))?;
+                    value -= weight * ((rot.transpose() * f).trace() - f.trace());
+                    // ∇Φ −= 2W_c X_cᵀ vec(R − I).
+                    y[..9].copy_from_slice((rot - Matrix3::identity()).as_slice());
+                    y.iter_mut().for_each(|v| *v *= weight);
+                    rot
+                }
+                Some((inverse_moment, moment)) => {
+                    let moments: &rotation_field::Moments = g.try_into().expect("4 rows");
+                    let mut fit = ClusterFit {
+                        rotation: guess[c],
+                        gradient: guess_gradients[c],
+                    };
+                    for _ in 0..FIT_PASSES {
+                        rotation_field::fit_cluster(moments, &inverse_moment[c], &mut fit)
+                            .map_err(|_| not_finite(c))?;
+                    }
+                    value +=
+                        rotation_field::rotation_energy(moments, &moment[c], &fit, self.weights[c]);
+                    y = rotation_field::weighted_residuals(&fit, self.weights[c]);
+                    gradients.push(fit.gradient);
+                    fit.rotation
+                }
+            };
+            for (row, yr) in y[..9 * group].chunks_exact(9).enumerate() {
                 self.map
-                    .transpose_cluster(c, t.as_slice().try_into().unwrap(), col);
+                    .transpose_cluster(group * c + row, yr.try_into().unwrap(), &mut column);
+                gradient.iter_mut().zip(&column).for_each(|(g, x)| *g -= x);
+            }
+            if with_factor {
+                let base = k * columns_per_cluster * c;
+                // √(2W_c) X_cᵀ vec(R[e_p]×)/√2: the mean's twists.
+                for p in 0..3 {
+                    let t = rot * axis(p).cross_matrix() * (weight.sqrt() * scale);
+                    let col = &mut factor[base + k * p..base + k * (p + 1)];
+                    self.map
+                        .transpose_cluster(group * c, t.as_slice().try_into().unwrap(), col);
+                }
+                if let Some((inverse_moment, _)) = self.linear {
+                    // √(W μ_m) Σ_j v_mj X¹_jᵀ vec(R[e_p]×): the moments' twists.
+                    let eig = nalgebra::SymmetricEigen::new(Matrix3::from_column_slice(
+                        &inverse_moment[c],
+                    ));
+                    for (m, p) in (0..3).flat_map(|m| (0..3).map(move |p| (m, p))) {
+                        let mu = eig.eigenvalues[m].max(0.0);
+                        let at = base + k * (3 + 3 * m + p);
+                        let col = &mut factor[at..at + k];
+                        let twist = rot * axis(p).cross_matrix() * (self.weights[c] * mu).sqrt();
+                        for j in 0..3 {
+                            let v = eig.eigenvectors[(j, m)];
+                            let t = twist * v;
+                            self.map.transpose_cluster(
+                                group * c + 1 + j,
+                                t.as_slice().try_into().unwrap(),
+                                &mut column,
+                            );
+                            col.iter_mut().zip(&column).for_each(|(a, x)| *a += x);
+                        }
+                    }
+                }
             }
             rotations.push(rot);
         }
@@ -137,6 +208,7 @@ impl ClusterObjective<'_> {
             gradient,
             factor,
             rotations,
+            gradients,
         })
     }
 
@@ -192,7 +264,7 @@ impl ClusterObjective<'_> {
         let mut halvings = 0;
         loop {
             let trial: Vec<f64> = w.iter().zip(&dw).map(|(a, b)| a + alpha * b).collect();
-            let next = self.linearize(&trial, &lin.rotations, false)?;
+            let next = self.linearize(&trial, &lin.rotations, &lin.gradients, false)?;
             let (phi, res) = (next.value, self.residual(&next.gradient));
             let armijo = phi <= phi0 + 1e-4 * alpha * slope;
             let at_roundoff = (phi - phi0).abs() <= 1e-13 * phi0.abs() && res < res0;
@@ -223,6 +295,16 @@ impl ClusterObjective<'_> {
             halvings += 1;
         }
     }
+}
+
+/// Alternations of the linear rotation fit at each w (warm-started from the last w's fit, they
+/// settle it to roundoff).
+const FIT_PASSES: usize = 6;
+
+fn axis(p: usize) -> nalgebra::Vector3<f64> {
+    let mut a = nalgebra::Vector3::zeros();
+    a[p] = 1.0;
+    a
 }
 
 /// The smallest line-search step tried.

@@ -700,11 +700,8 @@ impl ReducedSim {
         let mut extrapolated = false;
         // The Newton finish reads the clusters' passive energy alone: not with actuation or
         // contact, whose terms it does not model.
-        // Nor with linear rotations, whose Θ it does not model.
-        let newton_allowed = self.config.newton_finish
-            && self.active.is_none()
-            && self.contact.is_none()
-            && self.linear.is_none();
+        let newton_allowed =
+            self.config.newton_finish && self.active.is_none() && self.contact.is_none();
         let mut history = Vec::new();
         let mut switch_to_newton = false;
         for it in 2..=self.config.max_newton_iters {
@@ -794,12 +791,18 @@ impl ReducedSim {
             offsets: self.rig.as_ref().map(|r| r.offsets.as_slice()),
             d: &d,
             w_b,
+            linear: self
+                .linear
+                .as_ref()
+                .map(|l| (l.inverse_moment.as_slice(), l.moment.as_slice())),
         };
+        let no_gradients: Vec<Matrix3<f64>> = Vec::new();
+        let guess_gradients = self.linear.as_ref().map_or(&no_gradients, |l| &l.gradients);
         // The Hessian is factored at the switch and kept while it gives fast progress (a chord
         // iteration: each further iteration costs a gradient and two triangular solves);
         // refactored where the residual falls by less than CHORD_RATE or the line search finds
         // no decrease with the old one.
-        let mut lin = objective.linearize(w, &self.rotations, true)?;
+        let mut lin = objective.linearize(w, &self.rotations, guess_gradients, true)?;
         let mut system = objective.system(&lin)?;
         let mut fresh = true;
         while stats.iterations < self.config.max_newton_iters {
@@ -811,7 +814,7 @@ impl ReducedSim {
                     // No decrease left to find: the step ends unconverged where it is.
                     break;
                 }
-                lin = objective.linearize(w, &lin.rotations, true)?;
+                lin = objective.linearize(w, &lin.rotations, &lin.gradients, true)?;
                 system = objective.system(&lin)?;
                 fresh = true;
                 continue;
@@ -825,12 +828,15 @@ impl ReducedSim {
             }
             // Only a step that goes on needs the new factor.
             if it.residual > CHORD_RATE * previous {
-                lin = objective.linearize(w, &lin.rotations, true)?;
+                lin = objective.linearize(w, &lin.rotations, &lin.gradients, true)?;
                 system = objective.system(&lin)?;
                 fresh = true;
             }
         }
         self.rotations.copy_from_slice(&lin.rotations);
+        if let Some(l) = &mut self.linear {
+            l.gradients.copy_from_slice(&lin.gradients);
+        }
         Ok(())
     }
 
