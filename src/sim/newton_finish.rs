@@ -153,10 +153,8 @@ impl ClusterObjective<'_> {
                         rotation: guess[c],
                         gradient: guess_gradients[c],
                     };
-                    for _ in 0..FIT_PASSES {
-                        rotation_field::fit_cluster(moments, &inverse_moment[c], &mut fit)
-                            .map_err(|_| not_finite(c))?;
-                    }
+                    rotation_field::settle_cluster(moments, &inverse_moment[c], &mut fit)
+                        .map_err(|_| not_finite(c))?;
                     value +=
                         rotation_field::rotation_energy(moments, &moment[c], &fit, self.weights[c]);
                     y = rotation_field::weighted_residuals(&fit, self.weights[c]);
@@ -296,10 +294,6 @@ impl ClusterObjective<'_> {
         }
     }
 }
-
-/// Alternations of the linear rotation fit at each w (warm-started from the last w's fit, they
-/// settle it to roundoff).
-const FIT_PASSES: usize = 6;
 
 fn axis(p: usize) -> nalgebra::Vector3<f64> {
     let mut a = nalgebra::Vector3::zeros();

@@ -31,6 +31,11 @@
 //! step costs what an unrigged one does. For a rig-orthogonal basis (JᵀMDB = 0) with D = I the
 //! inertial coupling vanishes.
 //!
+//! **Linear cluster rotations** ([`super::rotation_field`], `cluster_rotations = "linear"`):
+//! the maps then hold four rows per cluster (its mean gradient and first moments), the local
+//! step fits a rotation varying linearly over each cluster, and its residuals enter the same
+//! global step; M_r, L_r and the modal coordinates do not change.
+//!
 //! **Modal actuation** ([`crate::sim::active`]) adds the active energy: its quadratic part joins
 //! L_r (the global matrix stays constant), its active clusters' rotations are fitted in the
 //! local step beside the passive ones, and their load joins the global right-hand side.
@@ -1204,17 +1209,14 @@ impl ReducedSim {
                     rot_part += 2.0 * weight * (f.trace() - svd.sigma.sum());
                 }
                 Some(l) => {
-                    // The minimum over R and Θ, from the last iterate's (a few alternations
-                    // settle it to roundoff from there).
+                    // The minimum over R and Θ, settled from the last iterate's.
                     let mut fit = ClusterFit {
                         rotation: self.rotations[c],
                         gradient: l.gradients[c],
                     };
                     let moments: &rotation_field::Moments = g.try_into().expect("4 rows");
-                    for _ in 0..ENERGY_FIT_PASSES {
-                        rotation_field::fit_cluster(moments, &l.inverse_moment[c], &mut fit)
-                            .map_err(|_| not_finite())?;
-                    }
+                    rotation_field::settle_cluster(moments, &l.inverse_moment[c], &mut fit)
+                        .map_err(|_| not_finite())?;
                     rot_part +=
                         rotation_field::rotation_energy(moments, &l.moment[c], &fit, weight);
                 }
@@ -1360,9 +1362,6 @@ pub(crate) fn check_pins(basis: &dyn Subspace, pinned: &[bool]) -> Result<()> {
     }
     Ok(())
 }
-
-/// Alternations of the linear rotation fit when measuring the energy (from the step's last fit).
-const ENERGY_FIT_PASSES: usize = 4;
 
 /// y_c = 2 W_c vec(R_c − I) (column-major, the layout of the gradients).
 fn weighted_residual(rot: &Matrix3<f64>, weight: f64) -> [f64; 9] {

@@ -102,6 +102,18 @@ pub fn fit_cluster(g: &Moments, inverse_moment: &[f64; 9], fit: &mut ClusterFit)
     Ok(())
 }
 
+/// Alternations that settle a fit to roundoff from the last iterate's (where the energy must
+/// be the minimum itself: measuring it, the Newton finish's objective).
+pub const SETTLE_PASSES: usize = 6;
+
+/// [`fit_cluster`] repeated [`SETTLE_PASSES`] times.
+pub fn settle_cluster(g: &Moments, inverse_moment: &[f64; 9], fit: &mut ClusterFit) -> Result<()> {
+    for _ in 0..SETTLE_PASSES {
+        fit_cluster(g, inverse_moment, fit)?;
+    }
+    Ok(())
+}
+
 /// The global step's weighted residuals of a fitted cluster: y_0 = 2W vec(R − I) for the mean's
 /// row, y_j = 2W vec(R [θ_j]×) for the moments'.
 pub fn weighted_residuals(fit: &ClusterFit, weight: f64) -> Moments {
