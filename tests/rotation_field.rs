@@ -117,6 +117,24 @@ fn linear_rotations_let_few_clusters_hold_a_bending_cantilever() {
     assert!(ec > 0.05, "constant rotations stiffen the bending: {ec}");
 }
 
+/// The scene's skinning subspace with `modes` modes.
+fn skinning(
+    prep: &romflex::body::Body,
+    scene: &Scene,
+    modes: usize,
+) -> romflex::scene::reduced::BuiltSubspace {
+    romflex::scene::reduced::build_subspace(
+        prep,
+        &scene.spec,
+        romflex::scene::SubspaceKind::Skinning,
+        modes,
+        None,
+        None,
+        0,
+    )
+    .unwrap()
+}
+
 /// Positions after `steps` steps of the scene's skinning subspace on `clusters`.
 fn positions(
     text: &str,
@@ -125,16 +143,7 @@ fn positions(
     steps: usize,
 ) -> (Vec<f64>, romflex::sim::ReducedSim) {
     let (scene, prep) = load(text);
-    let built = romflex::scene::reduced::build_subspace(
-        &prep,
-        &scene.spec,
-        romflex::scene::SubspaceKind::Skinning,
-        4,
-        None,
-        None,
-        0,
-    )
-    .unwrap();
+    let built = skinning(&prep, &scene, 4);
     let cl = clusters(prep.mesh.num_tets());
     let mut sim = prep.reduced_sim(built.basis, &cl, config).unwrap();
     for _ in 0..steps {
@@ -265,16 +274,7 @@ fn the_newton_finish_converges_stiff_steps_with_linear_rotations() {
     // finish 14 of 60 steps stopped at the cap (measured); with it every step converges, to
     // the same motion.
     let (scene, prep) = load(CANTILEVER);
-    let built = romflex::scene::reduced::build_subspace(
-        &prep,
-        &scene.spec,
-        romflex::scene::SubspaceKind::Skinning,
-        6,
-        None,
-        None,
-        0,
-    )
-    .unwrap();
+    let built = skinning(&prep, &scene, 6);
     let clusters = prep.clusters(&built, 20, 7).unwrap();
     let run = |finish: bool| {
         let mut config = scene.spec.sim_config();
