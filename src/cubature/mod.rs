@@ -232,9 +232,11 @@ impl ClusterAverage {
 
 /// Eigenvalues of a cluster's normalized second moment below this fraction of its largest are
 /// left out of its rotation gradient: along a direction in which the cluster is that thin
-/// (under a tenth of its longest extent) the fit of a rotation gradient is noise, and keeping it
-/// stalled the local-global iteration (a quadruped's two-cell legs: 30 of 30 iterations on
-/// every step, against 14 with the cut, the error unchanged to 0.001).
+/// (under a tenth of its longest extent) the fit of a rotation gradient is ill-conditioned,
+/// and keeping it stalled the local-global iteration. On the quadruped's two-cell legs (in-
+/// sample POD 16, 152 clusters, 60 steps) no step converged within 300 iterations without the
+/// cut (error 0.067); with it every step converges in ~14, at error 0.087 (0.380 with constant
+/// rotations). Cuts of 0.03 and 0.1 gave 0.088 and 0.100.
 pub const MOMENT_EIGEN_CUT: f64 = 1e-2;
 
 /// A cluster average with first moments: for each cluster c, row 4c is the average of
