@@ -70,7 +70,7 @@ fn linear_rotations_cut_the_cubature_error_of_a_bending_rig() {
     scene.spec.solve.steps = 100;
     let rows = compare(&scene, 12, &[10, 25]);
     for &(cc, cl, ec, el) in &rows {
-        // Measured (2026-12-24): cubature 0.27 / 0.23 constant, 0.13 / 0.10 linear.
+        // Measured (2026-12-24): cubature 0.29 / 0.23 constant, 0.13 / 0.10 linear.
         assert!(cl < 0.6 * cc, "cubature: linear {cl} vs constant {cc}");
         assert!(cl < 0.2, "linear cubature {cl}");
         assert!(el < ec, "trajectory: linear {el} vs constant {ec}");
@@ -104,8 +104,8 @@ clusters = 10
 #[test]
 fn linear_rotations_let_few_clusters_hold_a_bending_cantilever() {
     // 6 skinning modes follow the full space to 0.4 % with exact integration; 10 clusters of
-    // one rotation each stiffen it (measured 0.10), 10 with a linear rotation field do not
-    // (0.018).
+    // one rotation each stiffen it (measured 0.128), 10 with a linear rotation field do not
+    // (0.017).
     let (scene, _) = load(CANTILEVER);
     let rows = compare(&scene, 6, &[10]);
     let (cc, cl, ec, el) = rows[0];
