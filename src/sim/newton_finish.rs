@@ -143,8 +143,8 @@ impl ClusterObjective<'_> {
                     let rot = polar_rotation_near(&f, &guess[c]).ok_or_else(|| not_finite(c))?;
                     value -= weight * ((rot.transpose() * f).trace() - f.trace());
                     // ∇Φ −= 2W_c X_cᵀ vec(R − I).
-                    y[..9].copy_from_slice((rot - Matrix3::identity()).as_slice());
-                    y.iter_mut().for_each(|v| *v *= weight);
+                    y[..9]
+                        .copy_from_slice(&rotation_field::weighted_residual(&rot, self.weights[c]));
                     rot
                 }
                 Some((inverse_moment, moment)) => {
@@ -154,7 +154,7 @@ impl ClusterObjective<'_> {
                         gradient: guess_gradients[c],
                     };
                     rotation_field::settle_cluster(moments, &inverse_moment[c], &mut fit)
-                        .map_err(|_| not_finite(c))?;
+                        .ok_or_else(|| not_finite(c))?;
                     value +=
                         rotation_field::rotation_energy(moments, &moment[c], &fit, self.weights[c]);
                     y = rotation_field::weighted_residuals(&fit, self.weights[c]);

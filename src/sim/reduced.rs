@@ -47,7 +47,7 @@ use super::anderson::Anderson;
 use super::contact::{Contact, ReducedContact};
 use super::gradient_map::{GradientMap, to_columns};
 use super::input::{StepInput, check_vector};
-use super::rotation_field::{self, ClusterFit, ClusterRotations};
+use super::rotation_field::{self, ClusterFit, ClusterRotations, weighted_residual};
 use crate::actuation::{Actuation, Signal};
 use crate::cubature::Clusters;
 use crate::error::{Error, Result};
@@ -942,23 +942,15 @@ impl ReducedSim {
         let flat: Vec<f64> = state.active_rotations.iter().flatten().copied().collect();
         check_vector("state.active_rotations", &flat, 9 * active_clusters)?;
         let gradients = state.rotation_gradients.len();
-        match &self.linear {
-            Some(_) if gradients == 0 || gradients == self.clusters => {}
-            None if gradients == 0 => {}
-            _ => {
-                return Err(Error::param(
-                    "state.rotation_gradients",
-                    format!(
-                        "expected {} (one per cluster with linear cluster rotations, or none), \
-                         got {gradients}",
-                        if self.linear.is_some() {
-                            self.clusters
-                        } else {
-                            0
-                        }
-                    ),
-                ));
-            }
+        let expected = self.linear.as_ref().map_or(0, |_| self.clusters);
+        if gradients != 0 && gradients != expected {
+            return Err(Error::param(
+                "state.rotation_gradients",
+                format!(
+                    "expected {expected} (one per cluster with linear cluster rotations, or \
+                     none), got {gradients}"
+                ),
+            ));
         }
         let flat: Vec<f64> = state.rotation_gradients.iter().flatten().copied().collect();
         check_vector("state.rotation_gradients", &flat, 9 * gradients)?;
@@ -1076,7 +1068,7 @@ impl ReducedSim {
                         .for_each(|(g, o)| *g += o);
                 }
                 let (cluster, at) = ((lo + c) / group, c / group);
-                let not_finite = |_| {
+                let not_finite = || {
                     Error::Solver(format!(
                         "cluster {cluster}: deformation gradient is not finite"
                     ))
@@ -1085,7 +1077,7 @@ impl ReducedSim {
                     None => {
                         let f = Matrix3::from_column_slice(g) + Matrix3::identity();
                         let rot = &mut rots[at];
-                        *rot = polar_rotation_near(&f, rot).ok_or(()).map_err(not_finite)?;
+                        *rot = polar_rotation_near(&f, rot).ok_or_else(not_finite)?;
                         g.copy_from_slice(&weighted_residual(rot, weights[cluster]));
                     }
                     Some(inverse_moment) => {
@@ -1095,7 +1087,7 @@ impl ReducedSim {
                         };
                         let moments: &rotation_field::Moments = (&*g).try_into().expect("4 rows");
                         rotation_field::fit_cluster(moments, &inverse_moment[cluster], &mut fit)
-                            .map_err(|_| not_finite(()))?;
+                            .ok_or_else(not_finite)?;
                         (rots[at], grads[at]) = (fit.rotation, fit.gradient);
                         g.copy_from_slice(&rotation_field::weighted_residuals(
                             &fit,
@@ -1216,7 +1208,7 @@ impl ReducedSim {
                     };
                     let moments: &rotation_field::Moments = g.try_into().expect("4 rows");
                     rotation_field::settle_cluster(moments, &l.inverse_moment[c], &mut fit)
-                        .map_err(|_| not_finite())?;
+                        .ok_or_else(not_finite)?;
                     rot_part +=
                         rotation_field::rotation_energy(moments, &l.moment[c], &fit, weight);
                 }
@@ -1361,15 +1353,6 @@ pub(crate) fn check_pins(basis: &dyn Subspace, pinned: &[bool]) -> Result<()> {
         ));
     }
     Ok(())
-}
-
-/// y_c = 2 W_c vec(R_c − I) (column-major, the layout of the gradients).
-fn weighted_residual(rot: &Matrix3<f64>, weight: f64) -> [f64; 9] {
-    let mut y: [f64; 9] = rot.as_slice().try_into().unwrap();
-    y[0] -= 1.0;
-    y[4] -= 1.0;
-    y[8] -= 1.0;
-    y.map(|v| 2.0 * weight * v)
 }
 
 /// [`weighted_residual`] for a block's clusters.

@@ -26,7 +26,6 @@
 //! The target R(I + [a]×) is a rotation to first order in a (the rotation's spread across the
 //! cluster); its stretch, ½|a|², goes uncharged, as the rotation spread did not before.
 
-use crate::error::{Error, Result};
 use crate::linalg::small::polar_rotation_near;
 use nalgebra::{Matrix3, Vector3};
 
@@ -88,18 +87,17 @@ fn target_moment(g: &Moments, gradient: &Matrix3<f64>) -> Matrix3<f64> {
 
 /// One local fit from the warm start `fit` (the last iterate's): Θ for its R, then R for that
 /// Θ. Each half minimizes E_c over its block with the other held, so the fit never raises
-/// E_c above the warm start's. `inverse_moment` is Ĉ⁺ (column-major). Errors when a moment is
-/// not finite.
-pub fn fit_cluster(g: &Moments, inverse_moment: &[f64; 9], fit: &mut ClusterFit) -> Result<()> {
+/// E_c above the warm start's. `inverse_moment` is Ĉ⁺ (column-major). None when a moment is
+/// not finite (as [`polar_rotation_near`]; the caller names the cluster).
+pub fn fit_cluster(g: &Moments, inverse_moment: &[f64; 9], fit: &mut ClusterFit) -> Option<()> {
     let mut omega = Matrix3::zeros();
     for j in 0..3 {
         let moment = mat(&g[9 * (j + 1)..9 * (j + 2)]);
         omega.set_column(j, &axial(&(fit.rotation.transpose() * moment)));
     }
     fit.gradient = omega * mat(inverse_moment);
-    fit.rotation = polar_rotation_near(&target_moment(g, &fit.gradient), &fit.rotation)
-        .ok_or_else(|| Error::Solver("cluster deformation gradient is not finite".into()))?;
-    Ok(())
+    fit.rotation = polar_rotation_near(&target_moment(g, &fit.gradient), &fit.rotation)?;
+    Some(())
 }
 
 /// Alternations that settle a fit to roundoff from the last iterate's (where the energy must
@@ -107,25 +105,39 @@ pub fn fit_cluster(g: &Moments, inverse_moment: &[f64; 9], fit: &mut ClusterFit)
 pub const SETTLE_PASSES: usize = 6;
 
 /// [`fit_cluster`] repeated [`SETTLE_PASSES`] times.
-pub fn settle_cluster(g: &Moments, inverse_moment: &[f64; 9], fit: &mut ClusterFit) -> Result<()> {
+pub fn settle_cluster(g: &Moments, inverse_moment: &[f64; 9], fit: &mut ClusterFit) -> Option<()> {
     for _ in 0..SETTLE_PASSES {
         fit_cluster(g, inverse_moment, fit)?;
     }
-    Ok(())
+    Some(())
+}
+
+/// y = 2W vec(R − I) (column-major, the layout of the gradients): the global step's weighted
+/// residual of one rotation, a constant cluster's or the mean row of a linear one.
+pub fn weighted_residual(rot: &Matrix3<f64>, weight: f64) -> [f64; 9] {
+    let mut y: [f64; 9] = rot.as_slice().try_into().unwrap();
+    y[0] -= 1.0;
+    y[4] -= 1.0;
+    y[8] -= 1.0;
+    y.map(|v| 2.0 * weight * v)
 }
 
 /// The global step's weighted residuals of a fitted cluster: y_0 = 2W vec(R − I) for the mean's
 /// row, y_j = 2W vec(R [θ_j]×) for the moments'.
 pub fn weighted_residuals(fit: &ClusterFit, weight: f64) -> Moments {
     let mut y = [0.0; 9 * ROWS];
-    let r0 = fit.rotation - Matrix3::identity();
-    y[..9].copy_from_slice(r0.as_slice());
+    y[..9].copy_from_slice(&weighted_residual(&fit.rotation, weight));
     for j in 0..3 {
         let theta: Vector3<f64> = fit.gradient.column(j).into();
-        y[9 * (j + 1)..9 * (j + 2)]
-            .copy_from_slice((fit.rotation * theta.cross_matrix()).as_slice());
+        let rotated = fit.rotation * theta.cross_matrix();
+        for (y, r) in y[9 * (j + 1)..9 * (j + 2)]
+            .iter_mut()
+            .zip(rotated.as_slice())
+        {
+            *y = 2.0 * weight * r;
+        }
     }
-    y.map(|v| 2.0 * weight * v)
+    y
 }
 
 /// E_c minus its exactly integrated quadratic part, for a fit that is optimal in Θ for its R:
