@@ -20,6 +20,9 @@ use std::time::Instant;
 pub struct SweepRun {
     pub kind: SubspaceKind,
     pub modes: usize,
+    /// POD: the displacement eigenmodes added to its `modes` vectors
+    /// (`subspace.vibration_modes`); 0 for every other kind.
+    pub vibration_modes: usize,
     pub clusters: usize,
     /// How the clustered energy rotates a cluster (one rotation, or a linear field).
     pub cluster_rotations: ClusterRotations,
@@ -87,6 +90,8 @@ pub struct SweepOptions<'a> {
     /// The cluster rotation models to run each cluster count with (empty: the scene's
     /// `solve.cluster_rotations`), compared in one process on the same subspace and clusters.
     pub rotations: &'a [ClusterRotations],
+    /// POD's added eigenmodes, instead of the scene's `subspace.vibration_modes`.
+    pub vibration_modes: Option<usize>,
 }
 
 /// A reduced run's frames (secondary motion with a rig), timings and convergence.
@@ -343,11 +348,21 @@ pub fn sweep(
     mut progress: impl FnMut(&str),
 ) -> Result<SweepReport> {
     let (reference_cache, budget) = (options.reference, options.budget);
-    let spec = &scene.spec;
-    let sub = spec.subspace.as_ref().ok_or_else(|| Error::Scene {
+    let no_subspace = || Error::Scene {
         file: scene.file.clone(),
         msg: "bench needs a [subspace] section (its kind, seed and cache are used)".into(),
-    })?;
+    };
+    let overridden;
+    let spec = match options.vibration_modes {
+        None => &scene.spec,
+        Some(v) => {
+            let mut s = scene.spec.clone();
+            s.subspace.as_mut().ok_or_else(no_subspace)?.vibration_modes = Some(v);
+            overridden = s;
+            &overridden
+        }
+    };
+    let sub = spec.subspace.as_ref().ok_or_else(no_subspace)?;
     if spec.solve.integrator != Integrator::Reduced {
         return Err(Error::Scene {
             file: scene.file.clone(),
@@ -366,16 +381,19 @@ pub fn sweep(
         kinds.to_vec()
     };
     let compare = kinds.len() > 1;
-    // POD of complementary motion satisfies the rig constraint (its snapshots do); displacement
-    // modes and neural fields do not.
+    // POD of complementary motion satisfies the rig constraint (its snapshots do), and
+    // eigenmodes are built rig-orthogonal; neural fields are not.
     if spec.rig.is_some()
-        && kinds
-            .iter()
-            .any(|&k| !matches!(k, SubspaceKind::Skinning | SubspaceKind::Pod))
+        && kinds.iter().any(|&k| {
+            !matches!(
+                k,
+                SubspaceKind::Skinning | SubspaceKind::Displacement | SubspaceKind::Pod
+            )
+        })
     {
         return Err(Error::param(
             "kinds",
-            "a rigged scene's secondary motion needs skinning eigenmodes or POD",
+            "a rigged scene's secondary motion needs eigenmodes or POD",
         ));
     }
     if kinds.contains(&SubspaceKind::Neural) && sub.model.is_none() {
@@ -489,6 +507,7 @@ pub fn sweep(
                     mean_iterations: run.iterations as f64 / steps as f64,
                     unconverged_steps: run.unconverged_steps,
                     in_sample: false,
+                    vibration_modes: 0,
                     budget: budget_errors,
                 });
             }
@@ -574,6 +593,10 @@ pub fn sweep(
                     mean_iterations: run.iterations as f64 / steps as f64,
                     unconverged_steps: run.unconverged_steps,
                     in_sample: kind == SubspaceKind::Pod && sub.snapshot_scenes.is_empty(),
+                    vibration_modes: match kind {
+                        SubspaceKind::Pod => sub.vibration_modes.unwrap_or(0),
+                        _ => 0,
+                    },
                     budget: budget_errors,
                 });
             }

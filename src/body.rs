@@ -525,11 +525,42 @@ impl Body {
         }
     }
 
-    /// The mass-orthonormal POD basis of `count` modes of `snapshots` (3n × s displacements),
-    /// complementary to the rig when there is one ([`Body::rig_orthogonal`]).
-    pub fn pod_subspace(&self, snapshots: &Mat<f64>, count: usize) -> Result<BuiltSubspace> {
+    /// The mass-orthonormal POD basis of `count` modes of `snapshots` (3n × s displacements)
+    /// and of the `vibration_modes` lowest displacement eigenmodes (rig-orthogonal with a rig;
+    /// `cache` as for [`Body::eigenmodes`]), complementary to the rig when there is one
+    /// ([`Body::rig_orthogonal`]).
+    ///
+    /// Why the eigenmodes: POD of other motions holds the forced shapes of a rig's motion
+    /// (best fits of 8 % on the quadruped trot), but in the subspace spanned by POD vectors
+    /// alone the free jiggle oscillates at Rayleigh–Ritz frequencies above the true ones, and
+    /// the phase error accumulates over the run (Galerkin error 3× the best fit). With the
+    /// lowest eigenmodes in the span, those vibrations keep their own frequencies.
+    pub fn pod_subspace(
+        &self,
+        snapshots: &Mat<f64>,
+        count: usize,
+        vibration_modes: usize,
+        cache: Option<(&Path, CacheFormat)>,
+    ) -> Result<BuiltSubspace> {
         let t0 = Instant::now();
-        let basis = self.rig_orthogonal(pod(snapshots, &self.dof_mass()?, count)?.basis)?;
+        let mut columns = pod(snapshots, &self.dof_mass()?, count)?.basis.columns;
+        if vibration_modes > 0 {
+            let (modes, _) = self.modes(
+                ModeKind::Displacement,
+                vibration_modes,
+                MassKind::Lumped,
+                cache,
+            )?;
+            let extra = modes.displacement_basis(self.mesh.num_vertices()).columns;
+            columns = Mat::from_fn(columns.nrows(), count + extra.ncols(), |i, j| {
+                if j < count {
+                    columns[(i, j)]
+                } else {
+                    extra[(i, j - count)]
+                }
+            });
+        }
+        let basis = self.rig_orthogonal(DenseBasis { columns })?;
         let mut built = self.subspace_from(Arc::new(basis));
         built.seconds = t0.elapsed().as_secs_f64();
         Ok(built)

@@ -122,6 +122,10 @@ enum Command {
         /// default: the scene's `solve.cluster_rotations`), side by side in one process.
         #[arg(long, value_delimiter = ',', value_enum)]
         cluster_rotations: Vec<RotationsArg>,
+        /// POD: add this many displacement eigenmodes (rig-orthogonal with a rig) to the POD
+        /// vectors, instead of the scene's `subspace.vibration_modes`.
+        #[arg(long)]
+        vibration_modes: Option<usize>,
         #[arg(long)]
         json: bool,
     },
@@ -407,7 +411,7 @@ fn bench(
             println!("rigged scene: errors are those of the secondary motion");
         }
         println!(
-            "{:>9} {:>5} {:>8} {:>8} {:>5} {:>10} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>6} {:>5}",
+            "{:>9} {:>6} {:>8} {:>8} {:>5} {:>10} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>6} {:>5}",
             "kind",
             "modes",
             "clusters",
@@ -427,9 +431,12 @@ fn bench(
         let budget = |v: Option<f64>| v.map_or("-".to_string(), |e| format!("{e:.3e}"));
         for r in &report.runs {
             println!(
-                "{:>9} {:>5} {:>8} {:>8} {:>5} {:>10.3} {:>9.4} {:>9.3e} {:>9.3e} {:>9.3e} {:>9} {:>9} {:>9} {:>6.1} {:>5}",
+                "{:>9} {:>6} {:>8} {:>8} {:>5} {:>10.3} {:>9.4} {:>9.3e} {:>9.3e} {:>9.3e} {:>9} {:>9} {:>9} {:>6.1} {:>5}",
                 format!("{:?}", r.kind),
-                r.modes,
+                match r.vibration_modes {
+                    0 => r.modes.to_string(),
+                    v => format!("{}+{v}", r.modes),
+                },
                 r.clusters_used,
                 format!("{:?}", r.cluster_rotations).to_lowercase(),
                 r.dim,
@@ -1275,6 +1282,7 @@ fn main() {
             no_budget,
             crom_model,
             cluster_rotations,
+            vibration_modes,
             json,
         } => bench(
             &scene,
@@ -1290,6 +1298,7 @@ fn main() {
                     .iter()
                     .map(|&r| r.into())
                     .collect::<Vec<_>>(),
+                vibration_modes,
             },
             json,
         ),

@@ -670,6 +670,93 @@ fn rig_orthogonal_skinning_modes_satisfy_the_constraint_and_match_dense() {
 }
 
 #[test]
+fn rig_orthogonal_displacement_modes_satisfy_the_constraint_and_match_dense() {
+    // The free vibrations of complementary dynamics: K u = λ M u with Jᵀ M D u = 0, for a
+    // two-bone rig (weights 1 − x̂ and x̂ along the bar) and a varying leak weight D.
+    use romflex::subspace::RigOrthogonality;
+    let mesh = jittered([6, 3, 3]);
+    let n = mesh.num_vertices();
+    let mats = uniform(&mesh);
+    let geom = romflex::fem::ElementGeometry::new(&mesh).unwrap();
+    let masses = romflex::fem::mass::lumped_vertex_masses(&mesh, &geom, &mats.density());
+    let mut rng = Rng(9);
+    let leak: Vec<f64> = (0..n).map(|_| 0.6 + 0.4 * rng.sym()).collect();
+    let along = |i: usize| mesh.vertices[i][0];
+    let weights = Mat::<f64>::from_fn(n, 2, |i, k| if k == 0 { 1.0 - along(i) } else { along(i) });
+    let count = 8;
+    let m = compute_modes(
+        &mesh,
+        &mats,
+        &ModeOptions {
+            kind: ModeKind::Displacement,
+            mass: MassKind::Lumped,
+            count,
+            pinned: None,
+            rig: Some(RigOrthogonality {
+                handle_weights: weights.clone(),
+                leak_weight: leak.clone(),
+            }),
+        },
+    )
+    .unwrap();
+    // J (3n × 24): u_i = Σ_k w_ik T_k [X_i; 1], written out here independently of the crate.
+    let j = Mat::<f64>::from_fn(3 * n, 24, |row, col| {
+        let (i, r) = (row / 3, row % 3);
+        let (k, rr, c) = (col / 12, (col % 12) / 4, col % 4);
+        let p = mesh.vertices[i];
+        if r == rr {
+            weights[(i, k)] * [p[0], p[1], p[2], 1.0][c]
+        } else {
+            0.0
+        }
+    });
+    let md: Vec<f64> = (0..3 * n)
+        .map(|row| masses[row / 3] * leak[row / 3])
+        .collect();
+    let jtmd = Mat::<f64>::from_fn(24, 3 * n, |r, c| j[(c, r)] * md[c]);
+    let b = m.displacement_basis(n).columns;
+    let ratio = (&jtmd * &b).norm_l2() / (jtmd.norm_l2() * b.norm_l2());
+    assert!(ratio <= 1e-10, "‖JᵀMDB‖ / (‖JᵀMD‖‖B‖) = {ratio:e}");
+
+    // Dense truth: the eigenvalues of P M^{-1/2} K M^{-1/2} P, P projecting out M^{-1/2} D M J
+    // (of rank 21 here: the two bones' affine maps share x).
+    let pattern = romflex::linalg::Pattern::new(&mesh.tets, romflex::linalg::DofMap::all_free(n));
+    let k = romflex::fem::stiffness_matrix(
+        &mesh,
+        std::sync::Arc::new(geom.clone()),
+        mats.lame(),
+        &pattern,
+    )
+    .to_dense();
+    let s: Vec<f64> = (0..3 * n).map(|row| 1.0 / masses[row / 3].sqrt()).collect();
+    let c = Mat::<f64>::from_fn(3 * n, 24, |row, col| s[row] * md[row] * j[(row, col)]);
+    let svd = c.thin_svd().unwrap();
+    let sv: Vec<f64> = (0..24).map(|q| svd.S()[q]).collect();
+    let rank = sv.iter().filter(|&&x| x > 1e-10 * sv[0]).count();
+    assert_eq!(rank, 21);
+    let u = svd.U();
+    let proj = Mat::<f64>::from_fn(3 * n, 3 * n, |r, q| {
+        let uu: f64 = (0..rank).map(|a| u[(r, a)] * u[(q, a)]).sum();
+        f64::from(u8::from(r == q)) - uu
+    });
+    let ks = Mat::<f64>::from_fn(3 * n, 3 * n, |r, q| s[r] * k[(r, q)] * s[q]);
+    let e = (&proj * &ks * &proj)
+        .self_adjoint_eigen(faer::Side::Lower)
+        .unwrap();
+    for q in 0..count {
+        let dense = e.S()[rank + q];
+        let rel = (m.pairs.values[q] - dense).abs() / dense;
+        assert!(
+            rel <= 1e-9,
+            "constrained eigenvalue {q}: {} vs dense {dense} ({rel:e})",
+            m.pairs.values[q]
+        );
+    }
+    // The rig's affine maps (rigid motions among them) are constrained out: no zero mode left.
+    assert!(m.pairs.values[0] > 1e-3 * m.pairs.values[count - 1]);
+}
+
+#[test]
 fn cached_modes_are_read_not_recomputed_and_bit_identical() {
     cached_modes_round_trip(CacheFormat::Native);
 }

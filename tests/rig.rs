@@ -516,15 +516,36 @@ fn bad_rig_input_is_a_clear_error() {
         .unwrap_err()
         .to_string();
     assert!(err.contains("go together"), "{err}");
-    let displacement = bar(
+    let neural = bar(
         [8, 2, 2],
         "",
-        "integrator = \"reduced\"\n[subspace]\nkind = \"displacement\"\nmodes = 4",
+        "integrator = \"reduced\"\n[subspace]\nkind = \"neural\"\nmodel = \"f.json\"",
     );
-    let err = Scene::from_str(&displacement, Path::new("t.toml"))
+    let err = Scene::from_str(&neural, Path::new("t.toml"))
         .unwrap_err()
         .to_string();
-    assert!(err.contains("rig-orthogonal skinning"), "{err}");
+    assert!(err.contains("rig-orthogonal eigenmodes"), "{err}");
+}
+
+#[test]
+fn rig_orthogonal_displacement_modes_carry_the_secondary_motion() {
+    // kind = "displacement" with a rig: K u = λ M u on Jᵀ M D u = 0, so the reduced secondary
+    // motion stays complementary to the rig, step after step.
+    let text = bar(
+        [8, 2, 2],
+        "",
+        "integrator = \"reduced\"\n[subspace]\nkind = \"displacement\"\nmodes = 6\nclusters = 10",
+    );
+    let scene = Scene::from_str(&text, Path::new("t.toml")).unwrap();
+    let prep = prepare(&scene).unwrap();
+    let (mut sim, _) = romflex::run::build_simulator(&scene, &prep).unwrap();
+    for _ in 0..20 {
+        let st = sim.step(romflex::scene::SolveKind::Dynamic).unwrap();
+        assert!(st.converged, "{st:?}");
+    }
+    let u = sim.secondary_displacement();
+    assert!(norm(&u) > 1e-4, "the bar lags the rig");
+    assert!(orthogonality_defect(&prep, &u) <= 1e-10);
 }
 
 #[test]
@@ -874,9 +895,16 @@ fn leak_time_sets_the_diffusion_of_the_momentum_leak() {
 fn quadruped_scene_runs_with_its_five_bones() {
     // The second rig of the benchmarks (data/quadruped, generated mesh: no shared data): five
     // bones, thin legs, every reduced step converged and rig-orthogonal.
-    let scene =
+    let mut scene =
         Scene::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("data/quadruped/trot.toml"))
             .unwrap();
+    // Skinning modes: the scene's own POD would first run its four exercises in full space
+    // (tests/vibration_modes.rs measures that subspace).
+    let sub = scene.spec.subspace.as_mut().unwrap();
+    (sub.kind, sub.modes) = (
+        romflex::scene::SubspaceKind::Skinning,
+        romflex::scene::ModeCount::Count(16),
+    );
     let prep = prepare(&scene).unwrap();
     assert_eq!(prep.rig.as_ref().unwrap().rig.num_bones(), 5);
     assert_eq!(
@@ -892,7 +920,12 @@ fn quadruped_scene_runs_with_its_five_bones() {
     assert!(norm(&u) > 1e-3, "the legs lag the rig");
     assert!(orthogonality_defect(&prep, &u) <= 1e-10);
     // Its exercise scenes are POD's training runs: same mesh and rig.
-    for ex in ["exercise_1.toml", "exercise_2.toml"] {
+    for ex in [
+        "exercise_1.toml",
+        "exercise_2.toml",
+        "exercise_3.toml",
+        "exercise_4.toml",
+    ] {
         let other = prepare(
             &Scene::load(
                 &Path::new(env!("CARGO_MANIFEST_DIR"))

@@ -243,7 +243,7 @@ pub fn run_case(case: &Case, out: &Path, mut progress: impl FnMut(&str)) -> Resu
     let training = full_space_run_of(&other, config, sway.spec.solve.steps)?;
     let pod_training_s = t0.elapsed().as_secs_f64();
     let t0 = Instant::now();
-    let pod = body.pod_subspace(&training.frames, case.pod_modes)?;
+    let pod = body.pod_subspace(&training.frames, case.pod_modes, 0, None)?;
     let pod_clusters = body.clusters(&pod, sub.clusters, sub.seed)?;
     let pod_sim = body.reduced_sim(pod.basis.clone(), &pod_clusters, config)?;
     let pod_pre = t0.elapsed().as_secs_f64();

@@ -288,7 +288,14 @@ pub fn build_subspace(
             &owned
         }
     };
-    prep.pod_subspace(snaps, modes)
+    let sub = spec.subspace.as_ref();
+    let format = sub.map(|s| s.cache_format).unwrap_or_default();
+    prep.pod_subspace(
+        snaps,
+        modes,
+        sub.and_then(|s| s.vibration_modes).unwrap_or(0),
+        cache.map(|dir| (dir, format)),
+    )
 }
 
 /// The full-space runs of POD's training scenes, their frames side by side. Each must be on

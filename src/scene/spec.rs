@@ -242,6 +242,10 @@ pub struct SubspaceSpec {
     /// to this scene file; each runs for its own `solve.steps`).
     #[serde(default)]
     pub snapshot_scenes: Vec<PathBuf>,
+    /// POD: the lowest displacement eigenmodes (rig-orthogonal with a rig) added to the POD
+    /// vectors, so that the free vibrations keep their frequencies (see
+    /// [`crate::body::Body::pod_subspace`]); default 0.
+    pub vibration_modes: Option<usize>,
 }
 
 fn default_clusters() -> usize {
@@ -1150,15 +1154,18 @@ impl SceneSpec {
         }
         if rig.secondary
             && self.solve.integrator == Integrator::Reduced
-            && self
-                .subspace
-                .as_ref()
-                .is_some_and(|s| !matches!(s.kind, SubspaceKind::Skinning | SubspaceKind::Pod))
+            && self.subspace.as_ref().is_some_and(|s| {
+                !matches!(
+                    s.kind,
+                    SubspaceKind::Skinning | SubspaceKind::Displacement | SubspaceKind::Pod
+                )
+            })
         {
             return Err(Error::param(
                 "subspace.kind",
-                "a rig's secondary motion lives in rig-orthogonal skinning eigenmodes \
-                 (kind = \"skinning\") or in POD of complementary motion (kind = \"pod\")",
+                "a rig's secondary motion lives in rig-orthogonal eigenmodes (kind = \
+                 \"skinning\" or \"displacement\") or in POD of complementary motion (kind = \
+                 \"pod\")",
             ));
         }
         Ok(())

@@ -35,7 +35,9 @@ pub struct ModeOptions {
     /// Pinned vertices, eliminated from the eigenproblem: displacement modes and skinning weights
     /// vanish there.
     pub pinned: Option<Vec<bool>>,
-    /// Make skinning eigenmodes orthogonal to a rig (complementary dynamics).
+    /// Make the eigenmodes orthogonal to a rig (complementary dynamics): skinning modes through
+    /// their weights, displacement modes as 3n fields (Jᵀ M D u = 0, the free vibrations of
+    /// the secondary motion).
     pub rig: Option<RigOrthogonality>,
     /// B of K U = B U Λ: lumped (diagonal) or consistent (sparse; not with a rig).
     pub mass: MassKind,
@@ -55,8 +57,30 @@ pub struct RigOrthogonality {
 }
 
 impl RigOrthogonality {
-    fn constraint(&self, mesh: &TetMesh, masses: &[f64]) -> Result<Mat<f64>> {
-        let n = mesh.num_vertices();
+    /// The constraint on a displacement field (3n): an orthonormal basis of range(D M J).
+    fn displacement_constraint(&self, mesh: &TetMesh, masses: &[f64]) -> Result<Mat<f64>> {
+        self.validate(mesh.num_vertices())?;
+        let mass_times = |v: &[f64]| -> Vec<f64> {
+            v.iter()
+                .enumerate()
+                .map(|(i, x)| masses[i / 3] * x)
+                .collect()
+        };
+        crate::rig::constraint_range(
+            &mesh.vertices,
+            &self.handle_weights,
+            &self.leak_weight,
+            mass_times,
+        )
+        .ok_or_else(|| {
+            Error::param(
+                "rig",
+                "the rig constraint vanishes (D is zero wherever the rig acts)",
+            )
+        })
+    }
+
+    fn validate(&self, n: usize) -> Result<()> {
         if self.handle_weights.nrows() != n || self.leak_weight.len() != n {
             return Err(Error::param(
                 "rig",
@@ -74,6 +98,13 @@ impl RigOrthogonality {
                 "weights must be finite and D non-negative",
             ));
         }
+        Ok(())
+    }
+
+    /// The constraint on the weight columns of skinning modes (n × ≤ 10b).
+    fn constraint(&self, mesh: &TetMesh, masses: &[f64]) -> Result<Mat<f64>> {
+        let n = mesh.num_vertices();
+        self.validate(n)?;
         let b = self.handle_weights.ncols();
         let mut c = Mat::<f64>::zeros(n, 10 * b);
         // The quadratic monomials span the same space in any affine frame; in the mesh's centred,
@@ -244,12 +275,6 @@ pub fn compute_modes(
         soft.materials.iter_mut().for_each(|m| m.youngs = e_min);
         soft.lame()
     };
-    if opts.kind == ModeKind::Displacement && opts.rig.is_some() {
-        return Err(Error::param(
-            "rig",
-            "rig orthogonality applies to skinning eigenmodes",
-        ));
-    }
     // Pinned vertices are left out (Dirichlet): every mode then vanishes there.
     let dofs = match &opts.pinned {
         Some(p) => DofMap::from_pinned(p),
@@ -275,6 +300,16 @@ pub fn compute_modes(
                 .iter()
                 .flat_map(|&v| [masses[v as usize]; 3])
                 .collect();
+            let constraint = opts
+                .rig
+                .as_ref()
+                .map(|r| r.displacement_constraint(mesh, &masses))
+                .transpose()?
+                .map(|c| {
+                    Mat::<f64>::from_fn(3 * dofs.num_free(), c.ncols(), |i, j| {
+                        c[(3 * dofs.free_vertices[i / 3] as usize + i % 3, j)]
+                    })
+                });
             let assembly_s = t0.elapsed().as_secs_f64();
             let consistent = (opts.mass == MassKind::Consistent)
                 .then(|| mass::consistent_mass(&pattern, &geom, &materials.density()));
@@ -287,7 +322,7 @@ pub fn compute_modes(
                 count: opts.count,
                 trial: &polynomial_trial(&free_rest, 3),
                 estimate_on: soft.as_ref().map(|s| s.as_faer()),
-                constraint: None,
+                constraint: constraint.as_ref(),
                 ordering: ordering.as_ref(),
             })?;
             Ok(Modes {
