@@ -1,11 +1,11 @@
 #!/usr/bin/env python3
 """Writes the quadruped rig scenes in data/quadruped/ (run from the repository root).
 
-trot.toml is the benchmark: the feet swing about the hips, diagonal pairs in phase. The two
+trot.toml is the benchmark: the feet swing about the hips, diagonal pairs in phase. The four
 exercise scenes are POD's training runs for it (`subspace.snapshot_scenes`): every foot moves
 on its own frequency and phase (so that no two legs' responses are correlated in the
-snapshots, as they would be in any one gait), exercise 2 also bobs and pitches the body. Neither
-contains the trot, so the trot is out of sample for a POD built from them.
+snapshots, as they would be in any one gait), and exercises 2-4 also bob, roll or yaw the
+body. None contains the trot, so the trot is out of sample for a POD built from them.
 """
 import math
 
@@ -39,13 +39,9 @@ dt = 0.01
 steps = {steps}
 gravity = [0.0, 0.0, 0.0]
 max_iters = 30
-tol = 1e-8
-
+{solve}
 [subspace]
-kind = "skinning"
-modes = 16
-clusters = 100
-{snapshots}
+{subspace}
 [output]
 dir = "romflex-quadruped"
 formats = ["obj"]
@@ -68,7 +64,29 @@ def keys(duration, angle):
     return "\n".join(out)
 
 
-def scene(title, duration, feet, body=None, steps=180, snapshots=""):
+# The exercises' own reduced settings (they are run in full space, as POD's training runs).
+EXERCISE_SOLVE = "tol = 1e-8\n"
+EXERCISE_SUBSPACE = """kind = "skinning"
+modes = 16
+clusters = 100
+"""
+
+# The trot's: POD of the four exercise runs (out of sample) with the 16 lowest rig-orthogonal
+# vibration modes, a rotation field per cluster, and a stopping test at 1e-5 of each step's
+# change (1e-8 gave the same errors to three digits, with 1.5x the iterations).
+TROT_SOLVE = """tol = 1e-5
+cluster_rotations = "linear"
+"""
+TROT_SUBSPACE = """kind = "pod"
+modes = 48
+vibration_modes = 16
+clusters = 100
+snapshot_scenes = ["exercise_1.toml", "exercise_2.toml", "exercise_3.toml", "exercise_4.toml"]
+"""
+
+
+def scene(title, duration, feet, body=None, steps=180, solve=EXERCISE_SOLVE,
+          subspace=EXERCISE_SUBSPACE):
     parts = [HEADER.format(title=title)]
     body_keys = keys(duration, body) if body else "  { time = 0.0 },"
     parts.append("""
@@ -88,7 +106,7 @@ key = [
 %s
 ]
 """ % (name, x - 0.05, y - 0.05, x + 0.05, y + 0.05, x, y, keys(duration, angle)))
-    parts.append(FOOTER.format(steps=steps, snapshots=snapshots))
+    parts.append(FOOTER.format(steps=steps, solve=solve, subspace=subspace))
     return "".join(parts)
 
 
@@ -107,7 +125,7 @@ def main():
         "diagonal pairs in phase, two cycles, then rest.",
         1.2, [swing(0.35, 0.6, 0.0), swing(0.35, 0.6, pi), swing(0.35, 0.6, pi),
               swing(0.35, 0.6, 0.0)],
-        snapshots='snapshot_scenes = ["exercise_1.toml", "exercise_2.toml"]\n')
+        solve=TROT_SOLVE, subspace=TROT_SUBSPACE)
     ex1 = scene(
         "Quadruped exercise 1 (POD training): each foot on its own period and phase.",
         1.2, [swing(0.30, 0.50, 0.0), swing(0.25, 0.70, 1.0), swing(0.35, 0.90, 2.0),
@@ -118,7 +136,20 @@ def main():
         1.2, [swing(0.20, 0.80, 2.0), swing(0.35, 0.55, 0.0, axis=0), swing(0.25, 0.65, 3.0),
               swing(0.30, 1.00, 1.0, axis=0)],
         body=swing(0.08, 0.75, 0.5))
-    for name, text in [("trot", trot), ("exercise_1", ex1), ("exercise_2", ex2)]:
+    ex3 = scene(
+        "Quadruped exercise 3 (POD training): faster and slower swings, forward and sideways "
+        "at once on each leg, and the body rolling.",
+        1.2, [swing(0.30, 0.40, 1.5), swing(0.25, 0.85, 2.5), swing(0.30, 0.60, 0.5, axis=0),
+              swing(0.35, 0.75, 2.0)],
+        body=swing(0.06, 0.55, 1.0, axis=0))
+    ex4 = scene(
+        "Quadruped exercise 4 (POD training): other periods and phases again, the body "
+        "yawing.",
+        1.2, [swing(0.25, 0.95, 1.0, axis=0), swing(0.30, 0.45, 2.0), swing(0.20, 0.70, 3.0),
+              swing(0.35, 0.50, 0.0, axis=0)],
+        body=swing(0.08, 0.65, 2.0, axis=2))
+    for name, text in [("trot", trot), ("exercise_1", ex1), ("exercise_2", ex2),
+                       ("exercise_3", ex3), ("exercise_4", ex4)]:
         with open(f"data/quadruped/{name}.toml", "w") as f:
             f.write(text)
 
