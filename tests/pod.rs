@@ -125,3 +125,42 @@ fn pod_rejects_bad_input() {
             .contains("zero")
     );
 }
+
+#[test]
+fn pod_of_more_snapshots_than_dofs_matches_the_svd() {
+    // The method of snapshots takes the smaller Gram matrix: here the DOFs' side (12 < 30).
+    let (n3, s, k) = (12, 30, 4);
+    let mut rng = Rng(8);
+    let mass: Vec<f64> = (0..n3).map(|_| 1.0 + 0.5 * rng.sym()).collect();
+    let snaps = Mat::<f64>::from_fn(n3, s, |_, _| rng.sym());
+    let p = pod(&snaps, &mass, k).unwrap();
+    // Independent truth: the thin SVD of M^{1/2} X.
+    let weighted = Mat::<f64>::from_fn(n3, s, |i, j| mass[i].sqrt() * snaps[(i, j)]);
+    let svd = weighted.thin_svd().unwrap();
+    for j in 0..n3 {
+        let want = svd.S()[j];
+        assert!(
+            (p.singular_values[j] - want).abs() <= 1e-12 * svd.S()[0],
+            "σ{j}: {} vs {want}",
+            p.singular_values[j]
+        );
+    }
+    let b = &p.basis.columns;
+    for j in 0..k {
+        for l in 0..k {
+            let g: f64 = (0..n3).map(|i| b[(i, j)] * mass[i] * b[(i, l)]).sum();
+            assert!(
+                (g - f64::from(u8::from(j == l))).abs() < 1e-12,
+                "BᵀMB[{j},{l}] = {g}"
+            );
+        }
+        // Column j is ± M^{-1/2} q_j (the singular values are distinct).
+        let dot: f64 = (0..n3)
+            .map(|i| mass[i].sqrt() * b[(i, j)] * svd.U()[(i, j)])
+            .sum();
+        assert!(
+            (dot.abs() - 1.0).abs() < 1e-10,
+            "column {j}: |⟨b, q⟩| = {dot}"
+        );
+    }
+}
