@@ -280,6 +280,26 @@ pub fn compute_modes(
         Some(p) => DofMap::from_pinned(p),
         None => DofMap::all_free(n),
     };
+    // Rig orthogonality as a constraint on the unknowns: 3 per free vertex for displacement
+    // modes, 1 (the weight) for skinning modes.
+    let per_vertex = match opts.kind {
+        ModeKind::Displacement => 3,
+        ModeKind::Skinning => 1,
+    };
+    let constraint = opts
+        .rig
+        .as_ref()
+        .map(|r| match opts.kind {
+            ModeKind::Displacement => r.displacement_constraint(mesh, &masses),
+            ModeKind::Skinning => r.constraint(mesh, &masses),
+        })
+        .transpose()?
+        .map(|c| {
+            Mat::<f64>::from_fn(per_vertex * dofs.num_free(), c.ncols(), |i, j| {
+                let v = dofs.free_vertices[i / per_vertex] as usize;
+                c[(per_vertex * v + i % per_vertex, j)]
+            })
+        });
     let pattern = Pattern::new(&mesh.tets, dofs.clone());
     let free_rest: Vec<[f64; 3]> = dofs
         .free_vertices
@@ -300,16 +320,6 @@ pub fn compute_modes(
                 .iter()
                 .flat_map(|&v| [masses[v as usize]; 3])
                 .collect();
-            let constraint = opts
-                .rig
-                .as_ref()
-                .map(|r| r.displacement_constraint(mesh, &masses))
-                .transpose()?
-                .map(|c| {
-                    Mat::<f64>::from_fn(3 * dofs.num_free(), c.ncols(), |i, j| {
-                        c[(3 * dofs.free_vertices[i / 3] as usize + i % 3, j)]
-                    })
-                });
             let assembly_s = t0.elapsed().as_secs_f64();
             let consistent = (opts.mass == MassKind::Consistent)
                 .then(|| mass::consistent_mass(&pattern, &geom, &materials.density()));
@@ -334,16 +344,6 @@ pub fn compute_modes(
         }
         ModeKind::Skinning => {
             let free = |v: &u32| *v as usize;
-            let constraint = opts
-                .rig
-                .as_ref()
-                .map(|r| r.constraint(mesh, &masses))
-                .transpose()?
-                .map(|c| {
-                    Mat::<f64>::from_fn(dofs.num_free(), c.ncols(), |i, j| {
-                        c[(free(&dofs.free_vertices[i]), j)]
-                    })
-                });
             let free_masses: Vec<f64> =
                 dofs.free_vertices.iter().map(|v| masses[free(v)]).collect();
             let (ordering, hw, soft) = assemble_with_ordering(
