@@ -531,10 +531,11 @@ impl Body {
     /// ([`Body::rig_orthogonal`]).
     ///
     /// Why the eigenmodes: POD of other motions holds the forced shapes of a rig's motion
-    /// (best fits of 8 % on the quadruped trot), but in the subspace spanned by POD vectors
-    /// alone the free jiggle oscillates at Rayleigh–Ritz frequencies above the true ones, and
-    /// the phase error accumulates over the run (Galerkin error 3× the best fit). With the
-    /// lowest eigenmodes in the span, those vibrations keep their own frequencies.
+    /// (best fits of 6–8 % with 64 vectors on the quadruped trot), but in the subspace spanned
+    /// by POD vectors alone the free jiggle oscillates at Rayleigh–Ritz frequencies above the
+    /// true ones, and the phase error accumulates over the run (Galerkin error 3–4× the best
+    /// fit). With the lowest eigenmodes in the span those vibrations keep their own
+    /// frequencies: POD 48 + 16 has Galerkin error 0.15 where POD 64 has 0.24.
     pub fn pod_subspace(
         &self,
         snapshots: &Mat<f64>,
