@@ -164,3 +164,27 @@ fn pod_of_more_snapshots_than_dofs_matches_the_svd() {
         );
     }
 }
+
+#[test]
+fn pod_resolves_directions_below_the_gram_matrix_reach() {
+    // Amplitudes 1, 1e-3 and 1e-8: the Gram route resolves σ only above ~√ε σ₀, so the third
+    // direction is taken by the thin SVD, to ε σ₀.
+    let (n3, s) = (30, 12);
+    let mut rng = Rng(11);
+    let mass = vec![1.0; n3];
+    let q = Mat::<f64>::from_fn(n3, 3, |_, _| rng.sym()).qr().compute_thin_Q();
+    let a = Mat::<f64>::from_fn(s, 3, |_, _| rng.sym()).qr().compute_thin_Q();
+    let scales = [1.0, 1e-3, 1e-8];
+    let amp = Mat::<f64>::from_fn(3, s, |j, t| scales[j] * a[(t, j)]);
+    let snaps = &q * &amp;
+    let p = pod(&snaps, &mass, 3).unwrap();
+    for (j, want) in scales.iter().enumerate() {
+        let got = p.singular_values[j];
+        assert!((got - want).abs() <= 1e-6 * want, "σ{j}: {got} vs {want}");
+    }
+    let b = &p.basis.columns;
+    let dot: f64 = (0..n3).map(|i| b[(i, 2)] * q[(i, 2)]).sum();
+    assert!((dot.abs() - 1.0).abs() < 1e-6, "third direction: |⟨b, q⟩| = {dot}");
+    // Beyond the snapshots' rank (3) nothing is made up.
+    assert!(pod(&snaps, &mass, 4).unwrap_err().to_string().contains("rank 3"));
+}

@@ -15,8 +15,8 @@ pub struct Pod {
     pub captured_energy: Vec<f64>,
 }
 
-/// Singular values below this fraction of the largest count as zero.
-const RANK_TOL: f64 = 1e-6;
+/// The smallest singular value, relative to the largest, that the Gram route trusts.
+const GRAM_RESOLVED: f64 = 1e-6;
 
 /// `snapshots`: 3n × s displacement fields; `dof_mass`: 3n lumped masses; `k` ≤ s.
 pub fn pod(snapshots: &Mat<f64>, dof_mass: &[f64], k: usize) -> Result<Pod> {
@@ -45,30 +45,13 @@ pub fn pod(snapshots: &Mat<f64>, dof_mass: &[f64], k: usize) -> Result<Pod> {
             format!("DOF {i} has mass {}", dof_mass[i]),
         ));
     }
-    // The right singular vectors V and values σ of M^{1/2} X, by the method of snapshots: V and
-    // σ² are the eigenpairs of the s × s Gram matrix Xᵀ M X. One GEMM and a small eigensolve
-    // instead of a thin SVD of the tall 3n × s matrix: 0.24 s against 1.1 s at 4329 × 720 (the
-    // quadruped's four training runs), and the leading directions POD keeps are as accurate.
-    // With more snapshots than DOFs the 3n × 3n Gram matrix M^{1/2} X Xᵀ M^{1/2} is the small
-    // one, and V = Xᵀ M^{1/2} U Σ⁻¹.
     let sqrt_m: Vec<f64> = dof_mass.iter().map(|m| m.sqrt()).collect();
     let weighted = Mat::<f64>::from_fn(n3, s, |i, j| sqrt_m[i] * snapshots[(i, j)]);
-    let tall = s <= n3;
-    let gram = if tall {
-        weighted.transpose() * &weighted
-    } else {
-        &weighted * weighted.transpose()
+    let (sv, v) = match by_gram(&weighted, k)? {
+        Some(found) => found,
+        None => by_svd(&weighted, k)?,
     };
-    let eig = gram
-        .self_adjoint_eigen(faer::Side::Lower)
-        .map_err(|e| Error::Solver(format!("POD eigensolve failed: {e:?}")))?;
-    let m = gram.nrows();
-    // Descending; roundoff can leave the smallest eigenvalues slightly negative.
-    let sv: Vec<f64> = (0..m).rev().map(|i| eig.S()[i].max(0.0).sqrt()).collect();
     let total: f64 = sv.iter().map(|x| x * x).sum();
-    if total == 0.0 {
-        return Err(Error::param("snapshots", "are all zero"));
-    }
     let mut acc = 0.0;
     let captured_energy = sv[..k]
         .iter()
@@ -77,29 +60,9 @@ pub fn pod(snapshots: &Mat<f64>, dof_mass: &[f64], k: usize) -> Result<Pod> {
             acc / total
         })
         .collect();
-    // Directions beyond the snapshots' numerical rank are roundoff, not motion. Through the
-    // Gram matrix a zero singular value comes out at ~√ε σ₀, so the cut sits above that.
-    let rank = sv.iter().filter(|&&x| x > RANK_TOL * sv[0]).count();
-    if k > rank {
-        return Err(Error::param(
-            "modes",
-            format!("POD dimension {k} exceeds the snapshots' numerical rank {rank}"),
-        ));
-    }
-    let u = eig.U();
-    let leading = Mat::<f64>::from_fn(m, k, |r, j| u[(r, m - 1 - j)]);
-    let v = if tall {
-        leading
-    } else {
-        let mut v = weighted.transpose() * &leading;
-        for j in 0..k {
-            v.col_mut(j).iter_mut().for_each(|x| *x /= sv[j]);
-        }
-        v
-    };
     // B = X V Σ⁻¹ (M-orthonormal): computed from the snapshots themselves, so a DOF that never
-    // moves (a pin) has exactly zero rows, which an eigenvector of the DOF side would only give
-    // to roundoff.
+    // moves (a pin) has exactly zero rows, which a left singular vector would only give to
+    // roundoff.
     let mut columns = snapshots * &v;
     for j in 0..k {
         columns.col_mut(j).iter_mut().for_each(|x| *x /= sv[j]);
@@ -109,4 +72,65 @@ pub fn pod(snapshots: &Mat<f64>, dof_mass: &[f64], k: usize) -> Result<Pod> {
         singular_values: sv,
         captured_energy,
     })
+}
+
+/// The singular values (descending) and the `k` leading right singular vectors of W = M^{1/2} X
+/// by the method of snapshots: V and σ² are the eigenpairs of the s × s Gram matrix WᵀW (or,
+/// with more snapshots than DOFs, U and σ² those of WWᵀ and V = WᵀUΣ⁻¹). One GEMM and a small
+/// eigensolve instead of a thin SVD of the tall matrix: 0.24 s against 1.1 s at 4329 × 720 (the
+/// quadruped's four training runs). Through the Gram matrix a singular value is resolved only
+/// above ~√ε σ₀; None when the k wanted directions are not all above [`GRAM_RESOLVED`] σ₀ (the
+/// caller then takes the SVD, which resolves them to ε σ₀).
+fn by_gram(w: &Mat<f64>, k: usize) -> Result<Option<(Vec<f64>, Mat<f64>)>> {
+    let tall = w.ncols() <= w.nrows();
+    let gram = if tall {
+        w.transpose() * w
+    } else {
+        w * w.transpose()
+    };
+    let eig = gram
+        .self_adjoint_eigen(faer::Side::Lower)
+        .map_err(|e| Error::Solver(format!("POD eigensolve failed: {e:?}")))?;
+    let m = gram.nrows();
+    // Descending; roundoff can leave the smallest eigenvalues slightly negative.
+    let sv: Vec<f64> = (0..m).rev().map(|i| eig.S()[i].max(0.0).sqrt()).collect();
+    if sv[0] == 0.0 {
+        return Err(Error::param("snapshots", "are all zero"));
+    }
+    if sv[k - 1] <= GRAM_RESOLVED * sv[0] {
+        return Ok(None);
+    }
+    let u = eig.U();
+    let leading = Mat::<f64>::from_fn(m, k, |r, j| u[(r, m - 1 - j)]);
+    let v = if tall {
+        leading
+    } else {
+        let mut v = w.transpose() * &leading;
+        for j in 0..k {
+            v.col_mut(j).iter_mut().for_each(|x| *x /= sv[j]);
+        }
+        v
+    };
+    Ok(Some((sv, v)))
+}
+
+/// [`by_gram`] by a thin SVD of W, for directions the Gram matrix does not resolve; those
+/// below the snapshots' numerical rank (1e-10 σ₀) are roundoff, not motion, and refused.
+fn by_svd(w: &Mat<f64>, k: usize) -> Result<(Vec<f64>, Mat<f64>)> {
+    let svd = w
+        .thin_svd()
+        .map_err(|e| Error::Solver(format!("POD SVD failed: {e:?}")))?;
+    let sv: Vec<f64> = (0..w.nrows().min(w.ncols())).map(|i| svd.S()[i]).collect();
+    if sv[0] == 0.0 {
+        return Err(Error::param("snapshots", "are all zero"));
+    }
+    let rank = sv.iter().filter(|&&x| x > 1e-10 * sv[0]).count();
+    if k > rank {
+        return Err(Error::param(
+            "modes",
+            format!("POD dimension {k} exceeds the snapshots' numerical rank {rank}"),
+        ));
+    }
+    let v = svd.V();
+    Ok((sv, Mat::<f64>::from_fn(w.ncols(), k, |r, j| v[(r, j)])))
 }
