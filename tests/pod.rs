@@ -172,8 +172,12 @@ fn pod_resolves_directions_below_the_gram_matrix_reach() {
     let (n3, s) = (30, 12);
     let mut rng = Rng(11);
     let mass = vec![1.0; n3];
-    let q = Mat::<f64>::from_fn(n3, 3, |_, _| rng.sym()).qr().compute_thin_Q();
-    let a = Mat::<f64>::from_fn(s, 3, |_, _| rng.sym()).qr().compute_thin_Q();
+    let q = Mat::<f64>::from_fn(n3, 3, |_, _| rng.sym())
+        .qr()
+        .compute_thin_Q();
+    let a = Mat::<f64>::from_fn(s, 3, |_, _| rng.sym())
+        .qr()
+        .compute_thin_Q();
     let scales = [1.0, 1e-3, 1e-8];
     let amp = Mat::<f64>::from_fn(3, s, |j, t| scales[j] * a[(t, j)]);
     let snaps = &q * &amp;
@@ -184,7 +188,15 @@ fn pod_resolves_directions_below_the_gram_matrix_reach() {
     }
     let b = &p.basis.columns;
     let dot: f64 = (0..n3).map(|i| b[(i, 2)] * q[(i, 2)]).sum();
-    assert!((dot.abs() - 1.0).abs() < 1e-6, "third direction: |⟨b, q⟩| = {dot}");
+    assert!(
+        (dot.abs() - 1.0).abs() < 1e-6,
+        "third direction: |⟨b, q⟩| = {dot}"
+    );
     // Beyond the snapshots' rank (3) nothing is made up.
-    assert!(pod(&snaps, &mass, 4).unwrap_err().to_string().contains("rank 3"));
+    assert!(
+        pod(&snaps, &mass, 4)
+            .unwrap_err()
+            .to_string()
+            .contains("rank 3")
+    );
 }
