@@ -357,7 +357,7 @@ pub fn sweep(
         None => &scene.spec,
         Some(v) => {
             let mut s = scene.spec.clone();
-            s.subspace.as_mut().ok_or_else(no_subspace)?.vibration_modes = Some(v);
+            s.subspace.as_mut().ok_or_else(no_subspace)?.vibration_modes = v;
             overridden = s;
             &overridden
         }
@@ -594,7 +594,7 @@ pub fn sweep(
                     unconverged_steps: run.unconverged_steps,
                     in_sample: kind == SubspaceKind::Pod && sub.snapshot_scenes.is_empty(),
                     vibration_modes: match kind {
-                        SubspaceKind::Pod => sub.vibration_modes.unwrap_or(0),
+                        SubspaceKind::Pod => sub.vibration_modes,
                         _ => 0,
                     },
                     budget: budget_errors,

@@ -553,13 +553,7 @@ impl Body {
                 cache,
             )?;
             let extra = modes.displacement_basis(self.mesh.num_vertices()).columns;
-            columns = Mat::from_fn(columns.nrows(), count + extra.ncols(), |i, j| {
-                if j < count {
-                    columns[(i, j)]
-                } else {
-                    extra[(i, j - count)]
-                }
-            });
+            columns = faer::concat![[columns, extra]];
         }
         let basis = self.rig_orthogonal(DenseBasis { columns })?;
         let mut built = self.subspace_from(Arc::new(basis));

@@ -32,7 +32,7 @@ fn coarse_quadruped(tag: &str) -> (PathBuf, Vec<PathBuf>) {
 /// eigenmodes, 50 clusters.
 fn pod_run(scene: &Scene, modes: usize, vibration: usize) -> SweepRun {
     let mut scene = scene.clone();
-    scene.spec.subspace.as_mut().unwrap().vibration_modes = Some(vibration);
+    scene.spec.subspace.as_mut().unwrap().vibration_modes = vibration;
     let options = SweepOptions {
         budget: true,
         ..Default::default()

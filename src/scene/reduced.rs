@@ -293,7 +293,7 @@ pub fn build_subspace(
     prep.pod_subspace(
         snaps,
         modes,
-        sub.and_then(|s| s.vibration_modes).unwrap_or(0),
+        sub.map_or(0, |s| s.vibration_modes),
         cache.map(|dir| (dir, format)),
     )
 }

@@ -245,7 +245,8 @@ pub struct SubspaceSpec {
     /// POD: the lowest displacement eigenmodes (rig-orthogonal with a rig) added to the POD
     /// vectors, so that the free vibrations keep their frequencies (see
     /// [`crate::body::Body::pod_subspace`]); default 0.
-    pub vibration_modes: Option<usize>,
+    #[serde(default)]
+    pub vibration_modes: usize,
 }
 
 fn default_clusters() -> usize {

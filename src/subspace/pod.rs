@@ -63,10 +63,7 @@ pub fn pod(snapshots: &Mat<f64>, dof_mass: &[f64], k: usize) -> Result<Pod> {
     // B = X V Σ⁻¹ (M-orthonormal): computed from the snapshots themselves, so a DOF that never
     // moves (a pin) has exactly zero rows, which a left singular vector would only give to
     // roundoff.
-    let mut columns = snapshots * &v;
-    for j in 0..k {
-        columns.col_mut(j).iter_mut().for_each(|x| *x /= sv[j]);
-    }
+    let columns = snapshots * &v * inverse(&sv[..k]).as_diagonal();
     Ok(Pod {
         basis: DenseBasis { columns },
         singular_values: sv,
@@ -105,11 +102,7 @@ fn by_gram(w: &Mat<f64>, k: usize) -> Result<Option<(Vec<f64>, Mat<f64>)>> {
     let v = if tall {
         leading
     } else {
-        let mut v = w.transpose() * &leading;
-        for j in 0..k {
-            v.col_mut(j).iter_mut().for_each(|x| *x /= sv[j]);
-        }
-        v
+        w.transpose() * &leading * inverse(&sv[..k]).as_diagonal()
     };
     Ok(Some((sv, v)))
 }
@@ -120,10 +113,8 @@ fn by_svd(w: &Mat<f64>, k: usize) -> Result<(Vec<f64>, Mat<f64>)> {
     let svd = w
         .thin_svd()
         .map_err(|e| Error::Solver(format!("POD SVD failed: {e:?}")))?;
+    // Nonzero: the Gram route has seen the snapshots are not all zero.
     let sv: Vec<f64> = (0..w.nrows().min(w.ncols())).map(|i| svd.S()[i]).collect();
-    if sv[0] == 0.0 {
-        return Err(Error::param("snapshots", "are all zero"));
-    }
     let rank = sv.iter().filter(|&&x| x > 1e-10 * sv[0]).count();
     if k > rank {
         return Err(Error::param(
@@ -133,4 +124,9 @@ fn by_svd(w: &Mat<f64>, k: usize) -> Result<(Vec<f64>, Mat<f64>)> {
     }
     let v = svd.V();
     Ok((sv, Mat::<f64>::from_fn(w.ncols(), k, |r, j| v[(r, j)])))
+}
+
+/// 1/σ per entry, as the column scaling Σ⁻¹.
+fn inverse(sv: &[f64]) -> faer::Col<f64> {
+    faer::Col::from_fn(sv.len(), |j| 1.0 / sv[j])
 }
