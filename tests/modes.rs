@@ -716,7 +716,8 @@ fn rig_orthogonal_displacement_modes_satisfy_the_constraint_and_match_dense() {
     let jtmd = Mat::<f64>::from_fn(24, 3 * n, |r, c| j[(c, r)] * md[c]);
     let b = m.displacement_basis(n).columns;
     let ratio = (&jtmd * &b).norm_l2() / (jtmd.norm_l2() * b.norm_l2());
-    assert!(ratio <= 1e-10, "‖JᵀMDB‖ / (‖JᵀMD‖‖B‖) = {ratio:e}");
+    // Measured (2026-12-24): 1.3e-14; the skinning twin's bound, at the solver's 1e-12.
+    assert!(ratio <= 1e-12, "‖JᵀMDB‖ / (‖JᵀMD‖‖B‖) = {ratio:e}");
 
     // Dense truth: the eigenvalues of P M^{-1/2} K M^{-1/2} P, P projecting out M^{-1/2} D M J
     // (of rank 21 here: the two bones' affine maps share x).
@@ -746,8 +747,9 @@ fn rig_orthogonal_displacement_modes_satisfy_the_constraint_and_match_dense() {
     for q in 0..count {
         let dense = e.S()[rank + q];
         let rel = (m.pairs.values[q] - dense).abs() / dense;
+        // Measured: at most 3e-14.
         assert!(
-            rel <= 1e-9,
+            rel <= 1e-10,
             "constrained eigenvalue {q}: {} vs dense {dense} ({rel:e})",
             m.pairs.values[q]
         );
